@@ -1,0 +1,17 @@
+"""User-facing errors: the CLI prints them on one line and exits with code 2."""
+
+
+class CavsumoError(Exception):
+    """Bad input or an impossible request, reported to the user without a traceback."""
+
+
+class ConfigError(CavsumoError):
+    """A scenario file or CLI option is malformed or names an impossible value."""
+
+
+class NetworkError(CavsumoError):
+    """A network cannot be built or has no usable junction."""
+
+
+class InfeasibleError(CavsumoError):
+    """No trajectory or schedule satisfies the vehicle limits."""

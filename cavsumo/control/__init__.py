@@ -1,0 +1,1 @@
+"""Lower-level controllers; importing this package registers all of them."""

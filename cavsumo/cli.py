@@ -1,0 +1,233 @@
+"""Command line: `cavsumo run`, `cavsumo network`, `cavsumo strategies`, `cavsumo controllers`, `cavsumo bench`.
+
+Bad input is reported on one line (`cavsumo: error: ...`) with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from cavsumo import __version__
+from cavsumo.errors import CavsumoError, ConfigError
+
+EXIT_USAGE = 2
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} must be {n} comma-separated numbers, got {text!r}") from None
+    if len(values) != n:
+        raise argparse.ArgumentTypeError(f"{what} must be {n} comma-separated numbers (N,E,S,W), got {len(values)}")
+    return values
+
+
+def _lengths(text: str) -> tuple[float, ...]:
+    return _floats(text, 4, "--lengths")
+
+
+def _rates(text: str) -> tuple[float, ...]:
+    return _floats(text, 4, "--rates")
+
+
+def _param(text: str) -> tuple[str, Any]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"--param must look like key=value, got {text!r}")
+    key, raw = text.split("=", 1)
+    value: Any = raw
+    if raw.lower() in ("true", "false"):
+        value = raw.lower() == "true"
+    else:
+        for cast in (int, float):
+            try:
+                value = cast(raw)
+                break
+            except ValueError:
+                continue
+    return key.strip(), value
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="cavsumo",
+        description="Cooperative crossing strategies for CAVs at a signal-free intersection, simulated in SUMO.",
+    )
+    p.add_argument("--version", action="version", version=f"cavsumo {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    run = sub.add_parser("run", help="simulate one scenario and write a run directory",
+                         description="Simulate one scenario (default: scenarios/default.toml's values) and write "
+                                     "vehicles.csv, decisions.csv, summary.json, config.toml and SUMO's outputs.")
+    run.add_argument("--scenario", type=Path, help="scenario TOML file (default: built-in default scenario)")
+    run.add_argument("--strategy", help="crossing-sequence strategy (see `cavsumo strategies`)")
+    run.add_argument("--param", type=_param, action="append", default=[], metavar="KEY=VALUE",
+                     help="strategy parameter, repeatable (e.g. --param period_s=2)")
+    run.add_argument("--controller", help="lower-level controller (see `cavsumo controllers`)")
+    run.add_argument("--rate", type=float, metavar="VEH_H", help="the same arrival rate on every approach lane (veh/h)")
+    run.add_argument("--rates", type=_rates, metavar="N,E,S,W", help="arrival rate per approach lane (veh/h)")
+    run.add_argument("--lengths", type=_lengths, metavar="N,E,S,W", help="control-zone length per approach (m)")
+    run.add_argument("--duration", type=float, metavar="S", help="simulated time (s)")
+    run.add_argument("--seed", type=int, help="root seed for SUMO, demand and strategies")
+    run.add_argument("--out", type=Path, metavar="DIR", help="run directory (default: results/run-<UTC time>)")
+    run.add_argument("--force", action="store_true", help="replace an existing non-empty output directory")
+
+    net = sub.add_parser("network", help="build the 4-arm signal-free cross with netconvert",
+                         description="Build the single-lane 4-arm signal-free intersection (right_before_left) "
+                                     "with one control-zone length per approach.")
+    net.add_argument("--lengths", type=_lengths, default=(250.0, 250.0, 250.0, 250.0), metavar="N,E,S,W",
+                     help="control-zone length per approach in metres (default 250,250,250,250)")
+    net.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory for net.xml")
+
+    sub.add_parser("strategies", help="list the crossing-sequence strategies and their parameters")
+    sub.add_parser("controllers", help="list the controllers and their parameters")
+
+    bench = sub.add_parser("bench", help="benchmarks (results are printed and optionally written as CSV)")
+    bench.add_argument("which", choices=["overhead"], help="overhead: bare SUMO vs cavsumo FIFO + analytic, same demand")
+    bench.add_argument("--rate", type=float, default=450.0, metavar="VEH_H", help="arrival rate per lane (default 450)")
+    bench.add_argument("--duration", type=float, default=1200.0, metavar="S", help="simulated time (default 1200)")
+    bench.add_argument("--repeat", type=int, default=3, help="repetitions, the median is reported (default 3)")
+    bench.add_argument("--out", type=Path, metavar="FILE.csv", help="also write the figures as CSV")
+    return p
+
+
+def _scenario_from_args(args: argparse.Namespace):
+    from cavsumo.config import PluginConfig, Scenario, load_scenario
+
+    sc = load_scenario(args.scenario) if args.scenario else Scenario()
+    changes: dict[str, Any] = {}
+    if args.strategy or args.param:
+        name = args.strategy or sc.strategy.name
+        params = dict(sc.strategy.params) if name == sc.strategy.name else {}
+        params.update(dict(args.param))
+        changes["strategy"] = PluginConfig(name, tuple(sorted(params.items())))
+    if args.controller:
+        changes["controller"] = PluginConfig(args.controller)
+    if args.rate is not None and args.rates is not None:
+        raise ConfigError("give either --rate or --rates, not both")
+    import dataclasses
+
+    if args.rate is not None or args.rates is not None:
+        rates = (args.rate,) * 4 if args.rate is not None else args.rates
+        changes["demand"] = dataclasses.replace(sc.demand, rates_veh_h=tuple(rates))
+    if args.lengths is not None:
+        changes["network"] = dataclasses.replace(sc.network, lengths_m=tuple(args.lengths))
+    if args.duration is not None or args.seed is not None:
+        changes["run"] = dataclasses.replace(
+            sc.run,
+            duration_s=args.duration if args.duration is not None else sc.run.duration_s,
+            seed=args.seed if args.seed is not None else sc.run.seed,
+        )
+    return sc.replace(**changes) if changes else sc
+
+
+def _print_summary(s: dict, out_dir: Path) -> None:
+    def fmt(v: Any, spec: str = ".3f") -> str:
+        return "-" if v is None else format(v, spec)
+
+    rows = [
+        ("strategy / controller", f"{s['strategy']} / {s['controller']}"),
+        ("seed, simulated time", f"{s['seed']}, {s['duration_s']:g} s"),
+        ("CAVs crossed / in zone at end / never inserted", f"{s['vehicles_crossed']} / {s['vehicles_uncrossed']} / {s['vehicles_not_inserted']}"),
+        ("mean delay (s)", fmt(s["mean_delay_s"])),
+        ("mean energy (m^2/s^3)", fmt(s["mean_energy"], ".4f")),
+        ("travel time mean / std (s)", f"{fmt(s['travel_time_mean_s'], '.2f')} / {fmt(s['travel_time_std_s'], '.2f')}"),
+        ("collisions", str(s["collisions"])),
+        ("min headway at a resource (s)", fmt(s["min_headway_s"])),
+        ("arrivals within 0.1 s of plan", fmt(s["arrival_within_0_1s_share"], ".2%") if s["arrival_within_0_1s_share"] is not None else "-"),
+        ("decision time mean / max (ms)", f"{fmt(s['decision_ms_mean'])} / {fmt(s['decision_ms_max'])}"),
+        ("wall time (s)", fmt(s["wall_s"], ".1f")),
+    ]
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"{k:<{width}}  {v}")
+    print(f"results: {out_dir}")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from cavsumo.run import run_scenario
+
+    sc = _scenario_from_args(args)
+    out = args.out or Path("results") / ("run-" + datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S"))
+    result = run_scenario(sc, out_dir=out, overwrite=args.force)
+    _print_summary(result.summary, result.out_dir)
+    return 0
+
+
+def cmd_network(args: argparse.Namespace) -> int:
+    from cavsumo.config import NetworkConfig
+    from cavsumo.network.build import build_cross
+
+    NetworkConfig(lengths_m=tuple(args.lengths))  # validates
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = build_cross(lengths=tuple(args.lengths), out_dir=args.out)
+    print(path)
+    return 0
+
+
+def _list_plugins(registry) -> int:
+    for name in registry.names():
+        cls = registry.get(name)
+        doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+        print(f"{name}: {doc}")
+        params = registry.parameters(name)
+        if not params:
+            print("    (no parameters)")
+        for p in params:
+            note = f"  {p.doc}" if p.doc else ""
+            print(f"    {p.name} = {p.default!r}{note}")
+    return 0
+
+
+def cmd_strategies(args: argparse.Namespace) -> int:
+    from cavsumo.strategies import STRATEGIES
+
+    return _list_plugins(STRATEGIES)
+
+
+def cmd_controllers(args: argparse.Namespace) -> int:
+    import cavsumo.control.analytic  # noqa: F401  (registers)
+    from cavsumo.control.base import CONTROLLERS
+
+    return _list_plugins(CONTROLLERS)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from cavsumo.bench import overhead
+
+    overhead(rate=args.rate, duration_s=args.duration, repeat=args.repeat, out=args.out)
+    return 0
+
+
+COMMANDS = {
+    "run": cmd_run,
+    "network": cmd_network,
+    "strategies": cmd_strategies,
+    "controllers": cmd_controllers,
+    "bench": cmd_bench,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if not args.command:
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return COMMANDS[args.command](args)
+    except CavsumoError as exc:
+        print(f"cavsumo: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("cavsumo: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

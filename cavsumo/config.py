@@ -1,0 +1,285 @@
+"""Scenario configuration: frozen dataclasses, strict TOML loading and dumping.
+
+Every parameter of a run lives here with its default (DESIGN §4). Loading is strict:
+an unknown key, a wrong type or an impossible value raises `ConfigError` naming the
+field, so a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_type_hints
+
+import tomli_w
+
+from cavsumo.errors import ConfigError
+
+APPROACHES = ("N", "E", "S", "W")
+TURNS = ("left", "straight", "right")
+
+
+def _check(cond: bool, where: str, msg: str) -> None:
+    if not cond:
+        raise ConfigError(f"{where}: {msg}")
+
+
+def _finite(x: float) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Simulated time, step and the one root seed."""
+
+    duration_s: float = 1200.0
+    step_s: float = 0.1
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        _check(_finite(self.duration_s) and self.duration_s > 0, "run.duration_s", f"must be > 0, got {self.duration_s}")
+        _check(_finite(self.step_s) and 0 < self.step_s <= 1.0, "run.step_s", f"must be in (0, 1], got {self.step_s}")
+        _check(isinstance(self.seed, int) and 0 <= self.seed < 2**31, "run.seed", f"must be an integer in [0, 2^31), got {self.seed}")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """The generated 4-arm cross: control-zone length per approach (N, E, S, W)."""
+
+    lengths_m: tuple[float, float, float, float] = (250.0, 250.0, 250.0, 250.0)
+    conflict_model: str = "subzones"
+    lane_width_m: float = 3.2
+    exit_length_m: float = 150.0
+
+    def __post_init__(self) -> None:
+        _check(len(self.lengths_m) == 4, "network.lengths_m", f"needs 4 values (N, E, S, W), got {len(self.lengths_m)}")
+        for name, length in zip(APPROACHES, self.lengths_m):
+            _check(_finite(length) and 20.0 <= length <= 5000.0, "network.lengths_m", f"{name} length must be in [20, 5000] m, got {length}")
+        _check(self.conflict_model in ("subzones", "geometry"), "network.conflict_model", f"must be 'subzones' or 'geometry', got {self.conflict_model!r}")
+        _check(_finite(self.lane_width_m) and 2.0 <= self.lane_width_m <= 5.0, "network.lane_width_m", f"must be in [2, 5] m, got {self.lane_width_m}")
+        _check(_finite(self.exit_length_m) and self.exit_length_m >= 20.0, "network.exit_length_m", f"must be >= 20 m, got {self.exit_length_m}")
+
+
+@dataclass(frozen=True)
+class DemandConfig:
+    """Poisson arrivals: a rate per approach lane (veh/h, N, E, S, W) split by turning shares."""
+
+    rates_veh_h: tuple[float, float, float, float] = (360.0, 360.0, 360.0, 360.0)
+    left: float = 0.25
+    straight: float = 0.5
+    right: float = 0.25
+
+    def __post_init__(self) -> None:
+        _check(len(self.rates_veh_h) == 4, "demand.rates_veh_h", f"needs 4 values (N, E, S, W), got {len(self.rates_veh_h)}")
+        for name, rate in zip(APPROACHES, self.rates_veh_h):
+            _check(_finite(rate) and 0 <= rate <= 3600, "demand.rates_veh_h", f"{name} rate must be in [0, 3600] veh/h, got {rate}")
+        _check(sum(self.rates_veh_h) > 0, "demand.rates_veh_h", "at least one rate must be > 0")
+        for turn in TURNS:
+            share = getattr(self, turn)
+            _check(_finite(share) and 0 <= share <= 1, f"demand.{turn}", f"share must be in [0, 1], got {share}")
+        total = self.left + self.straight + self.right
+        _check(abs(total - 1.0) < 1e-9, "demand", f"turning shares must sum to 1, got {total:g}")
+
+    def shares(self) -> dict[str, float]:
+        return {turn: getattr(self, turn) for turn in TURNS}
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Vehicle limits and size (identical for every CAV)."""
+
+    length_m: float = 5.0
+    min_gap_m: float = 2.5
+    v_max: float = 15.0
+    v_min: float = 0.0
+    a_max: float = 3.0
+    a_min: float = -3.0
+    entry_speed: float = 15.0
+    crossing_speed: float = 15.0
+
+    def __post_init__(self) -> None:
+        for name in ("length_m", "min_gap_m", "v_max", "a_max"):
+            value = getattr(self, name)
+            _check(_finite(value) and value > 0, f"vehicle.{name}", f"must be > 0, got {value}")
+        _check(_finite(self.v_min) and 0 <= self.v_min < self.v_max, "vehicle.v_min", f"must be in [0, v_max), got {self.v_min}")
+        _check(_finite(self.a_min) and self.a_min < 0, "vehicle.a_min", f"must be < 0 (a deceleration), got {self.a_min}")
+        for name in ("entry_speed", "crossing_speed"):
+            value = getattr(self, name)
+            _check(_finite(value) and 0 < value <= self.v_max and value >= self.v_min, f"vehicle.{name}", f"must be in (v_min, v_max], got {value}")
+
+    @property
+    def braking_distance_m(self) -> float:
+        """Distance to stop from the entry speed at full deceleration."""
+        return self.entry_speed**2 / (2 * -self.a_min)
+
+
+@dataclass(frozen=True)
+class HeadwayConfig:
+    """Safety time headways: rear-end at the stop line, lateral after a CAV of each turn."""
+
+    rear_s: float = 1.5
+    left_s: float = 1.5
+    straight_s: float = 1.5
+    right_s: float = 1.5
+
+    def __post_init__(self) -> None:
+        for name in ("rear_s", "left_s", "straight_s", "right_s"):
+            value = getattr(self, name)
+            _check(_finite(value) and 0 < value <= 60, f"headway.{name}", f"must be in (0, 60] s, got {value}")
+
+    def lateral(self, turn: str) -> float:
+        return getattr(self, f"{turn}_s")
+
+
+@dataclass(frozen=True)
+class PluginConfig:
+    """A plug-in by registry name with its explicit parameters."""
+
+    name: str
+    params: tuple[tuple[str, Any], ...] = ()
+
+    def param_dict(self) -> dict[str, Any]:
+        return dict(self.params)
+
+
+def _strategy_default() -> PluginConfig:
+    return PluginConfig("fifo")
+
+
+def _controller_default() -> PluginConfig:
+    return PluginConfig("analytic")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything one run needs; `Scenario()` is the built-in default scenario."""
+
+    run: RunConfig = field(default_factory=RunConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    demand: DemandConfig = field(default_factory=DemandConfig)
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    headway: HeadwayConfig = field(default_factory=HeadwayConfig)
+    strategy: PluginConfig = field(default_factory=_strategy_default)
+    controller: PluginConfig = field(default_factory=_controller_default)
+
+    def __post_init__(self) -> None:
+        brake = self.vehicle.braking_distance_m
+        for name, length in zip(APPROACHES, self.network.lengths_m):
+            _check(
+                length >= brake,
+                "network.lengths_m",
+                f"{name} control zone {length:g} m is shorter than the braking distance {brake:g} m at the entry speed",
+            )
+        reach = abs(self.vehicle.crossing_speed**2 - self.vehicle.entry_speed**2) / (
+            2 * min(self.vehicle.a_max, -self.vehicle.a_min)
+        )
+        for name, length in zip(APPROACHES, self.network.lengths_m):
+            _check(length >= reach, "network.lengths_m", f"{name} control zone {length:g} m is too short to reach the crossing speed")
+
+    def replace(self, **sections: Any) -> "Scenario":
+        """A copy with some sections replaced; `strategy='dr'` style names are accepted."""
+        for key in ("strategy", "controller"):
+            if isinstance(sections.get(key), str):
+                sections[key] = PluginConfig(sections[key])
+        return dataclasses.replace(self, **sections)
+
+
+_SECTIONS = {
+    "run": RunConfig,
+    "network": NetworkConfig,
+    "demand": DemandConfig,
+    "vehicle": VehicleConfig,
+    "headway": HeadwayConfig,
+}
+
+
+def _coerce(value: Any, hint: Any, where: str) -> Any:
+    """Check a TOML value against a dataclass field type (ints accepted for floats)."""
+    text = str(hint)
+    if text.startswith("tuple"):
+        _check(isinstance(value, list), where, f"must be a list, got {value!r}")
+        for item in value:
+            _check(_finite(item), where, f"list items must be numbers, got {item!r}")
+        return tuple(float(v) for v in value)
+    if hint is float or text == "float":
+        _check(_finite(value), where, f"must be a number, got {value!r}")
+        return float(value)
+    if hint is int or text == "int":
+        _check(isinstance(value, int) and not isinstance(value, bool), where, f"must be an integer, got {value!r}")
+        return value
+    if hint is str or text == "str":
+        _check(isinstance(value, str), where, f"must be a string, got {value!r}")
+        return value
+    return value
+
+
+def _section(cls: type, data: Any, name: str) -> Any:
+    _check(isinstance(data, dict), name, "must be a table")
+    hints = get_type_hints(cls)
+    known = [f.name for f in dataclasses.fields(cls)]
+    kwargs = {}
+    for key, value in data.items():
+        _check(key in known, f"{name}.{key}", f"unknown key (known: {', '.join(known)})")
+        kwargs[key] = _coerce(value, hints[key], f"{name}.{key}")
+    return cls(**kwargs)
+
+
+def _plugin(data: Any, name: str, default: PluginConfig) -> PluginConfig:
+    if isinstance(data, str):
+        return PluginConfig(data)
+    _check(isinstance(data, dict), name, "must be a table with a 'name' key")
+    data = dict(data)
+    plugin_name = data.pop("name", default.name)
+    _check(isinstance(plugin_name, str), f"{name}.name", f"must be a string, got {plugin_name!r}")
+    for key, value in data.items():
+        _check(isinstance(value, (int, float, bool, str)), f"{name}.{key}", f"must be a number, boolean or string, got {value!r}")
+    return PluginConfig(plugin_name, tuple(sorted(data.items())))
+
+
+def scenario_from_dict(data: dict[str, Any]) -> Scenario:
+    """Build a validated Scenario from a parsed TOML document."""
+    known = list(_SECTIONS) + ["strategy", "controller"]
+    for key in data:
+        _check(key in known, key, f"unknown section (known: {', '.join(known)})")
+    kwargs: dict[str, Any] = {name: _section(cls, data[name], name) for name, cls in _SECTIONS.items() if name in data}
+    if "strategy" in data:
+        kwargs["strategy"] = _plugin(data["strategy"], "strategy", _strategy_default())
+    if "controller" in data:
+        kwargs["controller"] = _plugin(data["controller"], "controller", _controller_default())
+    return Scenario(**kwargs)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read scenario ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML ({exc})") from None
+    try:
+        return scenario_from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
+    """The fully resolved scenario as plain TOML-ready data."""
+    out: dict[str, Any] = {}
+    for name in _SECTIONS:
+        section = dataclasses.asdict(getattr(scenario, name))
+        out[name] = {k: list(v) if isinstance(v, tuple) else v for k, v in section.items()}
+    for name in ("strategy", "controller"):
+        plugin: PluginConfig = getattr(scenario, name)
+        out[name] = {"name": plugin.name, **dict(plugin.params)}
+    return out
+
+
+def dump_scenario(scenario: Scenario) -> str:
+    return tomli_w.dumps(scenario_to_dict(scenario))

@@ -1,0 +1,118 @@
+"""Run one scenario end to end and write its run directory (DESIGN §6).
+
+The directory is assembled in a hidden sibling folder and renamed into place only when
+complete, so a failed or interrupted run never leaves half-written results behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+import cavsumo
+from cavsumo import control as _control  # noqa: F401  (registers controllers)
+from cavsumo import strategies as _strategies  # noqa: F401  (registers strategies)
+from cavsumo.config import PluginConfig, Scenario, dump_scenario
+from cavsumo.control.base import CONTROLLERS
+from cavsumo.demand.poisson import write_routes
+from cavsumo.errors import CavsumoError
+from cavsumo.metrics.measures import count_collisions, decisions_table, headways, summarise, vehicles_table
+from cavsumo.network.build import build_cross
+from cavsumo.network.model import load_intersection
+from cavsumo.sim import sumo
+from cavsumo.sim.runner import Runner
+from cavsumo.strategies.base import STRATEGIES
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What a run produced: its tables, summary and the directory they were written to."""
+
+    out_dir: Path
+    vehicles: pd.DataFrame
+    decisions: pd.DataFrame
+    summary: dict
+
+
+def resolve(scenario: Scenario) -> Scenario:
+    """The scenario with every plug-in parameter spelled out (defaults filled in)."""
+    strategy = STRATEGIES.defaults(scenario.strategy.name) | scenario.strategy.param_dict()
+    controller = CONTROLLERS.defaults(scenario.controller.name) | scenario.controller.param_dict()
+    STRATEGIES.create(scenario.strategy.name, scenario.strategy.param_dict(), seed=scenario.run.seed)
+    CONTROLLERS.create(scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed)
+    return scenario.replace(
+        strategy=PluginConfig(scenario.strategy.name, tuple(sorted(strategy.items()))),
+        controller=PluginConfig(scenario.controller.name, tuple(sorted(controller.items()))),
+    )
+
+
+def prepare_out_dir(out_dir: Path, *, overwrite: bool) -> Path:
+    """Check the target and return the hidden staging folder to build the run in."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())) and not overwrite:
+        raise CavsumoError(f"output directory {out_dir} exists and is not empty (use --force to replace it)")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}"
+    if staging.exists():
+        shutil.rmtree(staging)
+    staging.mkdir()
+    return staging
+
+
+def commit_out_dir(staging: Path, out_dir: Path) -> None:
+    if out_dir.exists():
+        shutil.rmtree(out_dir) if out_dir.is_dir() else out_dir.unlink()
+    os.replace(staging, out_dir)
+
+
+def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) -> RunResult:
+    """Build the network and demand, simulate, measure and write `out_dir`."""
+    wall0 = time.perf_counter()
+    scenario = resolve(scenario)
+    out_dir = Path(out_dir)
+    staging = prepare_out_dir(out_dir, overwrite=overwrite)
+    try:
+        net = build_cross(
+            lengths=scenario.network.lengths_m,
+            out_dir=staging,
+            lane_width=scenario.network.lane_width_m,
+            speed=scenario.vehicle.v_max,
+            exit_length=scenario.network.exit_length_m,
+        )
+        model = load_intersection(net)
+        route_file = staging / "routes.rou.xml"
+        routes = write_routes(model=model, demand=scenario.demand, vehicle=scenario.vehicle, duration_s=scenario.run.duration_s, path=route_file)
+        strategy = STRATEGIES.create(scenario.strategy.name, scenario.strategy.param_dict(), seed=scenario.run.seed)
+        controller = CONTROLLERS.create(scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed)
+        runner = Runner(scenario=scenario, model=model, routes=routes, strategy=strategy, controller=controller)
+        record = runner.run(staging, net=net, route_file=route_file)
+        vehicles = vehicles_table(record, model)
+        decisions = decisions_table(record)
+        gaps = headways(record)
+        summary = {
+            "strategy": scenario.strategy.name,
+            "controller": scenario.controller.name,
+            "seed": scenario.run.seed,
+            "duration_s": scenario.run.duration_s,
+            **summarise(vehicles=vehicles, decisions=decisions, gaps=gaps, record=record, collisions=count_collisions(staging / "collisions.xml")),
+            "wall_s": time.perf_counter() - wall0,
+            "sumo_version": sumo.version(),
+            "cavsumo_version": cavsumo.__version__,
+            "status": "complete",
+        }
+        vehicles.to_csv(staging / "vehicles.csv", index=False)
+        decisions.to_csv(staging / "decisions.csv", index=False)
+        gaps.to_csv(staging / "headways.csv", index=False)
+        (staging / "config.toml").write_text(dump_scenario(scenario), encoding="utf-8")
+        (staging / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        commit_out_dir(staging, out_dir)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return RunResult(out_dir, vehicles, decisions, summary)

@@ -1,0 +1,297 @@
+"""The libsumo step loop: zone detection, strategy calls, control, and measurements.
+
+Each step: read every controlled CAV's odometer and speed, detect control-zone entry
+(insertion at the zone start), stop-line arrival, resource passages and junction exit;
+call the strategy on its trigger; turn each CAV's planned arrival into an acceleration
+with the controller and apply it with setSpeed (ballistic stepping, speed mode 32).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cavsumo.config import Scenario
+from cavsumo.control.analytic import Limits, Trajectory
+from cavsumo.control.base import Controller
+from cavsumo.errors import InfeasibleError
+from cavsumo.network.model import ConflictModel, IntersectionModel
+from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival, latest_arrival
+from cavsumo.scheduling.schedule import SchedulingProblem
+from cavsumo.sim import sumo
+from cavsumo.strategies.base import CrossingPlan, Strategy, ZoneSnapshot, ZoneVehicle
+
+APPROACH, JUNCTION, DONE = 0, 1, 2
+
+
+@dataclass
+class Tracked:
+    """Mutable per-CAV record kept by the loop (the measurements come from here)."""
+
+    vid: str
+    movement: int
+    lane: int
+    zone_length: float
+    path_length: float
+    odo0: float
+    t_intended: float
+    t_enter: float
+    sigma: float
+    sigma_hat: float
+    uses: tuple[tuple[int, float], ...]  # (resource, offset m) sorted by offset
+    clearance: float
+    phase: int = APPROACH
+    planned: float | None = None
+    trajectory: Trajectory | None = None
+    plan_changes: int = 0
+    travelled: float = 0.0
+    speed: float = 0.0
+    t_arrive: float = math.nan
+    t_exit: float = math.nan
+    energy: float = 0.0
+    fuel_mg: float = 0.0
+    passed: int = 0  # resources already passed
+    fallbacks: int = 0
+
+
+@dataclass
+class RunRecord:
+    """Everything the loop measured; `cavsumo.results` turns it into files."""
+
+    tracked: list[Tracked]
+    decisions: list[tuple[float, int, float, int, float]]
+    passages: list[tuple[int, float, str, float]]  # resource, time, vehicle, clearance after it
+    not_inserted: int
+    steps: int
+    wall_s: float
+    infeasible_plans: int
+    extra: dict = field(default_factory=dict)
+
+
+def _interp(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: float, target: float) -> float:
+    """Time within a ballistic step at which position reaches `target`."""
+    u = (v_now - v_prev) / dt
+    dx = target - x_prev
+    if abs(u) < 1e-12:
+        tau = dx / v_prev if v_prev > 0 else dt
+    else:
+        disc = v_prev * v_prev + 2 * u * dx
+        tau = (-v_prev + math.sqrt(max(disc, 0.0))) / u
+    return t_prev + min(max(tau, 0.0), dt)
+
+
+class Runner:
+    """One simulation: owns the strategy, controller and the per-CAV records."""
+
+    def __init__(self, *, scenario: Scenario, model: IntersectionModel, routes: dict[str, int], strategy: Strategy, controller: Controller) -> None:
+        self.sc = scenario
+        self.model = model
+        self.routes = routes
+        self.strategy = strategy
+        self.controller = controller
+        veh = scenario.vehicle
+        self.limits = Limits(v_min=veh.v_min, v_max=veh.v_max, a_min=veh.a_min, a_max=veh.a_max)
+        self.conflicts: ConflictModel = model.conflict_model(scenario.network.conflict_model)
+        lanes = [lane for a in model.approaches for lane in a.lane_ids]
+        self.lane_index = {lane: i for i, lane in enumerate(lanes)}
+        self.lane_length = {lane: a.zone_length for a in model.approaches for lane in a.lane_ids}
+        self.active: dict[str, Tracked] = {}
+        self.order: list[str] = []  # current plan order (vehicle ids)
+        self.done: list[Tracked] = []
+        self.decisions: list[tuple[float, int, float, int, float]] = []
+        self.passages: list[tuple[int, float, str, float]] = []
+        self.infeasible_plans = 0
+
+    # ---- entry --------------------------------------------------------------------
+    def _enter(self, vid: str, t: float) -> Tracked:
+        V = sumo.vehicle
+        V.setSpeedMode(vid, sumo.SPEED_MODE_CONTROLLED)
+        movement = self.routes[V.getRouteID(vid)]
+        mv = self.model.movements[movement]
+        pos = V.getLanePosition(vid)
+        zone = self.lane_length[mv.from_lane] - pos
+        speed = V.getSpeed(vid)
+        veh = self.sc.vehicle
+        sigma = t + earliest_arrival(distance=zone, speed=speed, v_max=veh.v_max, a_max=veh.a_max)
+        sigma_hat = t + earliest_trackable_arrival(
+            distance=zone, speed=speed, crossing_speed=veh.crossing_speed, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min
+        )
+        uses = tuple(sorted(self.conflicts.uses[movement], key=lambda p: p[1]))
+        rec = Tracked(
+            vid=vid,
+            movement=movement,
+            lane=self.lane_index[mv.from_lane],
+            zone_length=zone,
+            path_length=mv.path_length,
+            odo0=V.getDistance(vid),
+            t_intended=V.getDeparture(vid) - V.getDepartDelay(vid),
+            t_enter=t,
+            sigma=sigma,
+            sigma_hat=sigma_hat,
+            uses=uses,
+            clearance=self.sc.headway.lateral(mv.turn),
+            speed=speed,
+        )
+        self.active[vid] = rec
+        return rec
+
+    # ---- snapshot and plan --------------------------------------------------------
+    def _snapshot(self, t: float, reason: str, new: list[str]) -> tuple[ZoneSnapshot, list[Tracked]]:
+        veh = self.sc.vehicle
+        vc = veh.crossing_speed
+        brake = -veh.a_min
+        recs = [self.active[v] for v in self.order if v in self.active] + [self.active[v] for v in new]
+        vehicles, lane, earliest, latest, reference, uses, clearance, fixed, counted = [], [], [], [], [], [], [], [], []
+        for r in recs:
+            dist = r.zone_length - r.travelled
+            in_junction = r.phase != APPROACH
+            committed = in_junction or (r.planned is not None and dist <= r.speed * r.speed / (2 * brake))
+            vehicles.append(
+                ZoneVehicle(r.vid, r.lane, r.movement, dist, r.speed, r.t_enter, in_junction, committed, r.planned)
+            )
+            lane.append(r.lane)
+            if in_junction:
+                earliest.append(r.t_arrive)
+                latest.append(r.t_arrive)
+            else:
+                earliest.append(t + earliest_trackable_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min))
+                latest.append(t + latest_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_min=veh.v_min, a_max=veh.a_max, a_min=veh.a_min))
+            reference.append(r.sigma)
+            uses.append(tuple((z, s / vc) for z, s in r.uses))
+            clearance.append(r.clearance)
+            fixed.append(r.t_arrive if in_junction else (r.planned if committed else None))
+            counted.append(not in_junction)
+        problem = SchedulingProblem(
+            lane=tuple(lane),
+            earliest=tuple(earliest),
+            latest=tuple(latest),
+            reference=tuple(reference),
+            uses=tuple(uses),
+            clearance=tuple(clearance),
+            rear_headway=self.sc.headway.rear_s,
+            fixed=tuple(fixed),
+            counted=tuple(counted),
+            n_resources=len(self.conflicts.resources),
+        )
+        n_planned = len(recs) - len(new)
+        snap = ZoneSnapshot(
+            t=t,
+            reason=reason,
+            vehicles=tuple(vehicles),
+            problem=problem,
+            current_order=tuple(range(n_planned)),
+            new=tuple(range(n_planned, len(recs))),
+        )
+        return snap, recs
+
+    def _decide(self, t: float, reason: str, new: list[str]) -> None:
+        snap, recs = self._snapshot(t, reason, new)
+        t0 = time.perf_counter()
+        plan: CrossingPlan = self.strategy.plan(snap)
+        wall_ms = (time.perf_counter() - t0) * 1000.0
+        self.decisions.append((t, len(recs), wall_ms, plan.sequences_evaluated, plan.objective_s))
+        self.order = [recs[i].vid for i in plan.order]
+        for i, a in zip(plan.order, plan.arrivals):
+            r = recs[i]
+            if r.phase != APPROACH:
+                continue
+            if r.planned is None or abs(a - r.planned) > 1e-9:
+                if r.planned is not None:
+                    r.plan_changes += 1
+                r.planned = a
+                r.trajectory = self._trajectory(r, t, a)
+
+    def _trajectory(self, r: Tracked, t: float, a: float) -> Trajectory:
+        dist = r.zone_length - r.travelled
+        vc = self.sc.vehicle.crossing_speed
+        try:
+            return self.controller.plan(t0=t, distance=dist, speed=r.speed, arrival_time=a, final_speed=vc, limits=self.limits)
+        except InfeasibleError:
+            # the plan asks the impossible: follow the closest feasible arrival instead
+            self.infeasible_plans += 1
+            r.fallbacks += 1
+            veh = self.sc.vehicle
+            lo = t + earliest_trackable_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min)
+            hi = t + latest_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_min=veh.v_min, a_max=veh.a_max, a_min=veh.a_min)
+            target = min(max(a, lo), hi) if hi >= lo else lo
+            return self.controller.plan(t0=t, distance=dist, speed=r.speed, arrival_time=target, final_speed=vc, limits=self.limits)
+
+    # ---- the loop -----------------------------------------------------------------
+    def run(self, out_dir: Path, *, net: Path, route_file: Path) -> RunRecord:
+        sc = self.sc
+        dt = sc.run.step_s
+        n_steps = int(round(sc.run.duration_s / dt))
+        vc = sc.vehicle.crossing_speed
+        vlen = sc.vehicle.length_m
+        period = self.strategy.period_s
+        next_period = period if period else math.inf
+        sumo.start(net=net, routes=route_file, out_dir=out_dir, step_s=dt, seed=sc.run.seed, duration_s=sc.run.duration_s)
+        V = sumo.vehicle
+        get_distance, get_speed, set_speed, get_fuel = V.getDistance, V.getSpeed, V.setSpeed, V.getFuelConsumption
+        wall0 = time.perf_counter()
+        steps = 0
+        not_inserted = 0
+        try:
+            for k in range(n_steps):
+                sumo.simulation.simulationStep()
+                steps += 1
+                t = k * dt  # the state just read is the FCD state of time k*dt (DESIGN §5.4)
+                new = [self._enter(vid, t).vid for vid in sumo.simulation.getDepartedIDList()]
+                finished: list[str] = []
+                for vid, r in self.active.items():
+                    x_prev, v_prev = r.travelled, r.speed
+                    x = get_distance(vid) - r.odo0
+                    v = get_speed(vid)
+                    r.travelled, r.speed = x, v
+                    if r.phase == APPROACH:
+                        if vid not in new:
+                            u = (v - v_prev) / dt
+                            r.energy += u * u * dt
+                            r.fuel_mg += get_fuel(vid) * dt
+                        if x >= r.zone_length:
+                            r.t_arrive = _interp(t - dt, x_prev, v_prev, v, dt, r.zone_length)
+                            r.phase = JUNCTION
+                    if r.phase == JUNCTION:
+                        while r.passed < len(r.uses) and x >= r.zone_length + r.uses[r.passed][1]:
+                            z, s = r.uses[r.passed]
+                            tz = r.t_arrive if s <= 0 else _interp(t - dt, x_prev, v_prev, v, dt, r.zone_length + s)
+                            self.passages.append((z, tz, vid, r.clearance))
+                            r.passed += 1
+                        end = r.zone_length + r.path_length
+                        if math.isnan(r.t_exit) and x >= end:
+                            r.t_exit = _interp(t - dt, x_prev, v_prev, v, dt, end)
+                        if x >= end + vlen:
+                            finished.append(vid)
+                for vid in finished:
+                    r = self.active.pop(vid)
+                    r.phase = DONE
+                    self.done.append(r)
+                    V.setSpeed(vid, -1)
+                    V.setSpeedMode(vid, sumo.SPEED_MODE_DEFAULT)
+                if finished:
+                    gone = set(finished)
+                    self.order = [v for v in self.order if v not in gone]
+                if self.active and (new or t >= next_period - 1e-9):
+                    reason = "arrival" if new and (period is None or t < next_period - 1e-9) else "period"
+                    self._decide(t, reason, new)
+                while t >= next_period - 1e-9:
+                    next_period += period  # type: ignore[operator]
+                self._control(t, dt, vc)
+            not_inserted = len(sumo.simulation.getPendingVehicles())
+        finally:
+            wall = time.perf_counter() - wall0
+            sumo.close()
+        tracked = self.done + list(self.active.values())
+        return RunRecord(tracked, self.decisions, self.passages, not_inserted, steps, wall, self.infeasible_plans)
+
+    def _control(self, t: float, dt: float, vc: float) -> None:
+        set_speed = sumo.vehicle.setSpeed
+        command = self.controller.command
+        for vid, r in self.active.items():
+            if r.phase == APPROACH and r.trajectory is not None:
+                u = command(t=t, dt=dt, distance=r.zone_length - r.travelled, speed=r.speed, trajectory=r.trajectory, leader_gap=None, leader_speed=None)
+                set_speed(vid, max(0.0, r.speed + u * dt))
+            else:
+                set_speed(vid, vc)

@@ -1,0 +1,73 @@
+"""The only module that imports libsumo: start, stop and the handles the runner uses.
+
+libsumo runs one simulation per process, in process (no socket), which is what makes
+per-vehicle getters and setSpeed cheap enough for batch runs.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import sumo  # noqa: F401  (sets SUMO_HOME for the wheel's binaries)
+import sumolib
+import libsumo
+
+vehicle = libsumo.vehicle
+simulation = libsumo.simulation
+TraCIException = libsumo.TraCIException
+
+# speed mode 32: follow setSpeed exactly (no safe-speed, accel or right-of-way checks)
+# while still letting SUMO detect every collision; 31 is SUMO's default.
+SPEED_MODE_CONTROLLED = 32
+SPEED_MODE_DEFAULT = 31
+
+
+def binary(name: str = "sumo") -> str:
+    return sumolib.checkBinary(name)
+
+
+def version() -> str:
+    """SUMO's version string, e.g. '1.28.0'."""
+    import importlib.metadata
+
+    try:
+        return importlib.metadata.version("eclipse-sumo")
+    except importlib.metadata.PackageNotFoundError:  # pragma: no cover - non-wheel installs
+        return "unknown"
+
+
+def start(*, net: Path, routes: Path, out_dir: Path, step_s: float, seed: int, duration_s: float) -> None:
+    """Start headless SUMO with ballistic stepping, junction collision checks and outputs."""
+    args = [
+        binary("sumo"),
+        "--net-file", str(net),
+        "--route-files", str(routes),
+        "--begin", "0",
+        "--end", f"{duration_s:g}",
+        "--step-length", f"{step_s:g}",
+        "--step-method.ballistic", "true",
+        "--seed", str(seed),
+        "--collision.check-junctions", "true",
+        "--collision.action", "warn",
+        "--collision-output", str(out_dir / "collisions.xml"),
+        "--tripinfo-output", str(out_dir / "tripinfo.xml"),
+        "--tripinfo-output.write-unfinished", "true",
+        "--device.emissions.probability", "1",
+        "--time-to-teleport", "-1",
+        "--no-step-log", "true",
+        "--log", str(out_dir / "sumo.log"),
+        "--duration-log.disable", "true",
+    ]
+    libsumo.start(args)
+
+
+def close() -> None:
+    try:
+        libsumo.close()
+    except Exception:  # noqa: BLE001 - closing a dead simulation must not mask the real error
+        pass
+
+
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY"))

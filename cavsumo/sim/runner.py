@@ -235,7 +235,7 @@ class Runner:
         not_inserted = 0
         try:
             for k in range(n_steps):
-                sumo.simulation.simulationStep()
+                sumo.step()
                 steps += 1
                 t = k * dt  # the state just read is the FCD state of time k*dt (DESIGN §5.4)
                 new = [self._enter(vid, t).vid for vid in sumo.simulation.getDepartedIDList()]

@@ -16,6 +16,7 @@ import libsumo
 vehicle = libsumo.vehicle
 simulation = libsumo.simulation
 TraCIException = libsumo.TraCIException
+step = libsumo.simulationStep
 
 # speed mode 32: follow setSpeed exactly (no safe-speed, accel or right-of-way checks)
 # while still letting SUMO detect every collision; 31 is SUMO's default.
@@ -37,7 +38,7 @@ def version() -> str:
         return "unknown"
 
 
-def start(*, net: Path, routes: Path, out_dir: Path, step_s: float, seed: int, duration_s: float) -> None:
+def start(*, net: Path, routes: Path, out_dir: Path, step_s: float, seed: int, duration_s: float, extra: tuple[str, ...] = ()) -> None:
     """Start headless SUMO with ballistic stepping, junction collision checks and outputs."""
     args = [
         binary("sumo"),
@@ -58,6 +59,7 @@ def start(*, net: Path, routes: Path, out_dir: Path, step_s: float, seed: int, d
         "--no-step-log", "true",
         "--log", str(out_dir / "sumo.log"),
         "--duration-log.disable", "true",
+        *extra,
     ]
     libsumo.start(args)
 

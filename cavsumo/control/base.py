@@ -7,10 +7,12 @@ layer reads the state, calls it, and applies the result with setSpeed.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
-from cavsumo.control.analytic import Limits, Trajectory
 from cavsumo.registry import Registry
+
+if TYPE_CHECKING:
+    from cavsumo.control.analytic import Limits, Trajectory
 
 
 class Controller:

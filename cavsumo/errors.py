@@ -15,3 +15,9 @@ class NetworkError(CavsumoError):
 
 class InfeasibleError(CavsumoError):
     """No trajectory or schedule satisfies the vehicle limits."""
+
+
+class SimulationError(CavsumoError):
+    """SUMO failed during a run (exit code 1: not a problem with the input)."""
+
+    exit_code = 1

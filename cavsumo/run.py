@@ -21,7 +21,7 @@ from cavsumo import strategies as _strategies  # noqa: F401  (registers strategi
 from cavsumo.config import PluginConfig, Scenario, dump_scenario
 from cavsumo.control.base import CONTROLLERS
 from cavsumo.demand.poisson import write_routes
-from cavsumo.errors import CavsumoError
+from cavsumo.errors import CavsumoError, SimulationError
 from cavsumo.metrics.measures import count_collisions, decisions_table, headways, summarise, vehicles_table
 from cavsumo.network.build import build_cross
 from cavsumo.network.model import load_intersection
@@ -91,7 +91,10 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
         strategy = STRATEGIES.create(scenario.strategy.name, scenario.strategy.param_dict(), seed=scenario.run.seed)
         controller = CONTROLLERS.create(scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed)
         runner = Runner(scenario=scenario, model=model, routes=routes, strategy=strategy, controller=controller)
-        record = runner.run(staging, net=net, route_file=route_file)
+        try:
+            record = runner.run(staging, net=net, route_file=route_file)
+        except sumo.TraCIException as exc:
+            raise SimulationError(f"SUMO failed during the run: {exc}") from None
         vehicles = vehicles_table(record, model)
         decisions = decisions_table(record)
         gaps = headways(record)

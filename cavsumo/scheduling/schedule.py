@@ -23,6 +23,8 @@ class SchedulingProblem:
     the stop line) pairs; `clearance[i]` is the lateral headway a resource needs after
     CAV i; `fixed[i]` is a committed arrival time (None where the strategy may move it);
     `counted[i]` says whether CAV i's delay enters the objective (not yet in the junction).
+    `resource_free` and `lane_last` carry reservations of CAVs that already left the
+    snapshot (a resource stays busy for the headway after its last user passed).
     """
 
     lane: tuple[int, ...]
@@ -35,8 +37,12 @@ class SchedulingProblem:
     fixed: tuple[float | None, ...]
     counted: tuple[bool, ...]
     n_resources: int
+    resource_free: tuple[float, ...] = ()
+    lane_last: tuple[tuple[int, float], ...] = ()
 
     def __post_init__(self) -> None:
+        if self.resource_free and len(self.resource_free) != self.n_resources:
+            raise ValueError(f"SchedulingProblem.resource_free has {len(self.resource_free)} entries, expected {self.n_resources}")
         n = len(self.lane)
         for name in ("earliest", "latest", "reference", "uses", "clearance", "fixed", "counted"):
             if len(getattr(self, name)) != n:
@@ -55,8 +61,10 @@ class ScheduleState:
     lane_last: dict[int, float]
 
     @classmethod
-    def empty(cls, n_resources: int) -> "ScheduleState":
-        return cls([-math.inf] * n_resources, {})
+    def start(cls, problem: SchedulingProblem) -> "ScheduleState":
+        """The state before the first CAV of a sequence (earlier reservations included)."""
+        free = list(problem.resource_free) if problem.resource_free else [-math.inf] * problem.n_resources
+        return cls(free, dict(problem.lane_last))
 
     def copy(self) -> "ScheduleState":
         return ScheduleState(list(self.free), dict(self.lane_last))
@@ -99,7 +107,7 @@ def place(problem: SchedulingProblem, state: ScheduleState, i: int) -> float:
 
 def arrival_times(problem: SchedulingProblem, order: Sequence[int], state: ScheduleState | None = None) -> list[float]:
     """Arrival time of each CAV in `order` (same positions as `order`)."""
-    st = state if state is not None else ScheduleState.empty(problem.n_resources)
+    st = state if state is not None else ScheduleState.start(problem)
     return [place(problem, st, i) for i in order]
 
 
@@ -131,6 +139,16 @@ def violations(problem: SchedulingProblem, order: Sequence[int], arrivals: Seque
         for a, b in zip(members, members[1:]):
             if by_vehicle[b] - by_vehicle[a] < problem.rear_headway - tol:
                 out.append(f"rear headway between CAVs {a} and {b} is {by_vehicle[b] - by_vehicle[a]:.3f} s")
+    start = ScheduleState.start(problem)
+    for i in order:
+        if problem.fixed[i] is not None:
+            continue
+        last = start.lane_last.get(problem.lane[i])
+        if last is not None and by_vehicle[i] - last < problem.rear_headway - tol:
+            out.append(f"CAV {i} arrives {by_vehicle[i] - last:.3f} s after the last CAV that left its lane")
+        for z, off in problem.uses[i]:
+            if by_vehicle[i] + off < start.free[z] - tol:
+                out.append(f"CAV {i} reaches resource {z} before it is free at {start.free[z]:.3f}")
     users: dict[int, list[tuple[float, int]]] = {}
     for i in order:
         for z, off in problem.uses[i]:

@@ -16,7 +16,7 @@ from pathlib import Path
 from cavsumo.config import Scenario
 from cavsumo.control.analytic import Limits, Trajectory
 from cavsumo.control.base import Controller
-from cavsumo.errors import InfeasibleError
+from cavsumo.errors import InfeasibleError, SimulationError
 from cavsumo.network.model import ConflictModel, IntersectionModel
 from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival, latest_arrival
 from cavsumo.scheduling.schedule import SchedulingProblem
@@ -103,6 +103,9 @@ class Runner:
         self.decisions: list[tuple[float, int, float, int, float]] = []
         self.passages: list[tuple[int, float, str, float]] = []
         self.infeasible_plans = 0
+        # reservations left by CAVs that exited: resource free times and last arrival per lane
+        self.resource_free = [-math.inf] * len(self.conflicts.resources)
+        self.lane_last: dict[int, float] = {}
 
     # ---- entry --------------------------------------------------------------------
     def _enter(self, vid: str, t: float) -> Tracked:
@@ -143,25 +146,29 @@ class Runner:
         vc = veh.crossing_speed
         brake = -veh.a_min
         recs = [self.active[v] for v in self.order if v in self.active] + [self.active[v] for v in new]
+        committed = self._committed(recs, brake)
         vehicles, lane, earliest, latest, reference, uses, clearance, fixed, counted = [], [], [], [], [], [], [], [], []
         for r in recs:
             dist = r.zone_length - r.travelled
             in_junction = r.phase != APPROACH
-            committed = in_junction or (r.planned is not None and dist <= r.speed * r.speed / (2 * brake))
+            is_fixed = r.vid in committed
             vehicles.append(
-                ZoneVehicle(r.vid, r.lane, r.movement, dist, r.speed, r.t_enter, in_junction, committed, r.planned)
+                ZoneVehicle(r.vid, r.lane, r.movement, dist, r.speed, r.t_enter, in_junction, is_fixed, r.planned)
             )
             lane.append(r.lane)
             if in_junction:
                 earliest.append(r.t_arrive)
                 latest.append(r.t_arrive)
             else:
-                earliest.append(t + earliest_trackable_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min))
-                latest.append(t + latest_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_min=veh.v_min, a_max=veh.a_max, a_min=veh.a_min))
+                lo, hi = self._window(r, t)
+                if r.planned is not None:  # a CAV on its plan can keep it: rounding must not make it infeasible
+                    lo, hi = min(lo, r.planned), max(hi, r.planned)
+                earliest.append(lo)
+                latest.append(hi)
             reference.append(r.sigma)
             uses.append(tuple((z, s / vc) for z, s in r.uses))
             clearance.append(r.clearance)
-            fixed.append(r.t_arrive if in_junction else (r.planned if committed else None))
+            fixed.append(r.t_arrive if in_junction else (r.planned if is_fixed else None))
             counted.append(not in_junction)
         problem = SchedulingProblem(
             lane=tuple(lane),
@@ -174,6 +181,8 @@ class Runner:
             fixed=tuple(fixed),
             counted=tuple(counted),
             n_resources=len(self.conflicts.resources),
+            resource_free=tuple(self.resource_free),
+            lane_last=tuple(sorted(self.lane_last.items())),
         )
         n_planned = len(recs) - len(new)
         snap = ZoneSnapshot(
@@ -185,6 +194,24 @@ class Runner:
             new=tuple(range(n_planned, len(recs))),
         )
         return snap, recs
+
+    @staticmethod
+    def _committed(recs: list[Tracked], brake: float) -> set[str]:
+        """CAVs whose plan may no longer change: in the junction, or within braking distance
+        of the stop line; closed over lanes, so everything ahead of a committed CAV is too."""
+        by_lane: dict[int, list[Tracked]] = {}
+        for r in recs:
+            by_lane.setdefault(r.lane, []).append(r)
+        out: set[str] = set()
+        for members in by_lane.values():
+            members.sort(key=lambda r: r.zone_length - r.travelled)  # nearest to the stop line first
+            last = -1
+            for k, r in enumerate(members):
+                dist = r.zone_length - r.travelled
+                if r.phase != APPROACH or (r.planned is not None and dist <= r.speed * r.speed / (2 * brake)):
+                    last = k
+            out.update(r.vid for r in members[: last + 1])
+        return out
 
     def _decide(self, t: float, reason: str, new: list[str]) -> None:
         snap, recs = self._snapshot(t, reason, new)
@@ -200,23 +227,38 @@ class Runner:
             if r.planned is None or abs(a - r.planned) > 1e-9:
                 if r.planned is not None:
                     r.plan_changes += 1
-                r.planned = a
                 r.trajectory = self._trajectory(r, t, a)
+                r.planned = r.trajectory.end  # = a unless the target was impossible (counted)
+
+    def _window(self, r: Tracked, t: float) -> tuple[float, float]:
+        """Earliest and latest stop-line arrival at the crossing speed from the current state."""
+        veh = self.sc.vehicle
+        dist = r.zone_length - r.travelled
+        vc = veh.crossing_speed
+        lo = t + earliest_trackable_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min)
+        hi = t + latest_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_min=veh.v_min, a_max=veh.a_max, a_min=veh.a_min)
+        return lo, hi
 
     def _trajectory(self, r: Tracked, t: float, a: float) -> Trajectory:
+        """The controller's plan to arrive at `a`; an impossible target is counted and the
+        closest feasible arrival is used instead (or the current plan is kept)."""
         dist = r.zone_length - r.travelled
         vc = self.sc.vehicle.crossing_speed
+        plan = self.controller.plan
         try:
-            return self.controller.plan(t0=t, distance=dist, speed=r.speed, arrival_time=a, final_speed=vc, limits=self.limits)
+            return plan(t0=t, distance=dist, speed=r.speed, arrival_time=a, final_speed=vc, limits=self.limits)
         except InfeasibleError:
-            # the plan asks the impossible: follow the closest feasible arrival instead
             self.infeasible_plans += 1
             r.fallbacks += 1
-            veh = self.sc.vehicle
-            lo = t + earliest_trackable_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min)
-            hi = t + latest_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_min=veh.v_min, a_max=veh.a_max, a_min=veh.a_min)
-            target = min(max(a, lo), hi) if hi >= lo else lo
-            return self.controller.plan(t0=t, distance=dist, speed=r.speed, arrival_time=target, final_speed=vc, limits=self.limits)
+        lo, hi = self._window(r, t)
+        if math.isfinite(lo) and hi >= lo:
+            try:
+                return plan(t0=t, distance=dist, speed=r.speed, arrival_time=min(max(a, lo), hi), final_speed=vc, limits=self.limits)
+            except InfeasibleError:
+                pass
+        if r.trajectory is not None:
+            return r.trajectory
+        raise SimulationError(f"no feasible trajectory for {r.vid} at t={t:.1f} s ({dist:.2f} m left at {r.speed:.2f} m/s)")
 
     # ---- the loop -----------------------------------------------------------------
     def run(self, out_dir: Path, *, net: Path, route_file: Path) -> RunRecord:
@@ -266,6 +308,7 @@ class Runner:
                             finished.append(vid)
                 for vid in finished:
                     r = self.active.pop(vid)
+                    self._release_reservations(r)
                     r.phase = DONE
                     self.done.append(r)
                     V.setSpeed(vid, -1)
@@ -285,6 +328,13 @@ class Runner:
             sumo.close()
         tracked = self.done + list(self.active.values())
         return RunRecord(tracked, self.decisions, self.passages, not_inserted, steps, wall, self.infeasible_plans)
+
+    def _release_reservations(self, r: Tracked) -> None:
+        """Keep what a leaving CAV still blocks: each resource for the headway after its passage."""
+        vc = self.sc.vehicle.crossing_speed
+        for z, s in r.uses:
+            self.resource_free[z] = max(self.resource_free[z], r.t_arrive + s / vc + r.clearance)
+        self.lane_last[r.lane] = max(self.lane_last.get(r.lane, -math.inf), r.t_arrive)
 
     def _control(self, t: float, dt: float, vc: float) -> None:
         set_speed = sumo.vehicle.setSpeed

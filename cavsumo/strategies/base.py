@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from cavsumo.registry import Registry
-from cavsumo.scheduling.schedule import SchedulingProblem, ScheduleState, occupy, place, objective
+from cavsumo.scheduling.schedule import SchedulingProblem, ScheduleState, arrival_times, feasible, objective, occupy, place
 
 
 @dataclass(frozen=True)
@@ -72,7 +72,7 @@ STRATEGIES: Registry[Strategy] = Registry("strategy", context=("seed",))
 def append_new(snapshot: ZoneSnapshot) -> CrossingPlan:
     """Keep every planned CAV's time and append the new CAVs in entry order (FIFO rule)."""
     problem = snapshot.problem
-    state = ScheduleState.empty(problem.n_resources)
+    state = ScheduleState.start(problem)
     arrivals: list[float] = []
     for i in snapshot.current_order:
         a = snapshot.vehicles[i].planned
@@ -83,3 +83,35 @@ def append_new(snapshot: ZoneSnapshot) -> CrossingPlan:
         arrivals.append(place(problem, state, i))
     order = snapshot.current_order + snapshot.new
     return CrossingPlan(order, tuple(arrivals), objective(problem, order, arrivals), 1)
+
+
+def reference_order(snapshot: ZoneSnapshot) -> tuple[int, ...]:
+    """The current plan with the new CAVs appended: the sequence every strategy must beat."""
+    return snapshot.current_order + snapshot.new
+
+
+def fixed_prefix(snapshot: ZoneSnapshot) -> tuple[int, ...]:
+    """Committed CAVs (fixed times) in plan order; every free CAV is sequenced after them."""
+    fixed = snapshot.problem.fixed
+    return tuple(i for i in reference_order(snapshot) if fixed[i] is not None)
+
+
+def free_lanes(snapshot: ZoneSnapshot) -> dict[int, list[int]]:
+    """Free CAVs per lane, nearest to the stop line first (same-lane order never changes)."""
+    fixed = snapshot.problem.fixed
+    lanes: dict[int, list[int]] = {}
+    free = [i for i in range(len(snapshot.vehicles)) if fixed[i] is None]
+    for i in sorted(free, key=lambda i: (snapshot.vehicles[i].distance_m, i)):
+        lanes.setdefault(snapshot.problem.lane[i], []).append(i)
+    return lanes
+
+
+def evaluate(problem: SchedulingProblem, order: tuple[int, ...]) -> tuple[list[float], float, bool]:
+    """Arrival times, objective and feasibility of one complete sequence."""
+    arrivals = arrival_times(problem, order)
+    return arrivals, objective(problem, order, arrivals), feasible(problem, order, arrivals)
+
+
+def plan_of(problem: SchedulingProblem, order: tuple[int, ...], sequences_evaluated: int) -> CrossingPlan:
+    arrivals = arrival_times(problem, order)
+    return CrossingPlan(tuple(order), tuple(arrivals), objective(problem, order, arrivals), sequences_evaluated)

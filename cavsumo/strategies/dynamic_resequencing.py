@@ -1,0 +1,73 @@
+"""Dynamic Resequencing (paper Algorithm 1, Zhang & Cassandras).
+
+Event-driven: when a CAV enters, the order of the others is kept and the new CAV is
+tried at every position after its same-lane predecessor (and after every committed
+CAV); the position with the lowest objective wins. The balancing factor `alpha`
+(paper §V) only lets a position replace the best so far if
+`J_new < J_best - alpha * J_new`, starting from the FIFO position (appended last),
+so alpha > 0 trades efficiency for fairness. Arrival times of everyone after the
+insertion point are recomputed, so earlier CAVs can be delayed.
+"""
+
+from __future__ import annotations
+
+from cavsumo.scheduling.schedule import ScheduleState, feasible, objective, occupy, place
+from cavsumo.strategies.base import STRATEGIES, CrossingPlan, Strategy, ZoneSnapshot
+
+
+@STRATEGIES.register("dr")
+class DynamicResequencing(Strategy):
+    """Event-driven insertion of each new CAV at its best position."""
+
+    parameter_docs = {"alpha": "balancing factor: a position must beat the best by alpha*J_new (paper §V)"}
+
+    def __init__(self, *, alpha: float = 0.0) -> None:
+        if not alpha >= 0:
+            raise ValueError(f"alpha must be >= 0, got {alpha}")
+        self.alpha = float(alpha)
+        self.period_s = None
+
+    def plan(self, snapshot: ZoneSnapshot) -> CrossingPlan:
+        problem = snapshot.problem
+        # re-evaluate the kept order from the current state (times may move: DR recomputes)
+        order = list(snapshot.current_order)
+        evaluated = 0
+        for new in snapshot.new:
+            order, n = self._insert(snapshot, order, new)
+            evaluated += n
+        state = ScheduleState.start(problem)
+        arrivals = [place(problem, state, i) for i in order]
+        return CrossingPlan(tuple(order), tuple(arrivals), objective(problem, order, arrivals), evaluated)
+
+    def _insert(self, snapshot: ZoneSnapshot, order: list[int], new: int) -> tuple[list[int], int]:
+        """Best insertion of `new` into `order`; returns the new order and sequences evaluated."""
+        problem = snapshot.problem
+        lane = problem.lane[new]
+        first = 0
+        for k, i in enumerate(order):
+            if problem.lane[i] == lane or problem.fixed[i] is not None:
+                first = k + 1
+        # prefix states: state after order[:k] for k >= first
+        state = ScheduleState.start(problem)
+        prefix_arrivals: list[float] = []
+        for i in order[:first]:
+            prefix_arrivals.append(place(problem, state, i))
+        prefix_cost = objective(problem, order[:first], prefix_arrivals)
+        best_order: list[int] | None = None
+        best_j = float("inf")
+        evaluated = 0
+        suffix = order[first:]
+        # positions from the end (FIFO) towards the predecessor, as in Algorithm 1
+        for pos in range(len(suffix), -1, -1):
+            seq = suffix[:pos] + [new] + suffix[pos:]
+            st = state.copy()
+            arr = [place(problem, st, i) for i in seq]
+            evaluated += 1
+            if not feasible(problem, seq, arr):
+                continue
+            j = prefix_cost + objective(problem, seq, arr)
+            if best_order is None or j < best_j - self.alpha * j:
+                best_order, best_j = order[:first] + seq, j
+        if best_order is None:  # nothing feasible: keep FIFO's position
+            best_order = order + [new]
+        return best_order, evaluated

@@ -1,0 +1,386 @@
+"""Exact crossing sequence by branch and bound (DESIGN §3.5, strategy "exact").
+
+The search space is the one every sequencing strategy works in: committed CAVs form a
+fixed prefix (at their fixed times, in `fixed_prefix` order); the free CAVs follow, and
+within a lane their order never changes. A tree node is a partial sequence of the free
+CAVs, a child appends the next free CAV of one lane (only lane heads are eligible), a
+leaf is a complete sequence whose arrival times are the walk of DESIGN §3.2 (`place`).
+The objective is J = Σ (a_i − reference_i) over counted CAVs; a sequence is feasible
+when every free CAV arrives no later than its latest time.
+
+Depth-first branch and bound, made exact and fast by:
+
+- **Lower bound.** From a node's state (resource free times `free_z`, last arrival per
+  lane), every remaining CAV i arrives at least at
+  `lb_i = max(σ̂_i, lb_prev_same_lane + rear, max_z (free_z − o_iz))`: free times and lane
+  last arrivals only grow along a sequence, and the lane order is fixed. The node is
+  pruned when `g + Σ_counted (lb_i − ref_i)` cannot beat the incumbent, and when some
+  `lb_i` already exceeds `latest_i` (times only grow, so that CAV is late in every
+  completion). The lane heads' `lb` are their exact arrival times as children.
+- **Child order and incumbent.** Children are visited earliest arrival first, so the
+  first dive is the greedy sequence. The incumbent starts as the better feasible one of
+  the reference sequence (the current plan with the new CAVs appended: `fixed_prefix`
+  then the free CAVs in `reference_order`) and the greedy sequence, hence the result is
+  never worse than the current plan.
+- **Dominance.** Nodes with the same set of placed CAVs (the same per-lane pointer
+  vector) have the same remaining CAVs; the future cost and feasibility of a completion
+  are monotone in the state. A node whose cost and every state value are ≥ another's is
+  dominated; a Pareto list of states is kept per pointer vector. State values are first
+  clipped to what can still matter: `free_z` below `min (σ̂_i + o_iz)` over the remaining
+  users of z can never bind (nor can a lane's last arrival below `σ̂_head − rear`), so
+  it is raised to that threshold, and values nobody remaining reads are dropped. Two
+  nodes with equal clipped states have identical futures, so this is exact and makes
+  the many interleavings of non-interacting CAVs collapse onto one node.
+
+If no feasible complete sequence exists the reference plan is returned (the simulation
+then handles the late CAVs as it does for any strategy). With `budget_ms > 0` the search
+is anytime: it stops when the budget is spent and returns the best sequence found (at
+least as good as the reference and the greedy seeds). Deterministic: ties are broken by
+vehicle index. `sequences_evaluated` counts complete sequences whose objective was
+computed: the two seeds plus the leaves the search reached.
+
+The reference seed is taken as given (free CAVs in reference order after the fixed
+prefix); if it ever broke the lane order it would lie outside the tree and could only
+be returned as it is, never improved upon by a worse tree sequence.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+from cavsumo.scheduling.schedule import EPS, SchedulingProblem, ScheduleState, arrival_times, feasible, objective, place
+from cavsumo.strategies.base import (
+    STRATEGIES,
+    CrossingPlan,
+    Strategy,
+    ZoneSnapshot,
+    fixed_prefix,
+    free_lanes,
+    plan_of,
+    reference_order,
+)
+
+INF = math.inf
+NEG_INF = -math.inf
+COST_TOL = 1e-10  # costs closer than this count as equal (sums in another order differ by ~1e-14)
+CHECK_EVERY = 256  # nodes between two looks at the clock when a budget is set
+
+
+@dataclass(frozen=True)
+class ExactResult:
+    """Outcome of one search: the best complete sequence and how it was found."""
+
+    order: tuple[int, ...]  # fixed prefix + free part
+    objective_s: float  # J of `order` (inf when no feasible sequence exists)
+    feasible: bool  # whether `order` is feasible (False: no feasible sequence was found)
+    optimal: bool  # the search finished: `order` is optimal (or none is feasible)
+    sequences_evaluated: int  # seeds + leaves reached
+    nodes: int  # tree nodes expanded
+
+
+def search(snapshot: ZoneSnapshot, *, budget_ms: float = 0.0) -> ExactResult:
+    """Branch and bound over the lane-head tree of `snapshot` (see the module docstring)."""
+    t_start = time.perf_counter()
+    problem = snapshot.problem
+    prefix = fixed_prefix(snapshot)
+    lanes_map = free_lanes(snapshot)
+    reference_free = [i for i in reference_order(snapshot) if problem.fixed[i] is None]
+    return _search(problem, prefix, [lanes_map[k] for k in sorted(lanes_map)], reference_free, t_start, budget_ms)
+
+
+def _search(
+    problem: SchedulingProblem,
+    prefix: tuple[int, ...],
+    lanes: list[list[int]],
+    reference_free: list[int],
+    t_start: float,
+    budget_ms: float,
+) -> ExactResult:
+    rear = problem.rear_headway
+    earliest, latest, ref = problem.earliest, problem.latest, problem.reference
+    counted, uses_of, clearance = problem.counted, problem.uses, problem.clearance
+    n_res = problem.n_resources
+    n_lanes = len(lanes)
+    lane_pos = {lane: k for k, lane in enumerate(problem.lane[v[0]] for v in lanes)}
+
+    # state after the fixed prefix, and the constant cost of the counted fixed CAVs
+    st = ScheduleState.start(problem)
+    g0 = 0.0
+    for i in prefix:
+        a = place(problem, st, i)
+        if counted[i]:
+            g0 += a - ref[i]
+    free0 = [float(x) for x in st.free]
+    ll0 = [st.lane_last.get(problem.lane[v[0]], NEG_INF) for v in lanes]
+
+    # per lane position: (vehicle, σ̂, latest + EPS, counted, reference, uses, clearance)
+    V = [
+        [(i, earliest[i], latest[i] + EPS, counted[i], ref[i], uses_of[i], clearance[i]) for i in lane]
+        for lane in lanes
+    ]
+    sizes = [len(v) for v in V]
+    n_free = sum(sizes)
+    # suffix minima of σ̂_i + o_iz per lane position and resource (clipping thresholds)
+    sufmin: list[list[list[float]]] = []
+    for lane in V:
+        rows = [[INF] * n_res for _ in range(len(lane) + 1)]
+        for k in range(len(lane) - 1, -1, -1):
+            row = list(rows[k + 1])
+            _, e, _, _, _, uses, _ = lane[k]
+            for z, o in uses:
+                if e + o < row[z]:
+                    row[z] = e + o
+            rows[k] = row
+        sufmin.append(rows)
+    lane_range = range(n_lanes)
+    res_range = range(n_res)
+
+    def walk(seq: list[int]) -> tuple[float, bool]:
+        """Cost (with g0) and feasibility of a complete free part, same arithmetic as the search."""
+        free = list(free0)
+        ll = list(ll0)
+        g = g0
+        ok = True
+        for i in seq:
+            l = lane_pos[problem.lane[i]]
+            a = earliest[i]
+            t = ll[l] + rear
+            if t > a:
+                a = t
+            for z, o in uses_of[i]:
+                t = free[z] - o
+                if t > a:
+                    a = t
+            if a > latest[i] + EPS:
+                ok = False
+            c = clearance[i]
+            for z, o in uses_of[i]:
+                t = a + o + c
+                if t > free[z]:
+                    free[z] = t
+            if a > ll[l]:
+                ll[l] = a
+            if counted[i]:
+                g += a - ref[i]
+        return g, ok
+
+    def greedy() -> list[int]:
+        free = list(free0)
+        ll = list(ll0)
+        ptr = [0] * n_lanes
+        seq: list[int] = []
+        for _ in range(n_free):
+            best = None
+            for l in lane_range:
+                k = ptr[l]
+                if k == sizes[l]:
+                    continue
+                i, e, _, _, _, uses, _ = V[l][k]
+                a = e
+                t = ll[l] + rear
+                if t > a:
+                    a = t
+                for z, o in uses:
+                    t = free[z] - o
+                    if t > a:
+                        a = t
+                if best is None or (a, i) < best[:2]:
+                    best = (a, i, l)
+            a, i, l = best  # type: ignore[misc]
+            _, _, _, _, _, uses, c = V[l][ptr[l]]
+            for z, o in uses:
+                t = a + o + c
+                if t > free[z]:
+                    free[z] = t
+            if a > ll[l]:
+                ll[l] = a
+            ptr[l] += 1
+            seq.append(i)
+        return seq
+
+    # seeds: the reference (current plan + new CAVs) and the greedy sequence
+    best_g = INF
+    best_seq: list[int] | None = None
+    seeds = [reference_free, greedy()]
+    for seq in seeds:
+        g, ok = walk(seq)
+        if ok and g < best_g - COST_TOL:
+            best_g, best_seq = g, list(seq)
+    evaluated = len(seeds)
+
+    deadline = t_start + budget_ms / 1000.0 if budget_ms > 0 else INF
+    memo: dict[tuple[int, ...], list[tuple[float, tuple[float, ...]]]] = {}
+    seq: list[int] = []
+    nodes = 0
+    leaves = 0
+    stopped = False
+
+    def dfs(ptr: list[int], free: list[float], ll: list[float], g: float, depth: int) -> None:
+        nonlocal best_g, best_seq, nodes, leaves, stopped
+        if depth == n_free:
+            leaves += 1
+            if g < best_g - COST_TOL:
+                best_g, best_seq = g, list(seq)
+            return
+        nodes += 1
+        if deadline != INF and nodes % CHECK_EVERY == 0 and time.perf_counter() >= deadline:
+            stopped = True
+            return
+        # lower bound of the remaining CAVs (and the lane heads' exact arrivals)
+        h = g
+        heads = []
+        for l in lane_range:
+            k = ptr[l]
+            lane = V[l]
+            size = sizes[l]
+            if k == size:
+                continue
+            prev = ll[l] + rear
+            first = True
+            while k < size:
+                i, e, lat, cnt, r, uses, _ = lane[k]
+                a = e if e > prev else prev
+                for z, o in uses:
+                    t = free[z] - o
+                    if t > a:
+                        a = t
+                if a > lat:
+                    return  # late in every completion
+                if cnt:
+                    h += a - r
+                if first:
+                    heads.append((a, i, l))
+                    first = False
+                prev = a + rear
+                k += 1
+        if h >= best_g - COST_TOL:
+            return
+        # dominance among nodes with the same placed set, on the clipped state
+        thr = [INF] * n_res
+        for l in lane_range:
+            row = sufmin[l][ptr[l]]
+            for z in res_range:
+                if row[z] < thr[z]:
+                    thr[z] = row[z]
+        vec = []
+        for z in res_range:
+            tz = thr[z]
+            if tz == INF:
+                vec.append(NEG_INF)
+            else:
+                fz = free[z]
+                vec.append(fz if fz > tz else tz)
+        for l in lane_range:
+            k = ptr[l]
+            if k == sizes[l]:
+                vec.append(NEG_INF)
+            else:
+                floor = V[l][k][1] - rear
+                x = ll[l]
+                vec.append(x if x > floor else floor)
+        key = tuple(ptr)
+        front = memo.get(key)
+        if front is None:
+            memo[key] = [(g, tuple(vec))]
+        else:
+            for g2, v2 in front:
+                if g2 <= g + COST_TOL:
+                    for x, y in zip(v2, vec):
+                        if x > y:
+                            break
+                    else:
+                        return  # dominated
+            keep = []
+            for g2, v2 in front:
+                if g <= g2 + COST_TOL:
+                    for x, y in zip(vec, v2):
+                        if x > y:
+                            keep.append((g2, v2))
+                            break
+                else:
+                    keep.append((g2, v2))
+            keep.append((g, tuple(vec)))
+            memo[key] = keep
+        # children: earliest arrival first
+        heads.sort()
+        for a, i, l in heads:
+            _, _, _, cnt, r, uses, c = V[l][ptr[l]]
+            nfree = list(free)
+            for z, o in uses:
+                t = a + o + c
+                if t > nfree[z]:
+                    nfree[z] = t
+            nll = list(ll)
+            if a > nll[l]:
+                nll[l] = a
+            nptr = list(ptr)
+            nptr[l] += 1
+            seq.append(i)
+            dfs(nptr, nfree, nll, g + (a - r if cnt else 0.0), depth + 1)
+            seq.pop()
+            if stopped:
+                return
+
+    if n_free:
+        dfs([0] * n_lanes, free0, ll0, g0, 0)
+    if best_seq is None:
+        order = tuple(prefix) + tuple(reference_free)
+        return ExactResult(order, INF, False, not stopped, evaluated + leaves, nodes)
+    order = tuple(prefix) + tuple(best_seq)
+    return ExactResult(order, best_g, True, not stopped, evaluated + leaves, nodes)
+
+
+@STRATEGIES.register("exact")
+class Exact(Strategy):
+    """Time-driven optimal sequencing by branch and bound (optionally budgeted, anytime)."""
+
+    parameter_docs = {
+        "budget_ms": "wall-time budget per decision (ms); 0 = no limit (proven optimum). "
+        "When spent, the best sequence found so far is used",
+        "period_s": "replanning period T (s); the optimum is also recomputed whenever CAVs arrive",
+    }
+
+    def __init__(self, *, budget_ms: float = 0.0, period_s: float = 2.0) -> None:
+        if not budget_ms >= 0:
+            raise ValueError(f"budget_ms must be >= 0, got {budget_ms}")
+        if not period_s > 0:
+            raise ValueError(f"period_s must be > 0, got {period_s}")
+        self.budget_ms = float(budget_ms)
+        self.period_s = float(period_s)
+        self.last_result: ExactResult | None = None
+
+    def plan(self, snapshot: ZoneSnapshot) -> CrossingPlan:
+        result = search(snapshot, budget_ms=self.budget_ms)
+        self.last_result = result
+        return plan_of(snapshot.problem, result.order, result.sequences_evaluated)
+
+
+def brute_force(snapshot: ZoneSnapshot) -> tuple[tuple[int, ...], float] | None:
+    """Optimum by enumerating every lane interleaving (tiny cases only; for tests)."""
+    problem = snapshot.problem
+    prefix = fixed_prefix(snapshot)
+    lanes = [v for _, v in sorted(free_lanes(snapshot).items())]
+    best: tuple[tuple[int, ...], float] | None = None
+
+    def rec(ptr: list[int], seq: list[int]) -> None:
+        nonlocal best
+        if all(p == len(v) for p, v in zip(ptr, lanes)):
+            order = prefix + tuple(seq)
+            arr = arrival_times(problem, order)
+            if feasible(problem, order, arr):
+                j = objective(problem, order, arr)
+                if best is None or j < best[1]:
+                    best = (order, j)
+            return
+        for l, v in enumerate(lanes):
+            if ptr[l] < len(v):
+                seq.append(v[ptr[l]])
+                ptr[l] += 1
+                rec(ptr, seq)
+                ptr[l] -= 1
+                seq.pop()
+
+    rec([0] * len(lanes), [])
+    return best

@@ -37,3 +37,36 @@ def random_snapshot(rng: random.Random, n: int, *, t: float = 100.0, n_planned: 
         counted=tuple([True] * n), n_resources=4,
     )
     return ZoneSnapshot(t, "arrival", tuple(vehicles), problem, (), tuple(range(n)))
+
+
+def contract_snapshot(rng: random.Random, n: int, *, reason: str = "period", tight: bool = False) -> ZoneSnapshot:
+    """A coherent snapshot: the nearest CAVs already planned (FIFO), some of them committed,
+    the farthest new; optional finite latest times and reservations left by departed CAVs."""
+    import dataclasses
+
+    from cavsumo.strategies.base import append_new
+
+    base = random_snapshot(rng, n)
+    resource_free = tuple(base.t + rng.uniform(-2.0, 1.0) for _ in range(base.problem.n_resources))
+    base = dataclasses.replace(base, problem=dataclasses.replace(base.problem, resource_free=resource_free))
+    first = append_new(base)
+    planned_at = dict(zip(first.order, first.arrivals))
+    n_planned = rng.randrange(0, n + 1)
+    p = base.problem
+    # commit a prefix of the plan (as the simulation does)
+    n_fixed = rng.randrange(0, n_planned + 1) if rng.random() < 0.5 else 0
+    fixed: list[float | None] = [planned_at[i] if i < n_fixed else None for i in range(n)]
+    latest = list(p.latest)
+    if tight:
+        for i in range(n):
+            if fixed[i] is None and rng.random() < 0.5:
+                latest[i] = max(p.earliest[i] + rng.uniform(1.0, 15.0), planned_at[i] if i < n_planned else 0.0)
+    vehicles = tuple(
+        dataclasses.replace(v, planned=planned_at[i] if i < n_planned else None, committed=fixed[i] is not None)
+        for i, v in enumerate(base.vehicles)
+    )
+    problem = dataclasses.replace(p, fixed=tuple(fixed), latest=tuple(latest))
+    return dataclasses.replace(
+        base, reason=reason, vehicles=vehicles, problem=problem,
+        current_order=tuple(range(n_planned)), new=tuple(range(n_planned, n)),
+    )

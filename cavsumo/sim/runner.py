@@ -198,20 +198,15 @@ class Runner:
     @staticmethod
     def _committed(recs: list[Tracked], brake: float) -> set[str]:
         """CAVs whose plan may no longer change: in the junction, or within braking distance
-        of the stop line; closed over lanes, so everything ahead of a committed CAV is too."""
-        by_lane: dict[int, list[Tracked]] = {}
-        for r in recs:
-            by_lane.setdefault(r.lane, []).append(r)
-        out: set[str] = set()
-        for members in by_lane.values():
-            members.sort(key=lambda r: r.zone_length - r.travelled)  # nearest to the stop line first
-            last = -1
-            for k, r in enumerate(members):
-                dist = r.zone_length - r.travelled
-                if r.phase != APPROACH or (r.planned is not None and dist <= r.speed * r.speed / (2 * brake)):
-                    last = k
-            out.update(r.vid for r in members[: last + 1])
-        return out
+        of the stop line, and every CAV planned before one of those (`recs` is in plan
+        order, new CAVs last). So committed CAVs are a prefix of the plan: keeping their
+        times and sequencing everyone else after them keeps the current plan feasible."""
+        last = -1
+        for k, r in enumerate(recs):
+            dist = r.zone_length - r.travelled
+            if r.phase != APPROACH or (r.planned is not None and dist <= r.speed * r.speed / (2 * brake)):
+                last = k
+        return {r.vid for r in recs[: last + 1]}
 
     def _decide(self, t: float, reason: str, new: list[str]) -> None:
         snap, recs = self._snapshot(t, reason, new)

@@ -12,7 +12,7 @@ insertion point are recomputed, so earlier CAVs can be delayed.
 from __future__ import annotations
 
 from cavsumo.scheduling.schedule import ScheduleState, feasible, objective, occupy, place
-from cavsumo.strategies.base import STRATEGIES, CrossingPlan, Strategy, ZoneSnapshot
+from cavsumo.strategies.base import STRATEGIES, CrossingPlan, Strategy, ZoneSnapshot, fixed_prefix
 
 
 @STRATEGIES.register("dr")
@@ -29,9 +29,11 @@ class DynamicResequencing(Strategy):
 
     def plan(self, snapshot: ZoneSnapshot) -> CrossingPlan:
         problem = snapshot.problem
-        # re-evaluate the kept order from the current state (times may move: DR recomputes)
-        order = list(snapshot.current_order)
-        evaluated = 0
+        # the kept order, committed CAVs first (their times are fixed, everyone else is
+        # scheduled after them), re-timed from the current state
+        prefix = fixed_prefix(snapshot)
+        order = list(prefix) + [i for i in snapshot.current_order if problem.fixed[i] is None]
+        evaluated = 0 if snapshot.new else 1
         for new in snapshot.new:
             order, n = self._insert(snapshot, order, new)
             evaluated += n

@@ -79,3 +79,138 @@ def overhead(*, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3
             writer.writeheader()
             writer.writerow(fig)
     return fig
+
+
+def _bench_model(scenario: Scenario):
+    from cavsumo.network.build import build_cross
+    from cavsumo.network.model import load_intersection
+
+    with tempfile.TemporaryDirectory() as tmp:
+        return load_intersection(build_cross(lengths=scenario.network.lengths_m, out_dir=Path(tmp)))
+
+
+def _natural(strategy) -> str:
+    """Event-driven strategies are timed on an arrival, time-driven ones on a replanning instant."""
+    return "arrival" if strategy.period_s is None else "period"
+
+
+BENCH_STRATEGIES = ("fifo", "modified-fifo", "dr", "mcts", "exact")
+
+
+def strategies(*, sizes: tuple[int, ...] = (5, 10, 15, 20, 25, 30, 35, 40), samples: int = 10, seed: int = 1,
+               names: tuple[str, ...] = BENCH_STRATEGIES, exact_budget_ms: float = 100.0, out: Path | None = None,
+               plot: Path | None = None) -> list[dict]:
+    """Decision time and sequences evaluated per strategy vs number of CAVs (the paper's Fig. 6)."""
+    import dataclasses
+
+    import numpy as np
+
+    from cavsumo.experiments.snapshots import draw_snapshot
+    from cavsumo.strategies import STRATEGIES
+
+    sc = Scenario()
+    model = _bench_model(sc)
+    rng = np.random.default_rng(seed)
+    rows = []
+    for n in sizes:
+        snaps = [draw_snapshot(rng=rng, n=n, model=model, scenario=sc) for _ in range(samples)]
+        for name in names:
+            params = {"budget_ms": exact_budget_ms} if name == "exact" else {}
+            walls, seqs = [], []
+            for k, snap in enumerate(snaps):
+                strat = STRATEGIES.create(name, params, seed=seed + k)
+                snap = dataclasses.replace(snap, reason=_natural(strat))
+                t0 = time.perf_counter()
+                plan = strat.plan(snap)
+                walls.append((time.perf_counter() - t0) * 1000.0)
+                seqs.append(plan.sequences_evaluated)
+            rows.append({"strategy": name, "n_vehicles": n, "wall_ms_mean": float(np.mean(walls)),
+                         "wall_ms_max": float(np.max(walls)), "sequences_mean": float(np.mean(seqs))})
+            print(f"{name:>14} n={n:>2}  wall_ms mean {rows[-1]['wall_ms_mean']:9.3f}  max {rows[-1]['wall_ms_max']:9.3f}  "
+                  f"sequences {rows[-1]['sequences_mean']:9.1f}", flush=True)
+    _write_rows(rows, out)
+    if plot:
+        _plot_strategies(rows, plot)
+    return rows
+
+
+def _write_rows(rows: list[dict], out: Path | None) -> None:
+    if not out or not rows:
+        return
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _plot_strategies(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    for name in dict.fromkeys(r["strategy"] for r in rows):
+        rs = [r for r in rows if r["strategy"] == name]
+        ax1.plot([r["n_vehicles"] for r in rs], [r["wall_ms_mean"] for r in rs], marker="o", label=name)
+        ax2.plot([r["n_vehicles"] for r in rs], [r["sequences_mean"] for r in rs], marker="o", label=name)
+    ax1.set(xlabel="CAVs in the control zone", ylabel="decision time (ms)", yscale="log", title="(a) computation time")
+    ax2.set(xlabel="CAVs in the control zone", ylabel="complete sequences evaluated", yscale="log", title="(b) sequences considered")
+    for ax in (ax1, ax2):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def optimality(*, count: int = 200, sizes: tuple[int, int] = (4, 12), seed: int = 1, milp_max_n: int = 8,
+               names: tuple[str, ...] = ("fifo", "modified-fifo", "dr", "mcts"), out: Path | None = None) -> dict:
+    """Gap of each strategy's objective to the exact optimum on random snapshots, and the
+    exact search checked against the HiGHS MILP of the paper's eq. (1) for small n."""
+    import dataclasses
+
+    import numpy as np
+
+    from cavsumo.experiments.snapshots import draw_snapshot
+    from cavsumo.scheduling.milp import solve_milp
+    from cavsumo.strategies import STRATEGIES
+    from cavsumo.strategies.base import append_new, fixed_prefix, free_lanes
+
+    sc = Scenario()
+    model = _bench_model(sc)
+    rng = np.random.default_rng(seed)
+    gaps: dict[tuple[str, int], list[float]] = {}
+    milp_diff = 0.0
+    milp_checked = 0
+    dr_worse_than_fifo = 0
+    for k in range(count):
+        n = int(rng.integers(sizes[0], sizes[1] + 1))
+        snap = dataclasses.replace(draw_snapshot(rng=rng, n=n, model=model, scenario=sc), reason="period")
+        best = STRATEGIES.create("exact", {}, seed=seed).plan(snap).objective_s
+        if n <= milp_max_n:
+            j_milp, _ = solve_milp(snap.problem, prefix=fixed_prefix(snap), lanes=free_lanes(snap))
+            milp_diff = max(milp_diff, abs(j_milp - best))
+            milp_checked += 1
+        fifo_j = append_new(dataclasses.replace(snap, reason="arrival")).objective_s
+        for name in names:
+            strat = STRATEGIES.create(name, {}, seed=seed + k)
+            plan = strat.plan(dataclasses.replace(snap, reason=_natural(strat)))
+            if name == "dr" and plan.objective_s > fifo_j + 1e-9:
+                dr_worse_than_fifo += 1
+            gaps.setdefault((name, n), []).append(100.0 * (plan.objective_s - best) / max(best, 1e-9))
+    rows = []
+    for (name, n), g in sorted(gaps.items()):
+        rows.append({"strategy": name, "n_vehicles": n, "samples": len(g), "gap_mean_pct": float(np.mean(g)),
+                     "gap_max_pct": float(np.max(g))})
+    for name in names:
+        g = [x for (nm, _), xs in gaps.items() if nm == name for x in xs]
+        rows.append({"strategy": name, "n_vehicles": "all", "samples": len(g), "gap_mean_pct": float(np.mean(g)),
+                     "gap_max_pct": float(np.max(g))})
+        print(f"{name:>14}  gap mean {rows[-1]['gap_mean_pct']:7.3f} %  max {rows[-1]['gap_max_pct']:7.3f} %  ({len(g)} snapshots)")
+    print(f"exact vs HiGHS MILP: max |difference| {milp_diff:.2e} s over {milp_checked} snapshots with n <= {milp_max_n}")
+    print(f"DR worse than FIFO on the same insertion: {dr_worse_than_fifo} of {count}")
+    _write_rows(rows, out)
+    return {"rows": rows, "milp_max_diff_s": milp_diff, "milp_checked": milp_checked, "dr_worse_than_fifo": dr_worse_than_fifo}

@@ -86,11 +86,18 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("strategies", help="list the crossing-sequence strategies and their parameters")
     sub.add_parser("controllers", help="list the controllers and their parameters")
 
-    bench = sub.add_parser("bench", help="benchmarks (results are printed and optionally written as CSV)")
-    bench.add_argument("which", choices=["overhead"], help="overhead: bare SUMO vs cavsumo FIFO + analytic, same demand")
-    bench.add_argument("--rate", type=float, default=450.0, metavar="VEH_H", help="arrival rate per lane (default 450)")
-    bench.add_argument("--duration", type=float, default=1200.0, metavar="S", help="simulated time (default 1200)")
-    bench.add_argument("--repeat", type=int, default=3, help="repetitions, the median is reported (default 3)")
+    bench = sub.add_parser("bench", help="benchmarks: figures are printed and optionally written as CSV",
+                           description="overhead: bare SUMO vs cavsumo FIFO + analytic on the same demand; "
+                                       "strategies: decision time and sequences evaluated vs number of CAVs; "
+                                       "optimality: gap of each strategy to the exact optimum (and exact vs the HiGHS MILP).")
+    bench.add_argument("which", choices=["overhead", "strategies", "optimality"], help="which benchmark")
+    bench.add_argument("--rate", type=float, default=450.0, metavar="VEH_H", help="overhead: arrival rate per lane (default 450)")
+    bench.add_argument("--duration", type=float, default=1200.0, metavar="S", help="overhead: simulated time (default 1200)")
+    bench.add_argument("--repeat", type=int, default=3, help="overhead: repetitions, the median is reported (default 3)")
+    bench.add_argument("--samples", type=int, default=10, help="strategies: snapshots per size (default 10)")
+    bench.add_argument("--count", type=int, default=200, help="optimality: number of snapshots (default 200)")
+    bench.add_argument("--seed", type=int, default=1, help="seed of the random snapshots (default 1)")
+    bench.add_argument("--plot", type=Path, metavar="FILE.png", help="strategies: also draw the figure")
     bench.add_argument("--out", type=Path, metavar="FILE.csv", help="also write the figures as CSV")
     return p
 
@@ -197,9 +204,14 @@ def cmd_controllers(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from cavsumo.bench import overhead
+    from cavsumo import bench
 
-    overhead(rate=args.rate, duration_s=args.duration, repeat=args.repeat, out=args.out)
+    if args.which == "overhead":
+        bench.overhead(rate=args.rate, duration_s=args.duration, repeat=args.repeat, out=args.out)
+    elif args.which == "strategies":
+        bench.strategies(samples=args.samples, seed=args.seed, out=args.out, plot=args.plot)
+    else:
+        bench.optimality(count=args.count, seed=args.seed, out=args.out)
     return 0
 
 

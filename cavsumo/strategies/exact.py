@@ -17,6 +17,11 @@ Depth-first branch and bound, made exact and fast by:
   pruned when `g + Σ_counted (lb_i − ref_i)` cannot beat the incumbent, and when some
   `lb_i` already exceeds `latest_i` (times only grow, so that CAV is late in every
   completion). The lane heads' `lb` are their exact arrival times as children.
+  A second bound (used when every free CAV is counted) relaxes each resource z to a
+  single machine: the remaining users reach z at `t_j ≥ lb_j + o_jz`, one after the
+  other at least `min clearance` apart; with equal gaps, taking them in release order
+  gives the least k-th passage time for every k, so `Σ t_j ≥ Σ` of that schedule. The
+  node bound is the lane bound plus the largest such excess over the resources.
 - **Child order and incumbent.** Children are visited earliest arrival first, so the
   first dive is the greedy sequence. The incumbent starts as the better feasible one of
   the reference sequence (the current plan with the new CAVs appended: `fixed_prefix`
@@ -50,7 +55,7 @@ import math
 import time
 from dataclasses import dataclass
 
-from cavsumo.scheduling.schedule import EPS, SchedulingProblem, ScheduleState, arrival_times, feasible, objective, place
+from cavsumo.scheduling.schedule import EPS, SchedulingProblem, ScheduleState, place
 from cavsumo.strategies.base import (
     STRATEGIES,
     CrossingPlan,
@@ -65,7 +70,7 @@ from cavsumo.strategies.base import (
 INF = math.inf
 NEG_INF = -math.inf
 COST_TOL = 1e-10  # costs closer than this count as equal (sums in another order differ by ~1e-14)
-CHECK_EVERY = 256  # nodes between two looks at the clock when a budget is set
+CHECK_EVERY = 64  # nodes between two looks at the clock when a budget is set
 
 
 @dataclass(frozen=True)
@@ -80,7 +85,7 @@ class ExactResult:
     nodes: int  # tree nodes expanded
 
 
-def search(snapshot: ZoneSnapshot, *, budget_ms: float = 0.0) -> ExactResult:
+def search(snapshot: ZoneSnapshot, *, budget_ms: float = 1000.0) -> ExactResult:
     """Branch and bound over the lane-head tree of `snapshot` (see the module docstring)."""
     t_start = time.perf_counter()
     problem = snapshot.problem
@@ -134,6 +139,15 @@ def _search(
                     row[z] = e + o
             rows[k] = row
         sufmin.append(rows)
+    # single-resource relaxation: the remaining users of z pass it one at a time, at
+    # least min clearance apart (valid for the objective when every free CAV counts)
+    pmin = [INF] * n_res
+    for lane in V:
+        for _, _, _, _, _, uses, c in lane:
+            for z, _ in uses:
+                if c < pmin[z]:
+                    pmin[z] = c
+    resource_bound = all(x[3] for lane in V for x in lane)
     lane_range = range(n_lanes)
     res_range = range(n_res)
 
@@ -231,6 +245,7 @@ def _search(
         # lower bound of the remaining CAVs (and the lane heads' exact arrivals)
         h = g
         heads = []
+        rel: list[list[float]] = [[] for _ in res_range]
         for l in lane_range:
             k = ptr[l]
             lane = V[l]
@@ -250,6 +265,8 @@ def _search(
                     return  # late in every completion
                 if cnt:
                     h += a - r
+                for z, o in uses:
+                    rel[z].append(a + o)
                 if first:
                     heads.append((a, i, l))
                     first = False
@@ -257,6 +274,26 @@ def _search(
                 k += 1
         if h >= best_g - COST_TOL:
             return
+        if resource_bound:
+            extra = 0.0
+            for z in res_range:
+                rz = rel[z]
+                if len(rz) < 2:
+                    continue
+                rz.sort()
+                p = pmin[z]
+                t = rz[0] - p
+                x = 0.0
+                for rk in rz:
+                    t += p
+                    if rk > t:
+                        t = rk
+                    else:
+                        x += t - rk
+                if x > extra:
+                    extra = x
+            if h + extra >= best_g - COST_TOL:
+                return
         # dominance among nodes with the same placed set, on the clipped state
         thr = [INF] * n_res
         for l in lane_range:
@@ -342,7 +379,7 @@ class Exact(Strategy):
         "period_s": "replanning period T (s); the optimum is also recomputed whenever CAVs arrive",
     }
 
-    def __init__(self, *, budget_ms: float = 0.0, period_s: float = 2.0) -> None:
+    def __init__(self, *, budget_ms: float = 1000.0, period_s: float = 2.0) -> None:
         if not budget_ms >= 0:
             raise ValueError(f"budget_ms must be >= 0, got {budget_ms}")
         if not period_s > 0:
@@ -356,31 +393,3 @@ class Exact(Strategy):
         self.last_result = result
         return plan_of(snapshot.problem, result.order, result.sequences_evaluated)
 
-
-def brute_force(snapshot: ZoneSnapshot) -> tuple[tuple[int, ...], float] | None:
-    """Optimum by enumerating every lane interleaving (tiny cases only; for tests)."""
-    problem = snapshot.problem
-    prefix = fixed_prefix(snapshot)
-    lanes = [v for _, v in sorted(free_lanes(snapshot).items())]
-    best: tuple[tuple[int, ...], float] | None = None
-
-    def rec(ptr: list[int], seq: list[int]) -> None:
-        nonlocal best
-        if all(p == len(v) for p, v in zip(ptr, lanes)):
-            order = prefix + tuple(seq)
-            arr = arrival_times(problem, order)
-            if feasible(problem, order, arr):
-                j = objective(problem, order, arr)
-                if best is None or j < best[1]:
-                    best = (order, j)
-            return
-        for l, v in enumerate(lanes):
-            if ptr[l] < len(v):
-                seq.append(v[ptr[l]])
-                ptr[l] += 1
-                rec(ptr, seq)
-                ptr[l] -= 1
-                seq.pop()
-
-    rec([0] * len(lanes), [])
-    return best

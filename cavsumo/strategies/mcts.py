@@ -22,6 +22,7 @@ from a numpy Generator seeded with the run seed.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from dataclasses import dataclass, field
@@ -142,6 +143,17 @@ class Mcts(Strategy):
     def plan(self, snapshot: ZoneSnapshot) -> CrossingPlan:
         if snapshot.reason != "period":
             return append_new(snapshot)
+        # the tree allocates many small objects: a garbage-collector pass mid-search would
+        # overrun the budget, so collection waits until the decision is made
+        enabled = gc.isenabled()
+        gc.disable()
+        try:
+            return self._search(snapshot)
+        finally:
+            if enabled:
+                gc.enable()
+
+    def _search(self, snapshot: ZoneSnapshot) -> CrossingPlan:
         t_start = time.perf_counter()
         problem = snapshot.problem
         prefix = fixed_prefix(snapshot)
@@ -165,7 +177,7 @@ class Mcts(Strategy):
             if self.iterations > 0:
                 if it >= self.iterations:
                     break
-            elif time.perf_counter() + last_iter >= deadline:
+            elif time.perf_counter() + 1.5 * last_iter >= deadline:  # stop before overrunning
                 break
             t_it = time.perf_counter()
             path = self._select(root, ar)

@@ -214,3 +214,49 @@ def optimality(*, count: int = 200, sizes: tuple[int, int] = (4, 12), seed: int 
     print(f"DR worse than FIFO on the same insertion: {dr_worse_than_fifo} of {count}")
     _write_rows(rows, out)
     return {"rows": rows, "milp_max_diff_s": milp_diff, "milp_checked": milp_checked, "dr_worse_than_fifo": dr_worse_than_fifo}
+
+
+def controllers(*, calls: int = 20000, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3, out: Path | None = None) -> dict:
+    """Controller cost per vehicle per step (micro-benchmark of `command`), and the wall
+    time of a whole FIFO run with each controller (medians, measured in this run)."""
+    import numpy as np
+
+    from cavsumo.config import VehicleConfig
+    from cavsumo.control.analytic import Limits, energy_optimal
+    from cavsumo.control.base import CONTROLLERS
+    from cavsumo.run import run_scenario
+
+    limits = Limits()
+    rng = np.random.default_rng(1)
+    cases = []
+    for _ in range(200):
+        dist = float(rng.uniform(100, 250))
+        traj = energy_optimal(t0=0.0, distance=dist, speed=15.0, arrival_time=dist / 15 + float(rng.uniform(0, 8)), final_speed=15.0, limits=limits)
+        t = float(rng.uniform(0, traj.end))
+        cases.append((t, traj, traj.velocity(t), float(rng.uniform(25, 60)), float(rng.uniform(8, 15))))
+    fig: dict = {}
+    for name in ("analytic", "cbf-qp"):
+        ctrl = CONTROLLERS.create(name, {}, vehicle=VehicleConfig())
+        per = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            for k in range(calls):
+                t, traj, v, gap, vl = cases[k % len(cases)]
+                ctrl.command(t=t, dt=0.1, distance=100.0, speed=v, trajectory=traj, leader_gap=gap, leader_speed=vl, limits=limits)
+            per.append((time.perf_counter() - t0) / calls * 1e6)
+        fig[f"{name}_us_per_call"] = statistics.median(per)
+    walls: dict[str, list[float]] = {"analytic": [], "cbf-qp": []}
+    sc = Scenario(run=RunConfig(duration_s=duration_s, seed=1), demand=DemandConfig(rates_veh_h=(rate,) * 4))
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(repeat):
+            for name in walls:
+                res = run_scenario(sc.replace(controller=name), out_dir=Path(tmp) / f"{name}{k}")
+                walls[name].append(res.summary["wall_s"])
+    fig["analytic_run_s"] = statistics.median(walls["analytic"])
+    fig["cbf_qp_run_s"] = statistics.median(walls["cbf-qp"])
+    fig["run_ratio_cbf_over_analytic"] = fig["cbf_qp_run_s"] / fig["analytic_run_s"]
+    for key, value in fig.items():
+        print(f"{key:>28}: {value:.3f}")
+    if out:
+        _write_rows([fig], out)
+    return fig

@@ -22,7 +22,7 @@ from cavsumo.config import PluginConfig, Scenario, dump_scenario
 from cavsumo.control.base import CONTROLLERS
 from cavsumo.demand.poisson import write_routes
 from cavsumo.errors import CavsumoError, SimulationError
-from cavsumo.metrics.measures import count_collisions, decisions_table, headways, summarise, vehicles_table
+from cavsumo.metrics.measures import count_collisions, count_emergency_brakes, decisions_table, headways, summarise, vehicles_table
 from cavsumo.network.build import build_cross
 from cavsumo.network.model import load_intersection
 from cavsumo.sim import sumo
@@ -45,7 +45,7 @@ def resolve(scenario: Scenario) -> Scenario:
     strategy = STRATEGIES.defaults(scenario.strategy.name) | scenario.strategy.param_dict()
     controller = CONTROLLERS.defaults(scenario.controller.name) | scenario.controller.param_dict()
     STRATEGIES.create(scenario.strategy.name, scenario.strategy.param_dict(), seed=scenario.run.seed)
-    CONTROLLERS.create(scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed)
+    CONTROLLERS.create(scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed, vehicle=scenario.vehicle)
     return scenario.replace(
         strategy=PluginConfig(scenario.strategy.name, tuple(sorted(strategy.items()))),
         controller=PluginConfig(scenario.controller.name, tuple(sorted(controller.items()))),
@@ -86,10 +86,11 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
             exit_length=scenario.network.exit_length_m,
         )
         model = load_intersection(net)
-        route_file = staging / "routes.rou.xml"
-        routes = write_routes(model=model, demand=scenario.demand, vehicle=scenario.vehicle, duration_s=scenario.run.duration_s, path=route_file)
         strategy = STRATEGIES.create(scenario.strategy.name, scenario.strategy.param_dict(), seed=scenario.run.seed)
-        controller = CONTROLLERS.create(scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed)
+        controller = CONTROLLERS.create(scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed, vehicle=scenario.vehicle)
+        route_file = staging / "routes.rou.xml"
+        routes = write_routes(model=model, demand=scenario.demand, vehicle=scenario.vehicle, duration_s=scenario.run.duration_s,
+                              path=route_file, tau=controller.time_gap_s or 1.0)
         runner = Runner(scenario=scenario, model=model, routes=routes, strategy=strategy, controller=controller)
         try:
             record = runner.run(staging, net=net, route_file=route_file)
@@ -104,6 +105,7 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
             "seed": scenario.run.seed,
             "duration_s": scenario.run.duration_s,
             **summarise(vehicles=vehicles, decisions=decisions, gaps=gaps, record=record, collisions=count_collisions(staging / "collisions.xml")),
+            "emergency_brakes": count_emergency_brakes(staging / "sumo.log"),
             "wall_s": time.perf_counter() - wall0,
             "sumo_version": sumo.version(),
             "cavsumo_version": cavsumo.__version__,

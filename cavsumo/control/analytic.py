@@ -401,5 +401,6 @@ class AnalyticController(Controller):
     def plan(self, *, t0: float, distance: float, speed: float, arrival_time: float, final_speed: float, limits: Limits) -> Trajectory:
         return energy_optimal(t0=t0, distance=distance, speed=speed, arrival_time=arrival_time, final_speed=final_speed, limits=limits)
 
-    def command(self, *, t: float, dt: float, distance: float, speed: float, trajectory: Trajectory, leader_gap: float | None, leader_speed: float | None) -> float:
+    def command(self, *, t: float, dt: float, distance: float, speed: float, trajectory: Trajectory,
+                leader_gap: float | None, leader_speed: float | None, limits: Limits) -> float:
         return (trajectory.velocity(t + dt) - speed) / dt

@@ -33,9 +33,24 @@ class Controller:
         trajectory: Trajectory,
         leader_gap: float | None,
         leader_speed: float | None,
+        limits: Limits,
     ) -> float:
-        """Acceleration to hold over [t, t + dt]; `leader_gap` is bumper to bumper (m)."""
+        """Acceleration to hold over [t, t + dt]; `leader_gap` is bumper to bumper (m) to the
+        same-lane CAV ahead (None when there is none)."""
         raise NotImplementedError
 
+    @property
+    def time_gap_s(self) -> float | None:
+        """Reaction time the controller keeps to its leader (None: no space barrier).
 
-CONTROLLERS: Registry[Controller] = Registry("controller")
+        The loop uses it to admit CAVs into the zone only with that gap (SUMO's
+        insertion tau) and to keep the stop-line rear headway at least φ + l/v_c."""
+        return None
+
+    @property
+    def fallbacks(self) -> int:
+        """Steps where the controller could not meet its constraints (0 if it has none)."""
+        return getattr(self, "infeasible", 0)
+
+
+CONTROLLERS: Registry[Controller] = Registry("controller", context=("seed", "vehicle"))

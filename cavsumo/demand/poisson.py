@@ -34,9 +34,10 @@ def flow_rates(model: IntersectionModel, demand: DemandConfig) -> dict[int, floa
     return out
 
 
-def vtype_xml(vehicle: VehicleConfig) -> str:
+def vtype_xml(vehicle: VehicleConfig, *, tau: float = 1.0) -> str:
+    """The CAV type; `tau` sets the gap SUMO's insertion (the point queue) admits."""
     return (
-        f'    <vType id="{VTYPE_ID}" length="{vehicle.length_m}" minGap="{vehicle.min_gap_m}" '
+        f'    <vType id="{VTYPE_ID}" length="{vehicle.length_m}" minGap="{vehicle.min_gap_m}" tau="{tau:g}" '
         f'maxSpeed="{vehicle.v_max}" accel="{vehicle.a_max}" decel="{-vehicle.a_min}" '
         f'emergencyDecel="{max(9.0, -vehicle.a_min)}" sigma="0" speedDev="0" speedFactor="1"/>\n'
     )
@@ -47,11 +48,14 @@ def route_id(model: IntersectionModel, movement: int) -> str:
     return f"{m.approach}_{m.turn}_{m.index}"
 
 
-def write_routes(*, model: IntersectionModel, demand: DemandConfig, vehicle: VehicleConfig, duration_s: float, path: Path) -> dict[str, int]:
-    """Write the route file; returns route id -> movement index."""
+def write_routes(*, model: IntersectionModel, demand: DemandConfig, vehicle: VehicleConfig, duration_s: float, path: Path,
+                 tau: float = 1.0) -> dict[str, int]:
+    """Write the route file; returns route id -> movement index. A CAV is admitted into the
+    zone only when SUMO's car following with reaction time `tau` allows it (the point queue
+    keeps the rear-end constraint feasible at entry, paper §IV)."""
     rates = flow_rates(model, demand)
     routes: dict[str, int] = {}
-    lines = ['<?xml version="1.0" encoding="UTF-8"?>\n', "<routes>\n", vtype_xml(vehicle)]
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>\n', "<routes>\n", vtype_xml(vehicle, tau=tau)]
     for idx in sorted(rates):
         m = model.movements[idx]
         rid = route_id(model, idx)

@@ -68,6 +68,14 @@ def count_collisions(path: Path) -> int:
         return sum(1 for line in path.read_text(encoding="utf-8", errors="replace").splitlines() if "<collision " in line)
 
 
+def count_emergency_brakes(log: Path) -> int:
+    """SUMO's 'performs emergency braking' warnings in its log."""
+    if not log.exists():
+        return 0
+    with open(log, encoding="utf-8", errors="replace") as fh:
+        return sum(1 for line in fh if "emergency braking" in line)
+
+
 def _f(x: float) -> float | None:
     return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else float(x)
 
@@ -98,6 +106,11 @@ def summarise(*, vehicles: pd.DataFrame, decisions: pd.DataFrame, gaps: pd.DataF
         "decision_ms_max": _f(float(decisions["wall_ms"].max())) if len(decisions) else None,
         "sequences_mean": _f(float(decisions["sequences_evaluated"].mean())) if len(decisions) else None,
         "infeasible_plans": int(record.infeasible_plans),
+        "min_rear_gap_m": _f(record.min_rear_gap_m),
+        "min_rear_barrier_m": _f(record.min_rear_barrier_m),
+        "rear_barrier_violations": int(record.barrier_violations),
+        "cbf_infeasible": int(record.controller_fallbacks),
+        "tracking_replans": int(record.tracking_replans),
         "steps": int(record.steps),
         "loop_wall_s": _f(record.wall_s),
     }

@@ -24,6 +24,9 @@ from cavsumo.sim import sumo
 from cavsumo.strategies.base import CrossingPlan, Strategy, ZoneSnapshot, ZoneVehicle
 
 APPROACH, JUNCTION, DONE = 0, 1, 2
+MONITOR_PHI_S = 1.8  # reaction time of the rear-end barrier monitored for every controller
+BARRIER_TOL_M = 0.05
+TRACKING_TOL_M = 0.1  # a CAV this far off its planned position gets its plan re-solved
 
 
 @dataclass
@@ -54,6 +57,7 @@ class Tracked:
     fuel_mg: float = 0.0
     passed: int = 0  # resources already passed
     fallbacks: int = 0
+    traj_x0: float = 0.0  # distance travelled when the current trajectory was planned
 
 
 @dataclass
@@ -67,6 +71,11 @@ class RunRecord:
     steps: int
     wall_s: float
     infeasible_plans: int
+    min_rear_gap_m: float = math.inf
+    min_rear_barrier_m: float = math.inf
+    barrier_violations: int = 0
+    tracking_replans: int = 0
+    controller_fallbacks: int = 0
     extra: dict = field(default_factory=dict)
 
 
@@ -106,6 +115,18 @@ class Runner:
         # reservations left by CAVs that exited: resource free times and last arrival per lane
         self.resource_free = [-math.inf] * len(self.conflicts.resources)
         self.lane_last: dict[int, float] = {}
+        self.lane_queue: dict[int, list[str]] = {}  # CAVs per lane in physical order
+        # a controller with a space barrier needs that gap at the stop line too
+        phi = controller.time_gap_s
+        self.rear_headway = scenario.headway.rear_s
+        if phi is not None:
+            veh = scenario.vehicle
+            self.rear_headway = max(self.rear_headway, phi + (veh.length_m + veh.min_gap_m) / veh.crossing_speed)
+        self.monitor_phi = phi if phi is not None else MONITOR_PHI_S
+        self.min_rear_gap = math.inf
+        self.min_barrier = math.inf
+        self.barrier_violations = 0
+        self.tracking_replans = 0
 
     # ---- entry --------------------------------------------------------------------
     def _enter(self, vid: str, t: float) -> Tracked:
@@ -138,6 +159,7 @@ class Runner:
             speed=speed,
         )
         self.active[vid] = rec
+        self.lane_queue.setdefault(rec.lane, []).append(vid)
         return rec
 
     # ---- snapshot and plan --------------------------------------------------------
@@ -177,7 +199,7 @@ class Runner:
             reference=tuple(reference),
             uses=tuple(uses),
             clearance=tuple(clearance),
-            rear_headway=self.sc.headway.rear_s,
+            rear_headway=self.rear_headway,
             fixed=tuple(fixed),
             counted=tuple(counted),
             n_resources=len(self.conflicts.resources),
@@ -222,8 +244,7 @@ class Runner:
             if r.planned is None or abs(a - r.planned) > 1e-9:
                 if r.planned is not None:
                     r.plan_changes += 1
-                r.trajectory = self._trajectory(r, t, a)
-                r.planned = r.trajectory.end  # = a unless the target was impossible (counted)
+                self._retarget(r, t, a)
 
     def _window(self, r: Tracked, t: float) -> tuple[float, float]:
         """Earliest and latest stop-line arrival at the crossing speed from the current state."""
@@ -233,6 +254,14 @@ class Runner:
         lo = t + earliest_trackable_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min)
         hi = t + latest_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_min=veh.v_min, a_max=veh.a_max, a_min=veh.a_min)
         return lo, hi
+
+    def _retarget(self, r: Tracked, t: float, a: float) -> None:
+        """Plan CAV r's trajectory to arrive at `a` (or the closest feasible time)."""
+        traj = self._trajectory(r, t, a)
+        if traj is not r.trajectory:
+            r.trajectory = traj
+            r.traj_x0 = r.travelled
+        r.planned = traj.end  # = a unless the target was impossible (counted)
 
     def _trajectory(self, r: Tracked, t: float, a: float) -> Trajectory:
         """The controller's plan to arrive at `a`; an impossible target is counted and the
@@ -303,6 +332,7 @@ class Runner:
                             finished.append(vid)
                 for vid in finished:
                     r = self.active.pop(vid)
+                    self.lane_queue[r.lane].remove(vid)
                     self._release_reservations(r)
                     r.phase = DONE
                     self.done.append(r)
@@ -322,7 +352,12 @@ class Runner:
             wall = time.perf_counter() - wall0
             sumo.close()
         tracked = self.done + list(self.active.values())
-        return RunRecord(tracked, self.decisions, self.passages, not_inserted, steps, wall, self.infeasible_plans)
+        return RunRecord(
+            tracked, self.decisions, self.passages, not_inserted, steps, wall, self.infeasible_plans,
+            min_rear_gap_m=self.min_rear_gap, min_rear_barrier_m=self.min_barrier,
+            barrier_violations=self.barrier_violations, tracking_replans=self.tracking_replans,
+            controller_fallbacks=self.controller.fallbacks,
+        )
 
     def _release_reservations(self, r: Tracked) -> None:
         """Keep what a leaving CAV still blocks: each resource for the headway after its passage."""
@@ -332,11 +367,40 @@ class Runner:
         self.lane_last[r.lane] = max(self.lane_last.get(r.lane, -math.inf), r.t_arrive)
 
     def _control(self, t: float, dt: float, vc: float) -> None:
+        """Set every CAV's speed for the next step; monitor rear-end gaps on the way."""
         set_speed = sumo.vehicle.setSpeed
         command = self.controller.command
-        for vid, r in self.active.items():
-            if r.phase == APPROACH and r.trajectory is not None:
-                u = command(t=t, dt=dt, distance=r.zone_length - r.travelled, speed=r.speed, trajectory=r.trajectory, leader_gap=None, leader_speed=None)
+        limits = self.limits
+        vlen = self.sc.vehicle.length_m
+        min_gap = self.sc.vehicle.min_gap_m
+        phi = self.monitor_phi
+        active = self.active
+        for queue in self.lane_queue.values():
+            prev: Tracked | None = None
+            for vid in queue:
+                r = active[vid]
+                if r.phase != APPROACH or r.trajectory is None:
+                    set_speed(vid, vc)
+                    prev = r
+                    continue
+                dist = r.zone_length - r.travelled
+                gap = lead_v = None
+                if prev is not None:
+                    gap = dist - (prev.zone_length - prev.travelled) - vlen
+                    lead_v = prev.speed
+                    if gap < self.min_rear_gap:
+                        self.min_rear_gap = gap
+                    barrier = gap - min_gap - phi * r.speed
+                    if barrier < self.min_barrier:
+                        self.min_barrier = barrier
+                    if barrier < -BARRIER_TOL_M:
+                        self.barrier_violations += 1
+                traj = r.trajectory
+                if abs(r.travelled - r.traj_x0 - traj.position(t)) > TRACKING_TOL_M and r.planned is not None:
+                    # the controller deviated (e.g. a barrier held it back): re-solve to the same time
+                    self.tracking_replans += 1
+                    self._retarget(r, t, r.planned)
+                    traj = r.trajectory
+                u = command(t=t, dt=dt, distance=dist, speed=r.speed, trajectory=traj, leader_gap=gap, leader_speed=lead_v, limits=limits)
                 set_speed(vid, max(0.0, r.speed + u * dt))
-            else:
-                set_speed(vid, vc)
+                prev = r

@@ -35,6 +35,13 @@ def _rates(text: str) -> tuple[float, ...]:
     return _floats(text, 4, "--rates")
 
 
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
 def _param(text: str) -> tuple[str, Any]:
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"--param must look like key=value, got {text!r}")
@@ -82,6 +89,19 @@ def _parser() -> argparse.ArgumentParser:
     net.add_argument("--lengths", type=_lengths, default=(250.0, 250.0, 250.0, 250.0), metavar="N,E,S,W",
                      help="control-zone length per approach in metres (default 250,250,250,250)")
     net.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory for net.xml")
+
+    sw = sub.add_parser("sweep", help="run a scenario sweep (every run in its own process), resumable",
+                        description="Run every combination of a sweep file ([sweep] table: seeds, grid, cases). "
+                                    "DIR/results.csv gets one row per run; rerunning skips the runs already complete.")
+    sw.add_argument("scenario", type=Path, help="sweep file (a scenario file with a [sweep] table)")
+    sw.add_argument("--out", type=Path, required=True, metavar="DIR", help="sweep directory")
+    sw.add_argument("--workers", type=int, default=1, help="parallel runs (default 1)")
+    sw.add_argument("--seeds", type=_ints, metavar="1,2,3", help="override the sweep's seeds")
+    sw.add_argument("--duration", type=float, metavar="S", help="override the simulated time of every run")
+    sw.add_argument("--executor", choices=["local", "dask"], default="local",
+                    help="local: processes on this machine; dask: a Dask distributed cluster (default local)")
+    sw.add_argument("--address", metavar="ADDR", help="dask: scheduler address (default: start a LocalCluster)")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     sub.add_parser("strategies", help="list the crossing-sequence strategies and their parameters")
     sub.add_parser("controllers", help="list the controllers and their parameters")
@@ -177,6 +197,17 @@ def cmd_network(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from cavsumo.experiments.sweep import load_sweep, run_sweep
+
+    runs = load_sweep(args.scenario, seeds=args.seeds, duration_s=args.duration)
+    df = run_sweep(runs, out_dir=args.out, workers=args.workers, executor=args.executor, address=args.address,
+                   progress=not args.no_progress)
+    failed = int((df["status"] != "complete").sum()) if len(df) else 0
+    print(f"{len(df)} runs, {len(df) - failed} complete, {failed} failed: {args.out / 'results.csv'}")
+    return 1 if failed else 0
+
+
 def _list_plugins(registry) -> int:
     for name in registry.names():
         cls = registry.get(name)
@@ -221,6 +252,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 COMMANDS = {
     "run": cmd_run,
     "network": cmd_network,
+    "sweep": cmd_sweep,
     "strategies": cmd_strategies,
     "controllers": cmd_controllers,
     "bench": cmd_bench,

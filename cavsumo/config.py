@@ -38,11 +38,13 @@ class RunConfig:
     duration_s: float = 1200.0
     step_s: float = 0.1
     seed: int = 1
+    trajectories: bool = False  # also write every CAV's distance and speed per step
 
     def __post_init__(self) -> None:
         _check(_finite(self.duration_s) and self.duration_s > 0, "run.duration_s", f"must be > 0, got {self.duration_s}")
         _check(_finite(self.step_s) and 0 < self.step_s <= 1.0, "run.step_s", f"must be in (0, 1], got {self.step_s}")
         _check(isinstance(self.seed, int) and 0 <= self.seed < 2**31, "run.seed", f"must be an integer in [0, 2^31), got {self.seed}")
+        _check(isinstance(self.trajectories, bool), "run.trajectories", f"must be true or false, got {self.trajectories!r}")
 
 
 @dataclass(frozen=True)
@@ -209,6 +211,9 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
         return float(value)
     if hint is int or text == "int":
         _check(isinstance(value, int) and not isinstance(value, bool), where, f"must be an integer, got {value!r}")
+        return value
+    if hint is bool or text == "bool":
+        _check(isinstance(value, bool), where, f"must be true or false, got {value!r}")
         return value
     if hint is str or text == "str":
         _check(isinstance(value, str), where, f"must be a string, got {value!r}")

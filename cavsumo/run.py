@@ -22,7 +22,15 @@ from cavsumo.config import PluginConfig, Scenario, dump_scenario
 from cavsumo.control.base import CONTROLLERS
 from cavsumo.demand.poisson import write_routes
 from cavsumo.errors import CavsumoError, SimulationError
-from cavsumo.metrics.measures import count_collisions, count_emergency_brakes, decisions_table, headways, summarise, vehicles_table
+from cavsumo.metrics.measures import (
+    count_collisions,
+    count_emergency_brakes,
+    decisions_table,
+    headways,
+    summarise,
+    trajectories_table,
+    vehicles_table,
+)
 from cavsumo.network.build import build_cross
 from cavsumo.network.model import load_intersection
 from cavsumo.sim import sumo
@@ -114,6 +122,9 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
         vehicles.to_csv(staging / "vehicles.csv", index=False)
         decisions.to_csv(staging / "decisions.csv", index=False)
         gaps.to_csv(staging / "headways.csv", index=False)
+        traj = trajectories_table(record)
+        if traj is not None:
+            traj.to_csv(staging / "trajectories.csv.gz", index=False, float_format="%.3f")
         (staging / "config.toml").write_text(dump_scenario(scenario), encoding="utf-8")
         (staging / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
         commit_out_dir(staging, out_dir)

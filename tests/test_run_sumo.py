@@ -38,7 +38,7 @@ def test_run_directory_is_complete(heavy_run):
                                      "t_arrive_s", "t_exit_s", "sigma_s", "sigma_hat_s", "delay_s", "energy", "fuel_mg",
                                      "travel_time_s", "crossed"]
     dec = pd.read_csv(heavy_run.out_dir / "decisions.csv")
-    assert list(dec.columns) == ["t_s", "n_vehicles", "wall_ms", "sequences_evaluated", "objective_s"]
+    assert list(dec.columns) == ["t_s", "reason", "n_vehicles", "wall_ms", "sequences_evaluated", "objective_s"]
     assert len(dec) > 0 and (dec["sequences_evaluated"] == 1).all()
 
 

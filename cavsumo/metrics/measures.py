@@ -17,7 +17,7 @@ VEHICLE_COLUMNS = [
     "t_exit_s", "sigma_s", "sigma_hat_s", "delay_s", "energy", "fuel_mg", "travel_time_s", "crossed",
     "t_planned_s", "arrival_error_s", "plan_changes",
 ]
-DECISION_COLUMNS = ["t_s", "n_vehicles", "wall_ms", "sequences_evaluated", "objective_s"]
+DECISION_COLUMNS = ["t_s", "reason", "n_vehicles", "wall_ms", "sequences_evaluated", "objective_s"]
 
 
 def vehicles_table(record: RunRecord, model: IntersectionModel) -> pd.DataFrame:
@@ -114,3 +114,13 @@ def summarise(*, vehicles: pd.DataFrame, decisions: pd.DataFrame, gaps: pd.DataF
         "steps": int(record.steps),
         "loop_wall_s": _f(record.wall_s),
     }
+
+
+TRAJECTORY_COLUMNS = ["t_s", "vehicle_id", "lane", "distance_to_stop_m", "speed"]
+
+
+def trajectories_table(record: RunRecord) -> pd.DataFrame | None:
+    """Every controlled CAV's distance to its stop line and speed per step (if recorded)."""
+    if record.trajectories is None:
+        return None
+    return pd.DataFrame(record.trajectories, columns=TRAJECTORY_COLUMNS)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from cavsumo.config import Scenario
@@ -65,7 +65,7 @@ class RunRecord:
     """Everything the loop measured; `cavsumo.results` turns it into files."""
 
     tracked: list[Tracked]
-    decisions: list[tuple[float, int, float, int, float]]
+    decisions: list[tuple[float, str, int, float, int, float]]
     passages: list[tuple[int, float, str, float]]  # resource, time, vehicle, clearance after it
     not_inserted: int
     steps: int
@@ -76,7 +76,7 @@ class RunRecord:
     barrier_violations: int = 0
     tracking_replans: int = 0
     controller_fallbacks: int = 0
-    extra: dict = field(default_factory=dict)
+    trajectories: list[tuple[float, str, int, float, float]] | None = None
 
 
 def _interp(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: float, target: float) -> float:
@@ -109,7 +109,8 @@ class Runner:
         self.active: dict[str, Tracked] = {}
         self.order: list[str] = []  # current plan order (vehicle ids)
         self.done: list[Tracked] = []
-        self.decisions: list[tuple[float, int, float, int, float]] = []
+        self.decisions: list[tuple[float, str, int, float, int, float]] = []
+        self.trajectory_rows: list[tuple[float, str, int, float, float]] | None = [] if scenario.run.trajectories else None
         self.passages: list[tuple[int, float, str, float]] = []
         self.infeasible_plans = 0
         # reservations left by CAVs that exited: resource free times and last arrival per lane
@@ -235,7 +236,7 @@ class Runner:
         t0 = time.perf_counter()
         plan: CrossingPlan = self.strategy.plan(snap)
         wall_ms = (time.perf_counter() - t0) * 1000.0
-        self.decisions.append((t, len(recs), wall_ms, plan.sequences_evaluated, plan.objective_s))
+        self.decisions.append((t, reason, len(recs), wall_ms, plan.sequences_evaluated, plan.objective_s))
         self.order = [recs[i].vid for i in plan.order]
         for i, a in zip(plan.order, plan.arrivals):
             r = recs[i]
@@ -306,11 +307,14 @@ class Runner:
                 t = k * dt  # the state just read is the FCD state of time k*dt (DESIGN §5.4)
                 new = [self._enter(vid, t).vid for vid in sumo.simulation.getDepartedIDList()]
                 finished: list[str] = []
+                rows = self.trajectory_rows
                 for vid, r in self.active.items():
                     x_prev, v_prev = r.travelled, r.speed
                     x = get_distance(vid) - r.odo0
                     v = get_speed(vid)
                     r.travelled, r.speed = x, v
+                    if rows is not None:
+                        rows.append((t, vid, r.lane, r.zone_length - x, v))
                     if r.phase == APPROACH:
                         if vid not in new:
                             u = (v - v_prev) / dt
@@ -356,7 +360,7 @@ class Runner:
             tracked, self.decisions, self.passages, not_inserted, steps, wall, self.infeasible_plans,
             min_rear_gap_m=self.min_rear_gap, min_rear_barrier_m=self.min_barrier,
             barrier_violations=self.barrier_violations, tracking_replans=self.tracking_replans,
-            controller_fallbacks=self.controller.fallbacks,
+            controller_fallbacks=self.controller.fallbacks, trajectories=self.trajectory_rows,
         )
 
     def _release_reservations(self, r: Tracked) -> None:

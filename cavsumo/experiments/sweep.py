@@ -1,0 +1,269 @@
+"""Scenario sweeps: a grid of runs, each in its own process, locally or on a Dask cluster.
+
+A sweep file is a scenario file with a `[sweep]` table:
+
+    [sweep]
+    seeds = [1, 2, 3, 4, 5]
+    [sweep.grid]                      # every combination of these values
+    strategy = ["fifo", "dr"]
+    "demand.rate" = [90, 270, 450]    # one rate on every approach
+    "strategy.alpha" = [0.0, 0.01]    # a strategy parameter
+
+Keys: `strategy`, `controller`, `strategy.<param>`, `controller.<param>`,
+`<section>.<field>` (run, network, demand, vehicle, headway), and `demand.rate`.
+`[[sweep.cases]]` tables add explicit combinations instead of (or besides) a grid.
+
+Each run is identified by a hash of its fully resolved scenario and written to
+`DIR/runs/<id>/` by a separate `python -m cavsumo run` process (libsumo holds one
+simulation per process, and a crash takes only its own run down). `DIR/results.csv`
+has one row per run: its status (and error), every swept parameter as a column, and
+the summary fields. Re-running the same command skips the runs already complete, so
+an interrupted sweep resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tomllib
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, get_type_hints
+
+import pandas as pd
+
+from cavsumo.config import PluginConfig, Scenario, _coerce, dump_scenario, scenario_from_dict
+from cavsumo.errors import ConfigError
+
+# summary fields that measure the machine, not the simulation (differ between reruns)
+TIMING_COLUMNS = ("wall_s", "loop_wall_s", "decision_ms_mean", "decision_ms_max")
+_SECTIONS = ("run", "network", "demand", "vehicle", "headway")
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    """One run of a sweep: its id, resolved scenario and the swept values that made it."""
+
+    run_id: str
+    scenario: Scenario
+    values: tuple[tuple[str, Any], ...]
+
+
+def _apply(scenario: Scenario, key: str, value: Any) -> Scenario:
+    """The scenario with one swept key set (validated by the dataclasses)."""
+    if key in ("strategy", "controller"):
+        if not isinstance(value, str):
+            raise ConfigError(f"sweep.{key}: values must be names, got {value!r}")
+        current: PluginConfig = getattr(scenario, key)
+        params = current.params if current.name == value else ()
+        return scenario.replace(**{key: PluginConfig(value, params)})
+    section, _, name = key.partition(".")
+    if section in ("strategy", "controller") and name:
+        current = getattr(scenario, section)
+        params = dict(current.params)
+        params[name] = value
+        return scenario.replace(**{section: PluginConfig(current.name, tuple(sorted(params.items())))})
+    if key == "demand.rate":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"sweep.demand.rate: values must be numbers, got {value!r}")
+        return scenario.replace(demand=dataclasses.replace(scenario.demand, rates_veh_h=(float(value),) * 4))
+    if section in _SECTIONS and name:
+        part = getattr(scenario, section)
+        hints = get_type_hints(type(part))
+        if name not in hints:
+            raise ConfigError(f"sweep.{key}: unknown key (known: {', '.join(sorted(hints))})")
+        coerced = _coerce(value, hints[name], f"sweep.{key}")
+        return scenario.replace(**{section: dataclasses.replace(part, **{name: coerced})})
+    raise ConfigError(f"sweep: unknown key {key!r} (use strategy, controller, strategy.<param>, <section>.<field>, demand.rate)")
+
+
+def run_id(scenario: Scenario) -> str:
+    """A stable id from the resolved scenario: the same run always gets the same id."""
+    return hashlib.sha1(dump_scenario(scenario).encode()).hexdigest()[:12]
+
+
+def load_sweep(path: Path, *, seeds: Iterable[int] | None = None, duration_s: float | None = None) -> list[SweepRun]:
+    """Expand a sweep file into its runs (every combination × every seed), validated."""
+    from cavsumo.run import resolve
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read sweep ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML ({exc})") from None
+    spec = data.pop("sweep", None)
+    if not isinstance(spec, dict):
+        raise ConfigError(f"{path}: a sweep file needs a [sweep] table")
+    try:
+        base = scenario_from_dict(data)
+        unknown = set(spec) - {"seeds", "grid", "cases", "description"}
+        if unknown:
+            raise ConfigError(f"sweep: unknown key {sorted(unknown)[0]!r} (known: seeds, grid, cases, description)")
+        seed_list = list(seeds) if seeds is not None else spec.get("seeds", [base.run.seed])
+        if not seed_list or not all(isinstance(s, int) and not isinstance(s, bool) for s in seed_list):
+            raise ConfigError(f"sweep.seeds: must be a non-empty list of integers, got {seed_list!r}")
+        grid = spec.get("grid", {})
+        cases = spec.get("cases", [])
+        if not isinstance(grid, dict) or not isinstance(cases, list):
+            raise ConfigError("sweep.grid must be a table and sweep.cases a list of tables")
+        for key, values in grid.items():
+            if not isinstance(values, list) or not values:
+                raise ConfigError(f"sweep.grid.{key}: must be a non-empty list of values")
+        combos: list[dict[str, Any]] = []
+        if grid:
+            keys = list(grid)
+            combos += [dict(zip(keys, vals)) for vals in itertools.product(*(grid[k] for k in keys))]
+        for case in cases:
+            if not isinstance(case, dict):
+                raise ConfigError("sweep.cases: each case must be a table")
+            combos.append(dict(case))
+        if not combos:
+            combos = [{}]
+        runs: list[SweepRun] = []
+        for combo in combos:
+            for seed in seed_list:
+                sc = base
+                for key, value in combo.items():
+                    sc = _apply(sc, key, value)
+                run = dataclasses.replace(sc.run, seed=seed, duration_s=duration_s if duration_s is not None else sc.run.duration_s)
+                sc = resolve(Scenario(**{**{f.name: getattr(sc, f.name) for f in dataclasses.fields(sc)}, "run": run}))
+                values = tuple(sorted({**{k: _label(v) for k, v in combo.items()}, "seed": seed}.items()))
+                runs.append(SweepRun(run_id(sc), sc, values))
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    ids = [r.run_id for r in runs]
+    if len(set(ids)) != len(ids):
+        raise ConfigError(f"{path}: the sweep lists the same run twice")
+    return runs
+
+
+def _label(value: Any) -> Any:
+    return ",".join(f"{v:g}" for v in value) if isinstance(value, list) else value
+
+
+def _complete(run_dir: Path) -> dict | None:
+    path = run_dir / "summary.json"
+    if not path.exists():
+        return None
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return None
+    return summary if summary.get("status") == "complete" else None
+
+
+def run_one(config_path: str, run_dir: str) -> dict:
+    """Run one sweep member in a fresh `python -m cavsumo run` process; never raises."""
+    cmd = [sys.executable, "-m", "cavsumo", "run", "--scenario", config_path, "--out", run_dir, "--force"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    summary = _complete(Path(run_dir))
+    if proc.returncode == 0 and summary is not None:
+        return summary
+    lines = [ln.strip() for ln in (proc.stderr or proc.stdout or "").splitlines() if ln.strip()]
+    return {"status": "failed", "error": lines[-1] if lines else f"exit code {proc.returncode}"}
+
+
+def _write_results(out_dir: Path, runs: list[SweepRun], outcome: dict[str, dict]) -> pd.DataFrame:
+    rows = []
+    for r in runs:
+        if r.run_id not in outcome:
+            continue
+        s = outcome[r.run_id]
+        rows.append({"run_id": r.run_id, "status": s.get("status"), "error": s.get("error", ""), **dict(r.values),
+                     **{k: v for k, v in s.items() if k not in ("status", "error", "seed")}})
+    df = pd.DataFrame(rows)
+    tmp = out_dir / ".results.csv.tmp"
+    df.to_csv(tmp, index=False)
+    os.replace(tmp, out_dir / "results.csv")
+    return df
+
+
+def run_sweep(runs: list[SweepRun], *, out_dir: Path, workers: int = 1, executor: str = "local", address: str | None = None,
+              progress: bool = True, on_result: Callable[[SweepRun, dict], None] | None = None) -> pd.DataFrame:
+    """Run every member not yet complete in `out_dir`; returns (and writes) results.csv."""
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if executor not in ("local", "dask"):
+        raise ConfigError(f"--executor must be 'local' or 'dask', got {executor!r}")
+    out_dir = Path(out_dir)
+    (out_dir / "runs").mkdir(parents=True, exist_ok=True)
+    (out_dir / "scenarios").mkdir(exist_ok=True)
+    for stale in (out_dir / "runs").glob(".*.partial-*"):  # left by a killed run
+        shutil.rmtree(stale, ignore_errors=True)
+    outcome: dict[str, dict] = {}
+    todo: list[SweepRun] = []
+    for r in runs:
+        done = _complete(out_dir / "runs" / r.run_id)
+        if done is not None:
+            outcome[r.run_id] = done
+        else:
+            todo.append(r)
+            (out_dir / "scenarios" / f"{r.run_id}.toml").write_text(dump_scenario(r.scenario), encoding="utf-8")
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(runs), initial=len(runs) - len(todo), unit="run", desc="sweep", dynamic_ncols=True)
+    args = {r.run_id: (str(out_dir / "scenarios" / f"{r.run_id}.toml"), str(out_dir / "runs" / r.run_id)) for r in todo}
+    by_id = {r.run_id: r for r in todo}
+
+    def record(rid: str, summary: dict) -> None:
+        outcome[rid] = summary
+        _write_results(out_dir, runs, outcome)
+        if bar is not None:
+            bar.update(1)
+            if summary.get("status") != "complete":
+                bar.write(f"run {rid} failed: {summary.get('error')}")
+        if on_result is not None:
+            on_result(by_id[rid], summary)
+
+    try:
+        if executor == "local":
+            pool = ThreadPoolExecutor(max_workers=workers)
+            try:
+                futures = {pool.submit(run_one, *args[rid]): rid for rid in args}
+                for fut in as_completed(futures):
+                    record(futures[fut], fut.result())
+            finally:
+                # on Ctrl-C: start nothing new; the running children got the signal too
+                pool.shutdown(wait=True, cancel_futures=True)
+        else:
+            _run_dask(args, workers=workers, address=address, record=record)
+    finally:
+        if bar is not None:
+            bar.close()
+    return _write_results(out_dir, runs, outcome)
+
+
+def _run_dask(args: dict[str, tuple[str, str]], *, workers: int, address: str | None, record: Callable[[str, dict], None]) -> None:
+    """Submit every run to a Dask scheduler (an existing one, or a LocalCluster)."""
+    from distributed import Client, LocalCluster, as_completed as dask_completed
+
+    cluster = None
+    if address:
+        client = Client(address)
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futures = {client.submit(run_one, *args[rid], key=f"cavsumo-{rid}", pure=False): rid for rid in args}
+        for fut in dask_completed(list(futures)):
+            try:
+                summary = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a lost worker fails one run, not the sweep
+                summary = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+            record(futures[fut], summary)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

@@ -1,0 +1,123 @@
+"""Sweeps: expansion, local and Dask execution, failures, resuming after SIGINT and SIGKILL."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from cavsumo.config import PluginConfig, Scenario
+from cavsumo.errors import ConfigError
+from cavsumo.experiments.sweep import TIMING_COLUMNS, SweepRun, load_sweep, run_id, run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SWEEP = """
+[sweep]
+seeds = [1, 2]
+[sweep.grid]
+strategy = ["fifo", "dr"]
+"demand.rate" = [270, 450]
+[run]
+duration_s = 60.0
+"""
+
+
+def write(tmp_path, text, name="s.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def deterministic(df):
+    return df.drop(columns=[c for c in TIMING_COLUMNS if c in df.columns]).sort_values("run_id").reset_index(drop=True)
+
+
+def test_expansion_is_grid_times_seeds(tmp_path):
+    runs = load_sweep(write(tmp_path, SWEEP))
+    assert len(runs) == 8
+    values = {r.values for r in runs}
+    assert (("demand.rate", 450), ("seed", 2), ("strategy", "dr")) in values
+    dr450 = next(r for r in runs if dict(r.values) == {"demand.rate": 450, "seed": 2, "strategy": "dr"})
+    assert dr450.scenario.demand.rates_veh_h == (450.0,) * 4
+    assert dr450.scenario.strategy.param_dict() == {"alpha": 0.0}  # resolved: defaults spelled out
+    assert len({r.run_id for r in runs}) == 8
+    assert load_sweep(write(tmp_path, SWEEP), seeds=[7])[0].scenario.run.seed == 7
+
+
+def test_paper_scenarios_expand():
+    counts = {p.stem: len(load_sweep(p)) for p in sorted((ROOT / "scenarios" / "paper").glob("*.toml"))}
+    assert counts["table1"] == 5 * 5 * 5 and counts["table3"] == 5 * 4 * 5 and counts["dr_alpha"] == 7 * 5
+    assert set(counts) >= {"table1", "table2", "ew_short", "table3", "computation_time", "fairness", "dr_alpha", "mcts_beta"}
+
+
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        ("[run]\nduration_s = 5.0\n", "needs a [sweep] table"),
+        ("[sweep]\n[sweep.grid]\nbogus = [1]\n", "unknown key 'bogus'"),
+        ("[sweep]\n[sweep.grid]\n\"demand.nope\" = [1]\n", "unknown key"),
+        ("[sweep]\n[sweep.grid]\n\"strategy.alpha\" = [0.1]\n", "has no parameter 'alpha'"),
+        ("[sweep]\n[sweep.grid]\nstrategy = [\"nope\"]\n", "unknown strategy 'nope'"),
+        ("[sweep]\n[sweep.grid]\n\"demand.rate\" = [-5]\n", "rate must be in [0, 3600]"),
+        ("[sweep]\nseeds = []\n", "sweep.seeds"),
+        ("[sweep]\n[sweep.grid]\nstrategy = []\n", "non-empty list"),
+        ("[sweep]\nseeds = [1, 1]\n", "same run twice"),
+    ],
+)
+def test_bad_sweeps_are_config_errors(tmp_path, text, fragment):
+    with pytest.raises(ConfigError) as err:
+        load_sweep(write(tmp_path, text))
+    assert fragment in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.sumo
+def test_local_sweep_resumes_and_records_failures(tmp_path):
+    runs = load_sweep(write(tmp_path, SWEEP))[:3]
+    broken = Scenario().replace(strategy=PluginConfig("not-a-strategy"))
+    runs.append(SweepRun(run_id(broken), broken, (("case", "broken"),)))
+    df = run_sweep(runs, out_dir=tmp_path / "out", workers=2, progress=False)
+    assert len(df) == 4
+    assert (df["status"] == "complete").sum() == 3
+    bad = df[df["status"] == "failed"].iloc[0]
+    assert "unknown strategy 'not-a-strategy'" in bad["error"]
+    assert (tmp_path / "out" / "results.csv").exists()
+    stamp = {p: p.stat().st_mtime for p in (tmp_path / "out" / "runs").glob("*/summary.json")}
+    again = run_sweep(runs, out_dir=tmp_path / "out", workers=2, progress=False)
+    assert {p: p.stat().st_mtime for p in (tmp_path / "out" / "runs").glob("*/summary.json")} == stamp
+    assert len(again) == 4
+
+
+@pytest.mark.sumo
+def test_dask_local_cluster_gives_the_local_results(tmp_path):
+    runs = load_sweep(write(tmp_path, SWEEP))[:4]
+    local = run_sweep(runs, out_dir=tmp_path / "local", workers=2, progress=False)
+    dask = run_sweep(runs, out_dir=tmp_path / "dask", workers=2, executor="dask", progress=False)
+    assert (dask["status"] == "complete").all()
+    pd.testing.assert_frame_equal(deterministic(local), deterministic(dask))
+
+
+@pytest.mark.sumo
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+def test_killed_sweep_resumes_to_the_same_results(tmp_path, sig):
+    path = write(tmp_path, SWEEP.replace("duration_s = 60.0", "duration_s = 200.0"))
+    cmd = [sys.executable, "-m", "cavsumo", "sweep", str(path), "--workers", "1", "--no-progress"]
+    reference = subprocess.run(cmd + ["--out", str(tmp_path / "ref")], capture_output=True, text=True)
+    assert reference.returncode == 0, reference.stderr
+    out = tmp_path / "cut"
+    proc = subprocess.Popen(cmd + ["--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and len(list((out / "runs").glob("*/summary.json"))) < 2:
+        time.sleep(0.05)
+    os.killpg(proc.pid, sig)
+    proc.wait(timeout=30)
+    assert len(list((out / "runs").glob("*/summary.json"))) < 8  # really cut short
+    resumed = subprocess.run(cmd + ["--out", str(out)], capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    assert not list((out / "runs").glob(".*partial*"))
+    pd.testing.assert_frame_equal(deterministic(pd.read_csv(tmp_path / "ref" / "results.csv")),
+                                  deterministic(pd.read_csv(out / "results.csv")))

@@ -103,6 +103,29 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--address", metavar="ADDR", help="dask: scheduler address (default: start a LocalCluster)")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+    rep = sub.add_parser("report", help="tables (ours beside the paper's) and figures from a reproduce directory",
+                         description="Read the sweeps under DIR (table1/, table2/, ...) and write report.md, figures and conclusions.json.")
+    rep.add_argument("root", type=Path, metavar="DIR", help="directory holding the sweep directories")
+    rep.add_argument("--out", type=Path, required=True, metavar="OUT", help="where to write the report (e.g. docs/results)")
+
+    pl = sub.add_parser("plot", help="figures of one run directory (delays, decisions, trajectories)")
+    pl.add_argument("run_dir", type=Path, metavar="RUN_DIR")
+    pl.add_argument("--out", type=Path, metavar="DIR", help="default: RUN_DIR/figures")
+
+    rp = sub.add_parser("reproduce", help="run every experiment of the paper and the report",
+                        description="Run the sweeps in scenarios/paper/ (Tables I-III, E/W short, computation time, fairness, "
+                                    "alpha and beta sweeps, trajectories) into OUT/<name>/ and the report into OUT/report/.")
+    rp.add_argument("--out", type=Path, required=True, metavar="DIR")
+    rp.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
+    rp.add_argument("--seeds", type=_ints, metavar="1,2,3", help="override the seeds (default: the sweep files', 1-5)")
+    rp.add_argument("--duration", type=float, metavar="S", help="override the simulated time (default 1200 s)")
+    rp.add_argument("--only", metavar="NAMES", help="comma-separated subset of experiments")
+    rp.add_argument("--scenarios", type=Path, metavar="DIR", help="directory of the sweep files (default scenarios/paper)")
+    rp.add_argument("--report", type=Path, metavar="DIR", help="report directory (default OUT/report)")
+    rp.add_argument("--executor", choices=["local", "dask"], default="local")
+    rp.add_argument("--address", metavar="ADDR")
+    rp.add_argument("--no-progress", action="store_true")
+
     sub.add_parser("strategies", help="list the crossing-sequence strategies and their parameters")
     sub.add_parser("controllers", help="list the controllers and their parameters")
 
@@ -208,6 +231,32 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from cavsumo.experiments.report import build_report
+
+    build_report(args.root, args.out)
+    print(args.out / "report.md")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from cavsumo.experiments.report import plot_run
+
+    for path in plot_run(args.run_dir, args.out):
+        print(path)
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from cavsumo.experiments.reproduce import reproduce
+
+    only = tuple(n.strip() for n in args.only.split(",")) if args.only else None
+    reproduce(out=args.out, workers=args.workers, seeds=args.seeds, duration_s=args.duration, only=only,
+              scenarios=args.scenarios, report=args.report, executor=args.executor, address=args.address,
+              progress=not args.no_progress)
+    return 0
+
+
 def _list_plugins(registry) -> int:
     for name in registry.names():
         cls = registry.get(name)
@@ -253,6 +302,9 @@ COMMANDS = {
     "run": cmd_run,
     "network": cmd_network,
     "sweep": cmd_sweep,
+    "report": cmd_report,
+    "plot": cmd_plot,
+    "reproduce": cmd_reproduce,
     "strategies": cmd_strategies,
     "controllers": cmd_controllers,
     "bench": cmd_bench,

@@ -35,6 +35,10 @@ def _rates(text: str) -> tuple[float, ...]:
     return _floats(text, 4, "--rates")
 
 
+def _lonlat(text: str) -> tuple[float, ...]:
+    return _floats(text, 2, "--lonlat")
+
+
 def _ints(text: str) -> tuple[int, ...]:
     try:
         return tuple(int(v) for v in text.split(","))
@@ -78,6 +82,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--rate", type=float, metavar="VEH_H", help="the same arrival rate on every approach lane (veh/h)")
     run.add_argument("--rates", type=_rates, metavar="N,E,S,W", help="arrival rate per approach lane (veh/h)")
     run.add_argument("--lengths", type=_lengths, metavar="N,E,S,W", help="control-zone length per approach (m)")
+    run.add_argument("--net", type=Path, metavar="NET.xml", help="run on a junction of this SUMO network (e.g. from `cavsumo osm import`)")
+    run.add_argument("--junction", metavar="ID", help="junction id in --net (see `cavsumo osm junctions NET`)")
+    run.add_argument("--lonlat", type=_lonlat, metavar="LON,LAT", help="or the junction of --net nearest to this point")
+    run.add_argument("--zone", type=float, metavar="M", help="control-zone length of every approach of --net (default 250)")
     run.add_argument("--duration", type=float, metavar="S", help="simulated time (s)")
     run.add_argument("--seed", type=int, help="root seed for SUMO, demand and strategies")
     run.add_argument("--out", type=Path, metavar="DIR", help="run directory (default: results/run-<UTC time>)")
@@ -126,6 +134,17 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--address", metavar="ADDR")
     rp.add_argument("--no-progress", action="store_true")
 
+    osm_p = sub.add_parser("osm", help="import OpenStreetMap data and list candidate junctions")
+    osm_sub = osm_p.add_subparsers(dest="osm_command", metavar="ACTION", required=True)
+    imp = osm_sub.add_parser("import", help="convert an .osm file with netconvert (signals dropped, passenger roads, junctions joined)",
+                             description="netconvert --osm-files FILE with --geometry.remove --junctions.join --tls.discard-loaded "
+                                         "--no-turnarounds --osm.turn-lanes --output.original-names --keep-edges.by-vclass passenger "
+                                         "--remove-edges.isolated --junctions.limit-turn-speed -1; writes DIR/net.xml.")
+    imp.add_argument("osm_file", type=Path, metavar="FILE.osm")
+    imp.add_argument("--out", type=Path, required=True, metavar="DIR")
+    jl = osm_sub.add_parser("junctions", help="list junctions with three or more arms (id, lon/lat, arms, lanes per arm)")
+    jl.add_argument("net", type=Path, metavar="NET.xml")
+
     sub.add_parser("strategies", help="list the crossing-sequence strategies and their parameters")
     sub.add_parser("controllers", help="list the controllers and their parameters")
 
@@ -165,8 +184,19 @@ def _scenario_from_args(args: argparse.Namespace):
     if args.rate is not None or args.rates is not None:
         rates = (args.rate,) * 4 if args.rate is not None else args.rates
         changes["demand"] = dataclasses.replace(sc.demand, rates_veh_h=tuple(rates))
+    network = sc.network
     if args.lengths is not None:
-        changes["network"] = dataclasses.replace(sc.network, lengths_m=tuple(args.lengths))
+        network = dataclasses.replace(network, lengths_m=tuple(args.lengths))
+    if args.net is not None or args.junction or args.lonlat or args.zone is not None:
+        network = dataclasses.replace(
+            network,
+            net=str(args.net.resolve()) if args.net is not None else network.net,
+            junction=args.junction if args.junction else ("" if args.lonlat else network.junction),
+            lonlat=tuple(args.lonlat) if args.lonlat else (() if args.junction else network.lonlat),
+            zone_length_m=args.zone if args.zone is not None else network.zone_length_m,
+        )
+    if network != sc.network:
+        changes["network"] = network
     if args.duration is not None or args.seed is not None:
         changes["run"] = dataclasses.replace(
             sc.run,
@@ -229,6 +259,25 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     failed = int((df["status"] != "complete").sum()) if len(df) else 0
     print(f"{len(df)} runs, {len(df) - failed} complete, {failed} failed: {args.out / 'results.csv'}")
     return 1 if failed else 0
+
+
+def cmd_osm(args: argparse.Namespace) -> int:
+    from cavsumo.network import osm
+
+    if args.osm_command == "import":
+        print(osm.import_osm(args.osm_file, args.out))
+        return 0
+    if not args.net.exists():
+        raise CavsumoError(f"{args.net}: no such network file")
+    rows = osm.candidates(args.net)
+    if not rows:
+        raise CavsumoError(f"{args.net} has no junction with three or more arms")
+    print(f"{'junction':<20} {'lon':>12} {'lat':>12} {'arms':>4}  lanes per arm  type")
+    for c in rows:
+        lon = f"{c.lon:12.6f}" if c.lon is not None else f"{'-':>12}"
+        lat = f"{c.lat:12.6f}" if c.lat is not None else f"{'-':>12}"
+        print(f"{c.junction_id:<20} {lon} {lat} {c.arms:>4}  {','.join(map(str, c.lanes_per_arm)):<13}  {c.node_type}")
+    return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -302,6 +351,7 @@ COMMANDS = {
     "run": cmd_run,
     "network": cmd_network,
     "sweep": cmd_sweep,
+    "osm": cmd_osm,
     "report": cmd_report,
     "plot": cmd_plot,
     "reproduce": cmd_reproduce,

@@ -39,30 +39,58 @@ class RunConfig:
     step_s: float = 0.1
     seed: int = 1
     trajectories: bool = False  # also write every CAV's distance and speed per step
+    fcd: bool = False  # also write SUMO's floating-car data (fcd.xml), needed for sumo-gui replay
 
     def __post_init__(self) -> None:
         _check(_finite(self.duration_s) and self.duration_s > 0, "run.duration_s", f"must be > 0, got {self.duration_s}")
         _check(_finite(self.step_s) and 0 < self.step_s <= 1.0, "run.step_s", f"must be in (0, 1], got {self.step_s}")
         _check(isinstance(self.seed, int) and 0 <= self.seed < 2**31, "run.seed", f"must be an integer in [0, 2^31), got {self.seed}")
         _check(isinstance(self.trajectories, bool), "run.trajectories", f"must be true or false, got {self.trajectories!r}")
+        _check(isinstance(self.fcd, bool), "run.fcd", f"must be true or false, got {self.fcd!r}")
 
 
 @dataclass(frozen=True)
 class NetworkConfig:
-    """The generated 4-arm cross: control-zone length per approach (N, E, S, W)."""
+    """The intersection: the generated 4-arm cross (control-zone length per approach N, E,
+    S, W), or a junction of any SUMO network (`net` + `junction` or `lonlat`)."""
 
     lengths_m: tuple[float, float, float, float] = (250.0, 250.0, 250.0, 250.0)
-    conflict_model: str = "subzones"
+    conflict_model: str = "auto"  # subzones on the generated cross, geometry elsewhere
     lane_width_m: float = 3.2
     exit_length_m: float = 150.0
+    net: str = ""  # a SUMO net.xml (e.g. from `cavsumo osm import`); empty: the generated cross
+    junction: str = ""  # junction id in `net`
+    lonlat: tuple[float, ...] = ()  # or the junction nearest to this longitude, latitude
+    zone_length_m: float = 250.0  # control-zone length of every approach of `net` ...
+    approach_lengths: tuple[tuple[str, float], ...] = ()  # ... unless given per approach name
+
+    @property
+    def custom(self) -> bool:
+        return bool(self.net)
 
     def __post_init__(self) -> None:
+        _check(isinstance(self.net, str) and isinstance(self.junction, str), "network.net", "net and junction must be strings")
+        if self.lonlat:
+            _check(len(self.lonlat) == 2, "network.lonlat", f"needs 2 values (lon, lat), got {len(self.lonlat)}")
+            _check(-180 <= self.lonlat[0] <= 180 and -90 <= self.lonlat[1] <= 90, "network.lonlat", f"not a longitude, latitude: {self.lonlat}")
+        _check(not (self.junction and self.lonlat), "network", "give junction or lonlat, not both")
+        _check(not ((self.junction or self.lonlat) and not self.net), "network", "junction and lonlat need a net")
+
+        for name, length in (("zone_length_m", self.zone_length_m), *((f"approach_lengths.{k}", v) for k, v in self.approach_lengths)):
+            _check(_finite(length) and 20.0 <= length <= 5000.0, f"network.{name}", f"must be in [20, 5000] m, got {length}")
         _check(len(self.lengths_m) == 4, "network.lengths_m", f"needs 4 values (N, E, S, W), got {len(self.lengths_m)}")
         for name, length in zip(APPROACHES, self.lengths_m):
             _check(_finite(length) and 20.0 <= length <= 5000.0, "network.lengths_m", f"{name} length must be in [20, 5000] m, got {length}")
-        _check(self.conflict_model in ("subzones", "geometry"), "network.conflict_model", f"must be 'subzones' or 'geometry', got {self.conflict_model!r}")
+        _check(self.conflict_model in ("auto", "subzones", "geometry"), "network.conflict_model",
+               f"must be 'auto', 'subzones' or 'geometry', got {self.conflict_model!r}")
         _check(_finite(self.lane_width_m) and 2.0 <= self.lane_width_m <= 5.0, "network.lane_width_m", f"must be in [2, 5] m, got {self.lane_width_m}")
         _check(_finite(self.exit_length_m) and self.exit_length_m >= 20.0, "network.exit_length_m", f"must be >= 20 m, got {self.exit_length_m}")
+
+    def conflict_model_name(self) -> str:
+        """The conflict model in use: the paper's subzones on the generated cross by default."""
+        if self.conflict_model != "auto":
+            return self.conflict_model
+        return "geometry" if self.custom else "subzones"
 
 
 @dataclass(frozen=True)
@@ -73,8 +101,11 @@ class DemandConfig:
     left: float = 0.25
     straight: float = 0.5
     right: float = 0.25
+    approach_rates: tuple[tuple[str, float], ...] = ()  # custom nets: veh/h per approach name
 
     def __post_init__(self) -> None:
+        for name, rate in self.approach_rates:
+            _check(_finite(rate) and 0 <= rate <= 3600, f"demand.approach_rates.{name}", f"must be in [0, 3600] veh/h, got {rate}")
         _check(len(self.rates_veh_h) == 4, "demand.rates_veh_h", f"needs 4 values (N, E, S, W), got {len(self.rates_veh_h)}")
         for name, rate in zip(APPROACHES, self.rates_veh_h):
             _check(_finite(rate) and 0 <= rate <= 3600, "demand.rates_veh_h", f"{name} rate must be in [0, 3600] veh/h, got {rate}")
@@ -169,6 +200,9 @@ class Scenario:
 
     def __post_init__(self) -> None:
         brake = self.vehicle.braking_distance_m
+        custom = [("zone_length_m", self.network.zone_length_m), *self.network.approach_lengths]
+        for name, length in custom if self.network.custom else ():
+            _check(length >= brake, f"network.{name}", f"control zone {length:g} m is shorter than the braking distance {brake:g} m at the entry speed")
         for name, length in zip(APPROACHES, self.network.lengths_m):
             _check(
                 length >= brake,
@@ -201,6 +235,13 @@ _SECTIONS = {
 def _coerce(value: Any, hint: Any, where: str) -> Any:
     """Check a TOML value against a dataclass field type (ints accepted for floats)."""
     text = str(hint)
+    if text.startswith("tuple[tuple[str"):
+        if value == []:
+            return ()
+        _check(isinstance(value, dict), where, f"must be a table of name = number, got {value!r}")
+        for k, v in value.items():
+            _check(_finite(v), f"{where}.{k}", f"must be a number, got {v!r}")
+        return tuple(sorted((str(k), float(v)) for k, v in value.items()))
     if text.startswith("tuple"):
         _check(isinstance(value, list), where, f"must be a list, got {value!r}")
         for item in value:
@@ -268,6 +309,9 @@ def load_scenario(path: str | Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML ({exc})") from None
+    net = data.get("network", {}).get("net") if isinstance(data.get("network"), dict) else None
+    if isinstance(net, str) and net and not Path(net).is_absolute():
+        data["network"]["net"] = str((path.parent / net).resolve())  # relative to the scenario file
     try:
         return scenario_from_dict(data)
     except ConfigError as exc:
@@ -279,11 +323,20 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name in _SECTIONS:
         section = dataclasses.asdict(getattr(scenario, name))
-        out[name] = {k: list(v) if isinstance(v, tuple) else v for k, v in section.items()}
+        out[name] = {k: _plain(v) for k, v in section.items()}
     for name in ("strategy", "controller"):
         plugin: PluginConfig = getattr(scenario, name)
         out[name] = {"name": plugin.name, **dict(plugin.params)}
     return out
+
+
+def _plain(value: Any) -> Any:
+    """TOML-ready: name/value pairs become a table, other tuples lists."""
+    if isinstance(value, (tuple, list)) and value and all(isinstance(p, (tuple, list)) and len(p) == 2 and isinstance(p[0], str) for p in value):
+        return {k: v for k, v in value}
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    return value
 
 
 def dump_scenario(scenario: Scenario) -> str:

@@ -9,7 +9,9 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import sys
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,10 +20,10 @@ import pandas as pd
 import cavsumo
 from cavsumo import control as _control  # noqa: F401  (registers controllers)
 from cavsumo import strategies as _strategies  # noqa: F401  (registers strategies)
-from cavsumo.config import PluginConfig, Scenario, dump_scenario
+from cavsumo.config import APPROACHES, PluginConfig, Scenario, dump_scenario
 from cavsumo.control.base import CONTROLLERS
-from cavsumo.demand.poisson import write_routes
-from cavsumo.errors import CavsumoError, SimulationError
+from cavsumo.demand.poisson import approach_rates, make_flows, write_routes
+from cavsumo.errors import CavsumoError, ConfigError, NetworkError, SimulationError
 from cavsumo.metrics.measures import (
     count_collisions,
     count_emergency_brakes,
@@ -32,7 +34,9 @@ from cavsumo.metrics.measures import (
     vehicles_table,
 )
 from cavsumo.network.build import build_cross
-from cavsumo.network.model import load_intersection
+from cavsumo.network import osm
+from cavsumo.network.model import IntersectionModel, load_intersection
+from cavsumo.network.zones import control_zones
 from cavsumo.sim import sumo
 from cavsumo.sim.runner import Runner
 from cavsumo.strategies.base import STRATEGIES
@@ -79,6 +83,60 @@ def commit_out_dir(staging: Path, out_dir: Path) -> None:
     os.replace(staging, out_dir)
 
 
+def zone_lengths(scenario: Scenario, model: IntersectionModel) -> dict[str, float]:
+    """Requested control-zone length per approach name."""
+    net = scenario.network
+    if not net.custom:
+        return dict(zip(APPROACHES, net.lengths_m))
+    given = dict(net.approach_lengths)
+    names = {a.name for a in model.approaches}
+    unknown = sorted(set(given) - names)
+    if unknown:
+        raise ConfigError(f"network.approach_lengths: no approach {unknown[0]!r} at this junction (approaches: {', '.join(sorted(names))})")
+    return {a.name: given.get(a.name, net.zone_length_m) for a in model.approaches}
+
+
+def build_intersection(scenario: Scenario, out_dir: Path):
+    """The network in `out_dir` (generated, or the user's with the junction made signal-free),
+    its IntersectionModel, control zones and Poisson flows."""
+    net_cfg = scenario.network
+    if net_cfg.custom:
+        source = Path(net_cfg.net)
+        if not source.exists():
+            raise NetworkError(f"network.net: {source} does not exist")
+        junction = net_cfg.junction or (osm.junction_at(source, *net_cfg.lonlat) if net_cfg.lonlat else "")
+        if not junction:
+            raise ConfigError("network.net needs network.junction (an id) or network.lonlat (see `cavsumo osm junctions NET`)")
+        net = osm.signal_free(source, junction, out_dir)
+        model = load_intersection(net, junction)
+    else:
+        net = build_cross(lengths=net_cfg.lengths_m, out_dir=out_dir, lane_width=net_cfg.lane_width_m,
+                          speed=scenario.vehicle.v_max, exit_length=net_cfg.exit_length_m)
+        model = load_intersection(net)
+    model.conflict_model(net_cfg.conflict_model_name())  # a clear error if the model does not exist here
+    if not any(model.conflict_model(net_cfg.conflict_model_name()).uses):
+        raise NetworkError(f"junction {model.junction_id!r} has no conflicts between its movements")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        zones = control_zones(net, model, zone_lengths(scenario, model))
+    for w in caught:
+        print(f"cavsumo: warning: {w.message}", file=sys.stderr)
+    if net_cfg.custom:
+        # CAVs enter in SUMO's traffic at any speed: the zone must let one stopped at its
+        # start reach the crossing speed, and one at full speed stop
+        veh = scenario.vehicle
+        need = veh.crossing_speed**2 / (2 * veh.a_max) + veh.v_max**2 / (2 * -veh.a_min)
+        for z in zones.values():
+            if z.length < need:
+                raise NetworkError(f"approach {z.approach} of junction {model.junction_id!r}: the network offers a control zone of "
+                                   f"only {z.length:.1f} m, at least {need:.1f} m are needed (stop from v_max, reach the crossing speed)")
+    rates = approach_rates(model, scenario.demand, generated=not net_cfg.custom)
+    flows = make_flows(model, {name: z.upstream for name, z in zones.items()}, rates, scenario.demand)
+    if not flows:
+        raise ConfigError("the demand has no flow: every approach rate is 0")
+    return model, zones, flows, net
+
+
 def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) -> RunResult:
     """Build the network and demand, simulate, measure and write `out_dir`."""
     wall0 = time.perf_counter()
@@ -86,20 +144,13 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
     out_dir = Path(out_dir)
     staging = prepare_out_dir(out_dir, overwrite=overwrite)
     try:
-        net = build_cross(
-            lengths=scenario.network.lengths_m,
-            out_dir=staging,
-            lane_width=scenario.network.lane_width_m,
-            speed=scenario.vehicle.v_max,
-            exit_length=scenario.network.exit_length_m,
-        )
-        model = load_intersection(net)
+        model, zones, flows, net = build_intersection(scenario, staging)
         strategy = STRATEGIES.create(scenario.strategy.name, scenario.strategy.param_dict(), seed=scenario.run.seed)
         controller = CONTROLLERS.create(scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed, vehicle=scenario.vehicle)
         route_file = staging / "routes.rou.xml"
-        routes = write_routes(model=model, demand=scenario.demand, vehicle=scenario.vehicle, duration_s=scenario.run.duration_s,
-                              path=route_file, tau=controller.time_gap_s or 1.0)
-        runner = Runner(scenario=scenario, model=model, routes=routes, strategy=strategy, controller=controller)
+        routes = write_routes(flows=flows, vehicle=scenario.vehicle, duration_s=scenario.run.duration_s, path=route_file,
+                              tau=controller.time_gap_s or 1.0, at_zone_start=not scenario.network.custom)
+        runner = Runner(scenario=scenario, model=model, zones=zones, routes=routes, strategy=strategy, controller=controller)
         try:
             record = runner.run(staging, net=net, route_file=route_file)
         except sumo.TraCIException as exc:

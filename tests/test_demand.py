@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cavsumo.config import DemandConfig, VehicleConfig
-from cavsumo.demand.poisson import flow_rates, write_routes
+from cavsumo.demand.poisson import approach_rates, edge_of, flow_rates, make_flows, write_routes
 from cavsumo.network.build import build_cross
 from cavsumo.network.model import load_intersection
 from cavsumo.sim import sumo
@@ -18,14 +18,16 @@ def intended_departures(tmp_path, demand: DemandConfig, duration: float, seed: i
     """Run SUMO, remove each CAV as it is inserted, and return intended departs per movement."""
     net = build_cross(lengths=(250, 250, 250, 250), out_dir=tmp_path)
     model = load_intersection(net)
-    routes = write_routes(model=model, demand=demand, vehicle=VehicleConfig(), duration_s=duration, path=tmp_path / "r.rou.xml")
+    flows = make_flows(model, {a.name: (a.edge_id,) for a in model.approaches}, approach_rates(model, demand, generated=True), demand)
+    routes = write_routes(flows=flows, vehicle=VehicleConfig(), duration_s=duration, path=tmp_path / "r.rou.xml")
     sumo.start(net=net, routes=tmp_path / "r.rou.xml", out_dir=tmp_path, step_s=0.1, seed=seed, duration_s=duration)
     times: dict[int, list[float]] = {}
     try:
         for _ in range(int(duration / 0.1)):
             sumo.step()
             for vid in sumo.simulation.getDepartedIDList():
-                m = routes[sumo.vehicle.getRouteID(vid)]
+                f = routes[sumo.vehicle.getRouteID(vid)]
+                m = next(m.index for m in model.movements if m.approach == f.approach and edge_of(m.to_lane) == f.to_edge)
                 times.setdefault(m, []).append(sumo.vehicle.getDeparture(vid) - sumo.vehicle.getDepartDelay(vid))
                 sumo.vehicle.remove(vid)
     finally:

@@ -23,7 +23,7 @@ from cavsumo.strategies.base import ZoneSnapshot, ZoneVehicle, append_new
 def draw_snapshot(*, rng: np.random.Generator, n: int, model: IntersectionModel, scenario: Scenario, reason: str = "period") -> ZoneSnapshot:
     """n CAVs in the control zones of `model`; the last to enter has no plan yet."""
     veh = scenario.vehicle
-    conflicts = model.conflict_model(scenario.network.conflict_model)
+    conflicts = model.conflict_model(scenario.network.conflict_model_name())
     shares = scenario.demand.shares()
     rates = np.asarray(scenario.demand.rates_veh_h, dtype=float)
     lanes = [a for a in model.approaches]

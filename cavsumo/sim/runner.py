@@ -17,7 +17,9 @@ from cavsumo.config import Scenario
 from cavsumo.control.analytic import Limits, Trajectory
 from cavsumo.control.base import Controller
 from cavsumo.errors import InfeasibleError, SimulationError
+from cavsumo.demand.poisson import Flow, edge_of
 from cavsumo.network.model import ConflictModel, IntersectionModel
+from cavsumo.network.zones import ControlZone
 from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival, latest_arrival
 from cavsumo.scheduling.schedule import SchedulingProblem
 from cavsumo.sim import sumo
@@ -77,6 +79,7 @@ class RunRecord:
     tracking_replans: int = 0
     controller_fallbacks: int = 0
     trajectories: list[tuple[float, str, int, float, float]] | None = None
+    uncontrolled: int = 0
 
 
 def _interp(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: float, target: float) -> float:
@@ -94,18 +97,25 @@ def _interp(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: float
 class Runner:
     """One simulation: owns the strategy, controller and the per-CAV records."""
 
-    def __init__(self, *, scenario: Scenario, model: IntersectionModel, routes: dict[str, int], strategy: Strategy, controller: Controller) -> None:
+    def __init__(self, *, scenario: Scenario, model: IntersectionModel, zones: dict[str, ControlZone], routes: dict[str, Flow],
+                 strategy: Strategy, controller: Controller) -> None:
         self.sc = scenario
         self.model = model
+        self.zones = zones
         self.routes = routes
+        self.pending: dict[str, tuple[Flow, float, float, float]] = {}
+        self.uncontrolled = 0
+        self.movement_of = {(m.from_lane, edge_of(m.to_lane)): m for m in model.movements}
+        self.lanes_of = {a.edge_id: a.lane_ids for a in model.approaches}
         self.strategy = strategy
         self.controller = controller
         veh = scenario.vehicle
         self.limits = Limits(v_min=veh.v_min, v_max=veh.v_max, a_min=veh.a_min, a_max=veh.a_max)
-        self.conflicts: ConflictModel = model.conflict_model(scenario.network.conflict_model)
+        self.conflicts: ConflictModel = model.conflict_model(scenario.network.conflict_model_name())
         lanes = [lane for a in model.approaches for lane in a.lane_ids]
         self.lane_index = {lane: i for i, lane in enumerate(lanes)}
-        self.lane_length = {lane: a.zone_length for a in model.approaches for lane in a.lane_ids}
+        self.lane_length: dict[str, float] = {}  # filled from SUMO on first use
+        self.edge_length = {a.edge_id: a.zone_length for a in model.approaches}
         self.active: dict[str, Tracked] = {}
         self.order: list[str] = []  # current plan order (vehicle ids)
         self.done: list[Tracked] = []
@@ -130,38 +140,90 @@ class Runner:
         self.tracking_replans = 0
 
     # ---- entry --------------------------------------------------------------------
-    def _enter(self, vid: str, t: float) -> Tracked:
+    def _depart(self, vid: str) -> None:
+        """A CAV was inserted: remember how far it has to its approach's stop line."""
         V = sumo.vehicle
+        flow = self.routes[V.getRouteID(vid)]
+        zone = self.zones[flow.approach]
+        d0 = V.getDrivingDistance(vid, zone.edge_id, self.edge_length[zone.edge_id])
+        self.pending[vid] = (flow, d0, V.getDistance(vid), V.getDeparture(vid) - V.getDepartDelay(vid))
+
+    def _incoming_lane(self, vid: str, edge_id: str) -> str | None:
+        """The lane at the stop line the CAV will use without changing lanes (None: it still must)."""
+        V = sumo.vehicle
+        lane = V.getLaneID(vid)
+        if lane.rsplit("_", 1)[0] == edge_id:
+            return lane
+        for entry in V.getBestLanes(vid):
+            if entry[0] == lane:
+                if entry[3] != 0:  # SUMO still wants to change lanes before the junction
+                    return None
+                return next((nl for nl in entry[5] if nl.rsplit("_", 1)[0] == edge_id), None)
+        return None
+
+    def _enter(self, vid: str, t: float) -> Tracked | None:
+        """Take control of a CAV that reached its control zone (None: not yet on a usable lane)."""
+        V = sumo.vehicle
+        flow, _, _, t_intended = self.pending[vid]
+        zone = self.zones[flow.approach]
+        lane_id = self._incoming_lane(vid, zone.edge_id)
+        mv = self.movement_of.get((lane_id, flow.to_edge)) if lane_id else None
+        if mv is None:
+            return None
+        del self.pending[vid]
         V.setSpeedMode(vid, sumo.SPEED_MODE_CONTROLLED)
-        movement = self.routes[V.getRouteID(vid)]
-        mv = self.model.movements[movement]
-        pos = V.getLanePosition(vid)
-        zone = self.lane_length[mv.from_lane] - pos
+        if len(self.lanes_of[zone.edge_id]) > 1:
+            V.setLaneChangeMode(vid, 0)  # lane-level order: no lane changes inside the zone
+        length = self.lane_length.get(lane_id)
+        if length is None:
+            length = self.lane_length[lane_id] = sumo.lane.getLength(lane_id)
+        dist = V.getDrivingDistance(vid, zone.edge_id, length, int(lane_id.rsplit("_", 1)[1]))
         speed = V.getSpeed(vid)
         veh = self.sc.vehicle
-        sigma = t + earliest_arrival(distance=zone, speed=speed, v_max=veh.v_max, a_max=veh.a_max)
+        sigma = t + earliest_arrival(distance=dist, speed=speed, v_max=veh.v_max, a_max=veh.a_max)
         sigma_hat = t + earliest_trackable_arrival(
-            distance=zone, speed=speed, crossing_speed=veh.crossing_speed, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min
+            distance=dist, speed=speed, crossing_speed=veh.crossing_speed, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min
         )
-        uses = tuple(sorted(self.conflicts.uses[movement], key=lambda p: p[1]))
         rec = Tracked(
             vid=vid,
-            movement=movement,
+            movement=mv.index,
             lane=self.lane_index[mv.from_lane],
-            zone_length=zone,
+            zone_length=dist,
             path_length=mv.path_length,
             odo0=V.getDistance(vid),
-            t_intended=V.getDeparture(vid) - V.getDepartDelay(vid),
+            t_intended=t_intended,
             t_enter=t,
             sigma=sigma,
             sigma_hat=sigma_hat,
-            uses=uses,
+            uses=tuple(sorted(self.conflicts.uses[mv.index], key=lambda p: p[1])),
             clearance=self.sc.headway.lateral(mv.turn),
             speed=speed,
         )
         self.active[vid] = rec
         self.lane_queue.setdefault(rec.lane, []).append(vid)
         return rec
+
+    def _arrivals(self, t: float) -> list[str]:
+        """Insert new CAVs and take control of those that reached their zone this step."""
+        for vid in sumo.simulation.getDepartedIDList():
+            self._depart(vid)
+        if not self.pending:
+            return []
+        get_distance = sumo.vehicle.getDistance
+        entered = []
+        gone = []
+        for vid, (flow, d0, odo0, _) in self.pending.items():
+            try:
+                d = d0 - (get_distance(vid) - odo0)
+            except sumo.TraCIException:  # left the network uncontrolled (never found a usable lane)
+                gone.append(vid)
+                continue
+            if d <= self.zones[flow.approach].length + 1e-6:
+                entered.append(vid)
+        for vid in gone:
+            del self.pending[vid]
+            self.uncontrolled += 1
+        return [vid for vid in entered if self._enter(vid, t) is not None]
 
     # ---- snapshot and plan --------------------------------------------------------
     def _snapshot(self, t: float, reason: str, new: list[str]) -> tuple[ZoneSnapshot, list[Tracked]]:
@@ -294,7 +356,7 @@ class Runner:
         vlen = sc.vehicle.length_m
         period = self.strategy.period_s
         next_period = period if period else math.inf
-        sumo.start(net=net, routes=route_file, out_dir=out_dir, step_s=dt, seed=sc.run.seed, duration_s=sc.run.duration_s)
+        sumo.start(net=net, routes=route_file, out_dir=out_dir, step_s=dt, seed=sc.run.seed, duration_s=sc.run.duration_s, fcd=sc.run.fcd)
         V = sumo.vehicle
         get_distance, get_speed, set_speed, get_fuel = V.getDistance, V.getSpeed, V.setSpeed, V.getFuelConsumption
         wall0 = time.perf_counter()
@@ -305,7 +367,7 @@ class Runner:
                 sumo.step()
                 steps += 1
                 t = k * dt  # the state just read is the FCD state of time k*dt (DESIGN §5.4)
-                new = [self._enter(vid, t).vid for vid in sumo.simulation.getDepartedIDList()]
+                new = self._arrivals(t)
                 finished: list[str] = []
                 rows = self.trajectory_rows
                 for vid, r in self.active.items():
@@ -360,7 +422,7 @@ class Runner:
             tracked, self.decisions, self.passages, not_inserted, steps, wall, self.infeasible_plans,
             min_rear_gap_m=self.min_rear_gap, min_rear_barrier_m=self.min_barrier,
             barrier_violations=self.barrier_violations, tracking_replans=self.tracking_replans,
-            controller_fallbacks=self.controller.fallbacks, trajectories=self.trajectory_rows,
+            controller_fallbacks=self.controller.fallbacks, trajectories=self.trajectory_rows, uncontrolled=self.uncontrolled,
         )
 
     def _release_reservations(self, r: Tracked) -> None:

@@ -15,6 +15,7 @@ import libsumo
 
 vehicle = libsumo.vehicle
 simulation = libsumo.simulation
+lane = libsumo.lane
 TraCIException = libsumo.TraCIException
 step = libsumo.simulationStep
 
@@ -38,7 +39,8 @@ def version() -> str:
         return "unknown"
 
 
-def start(*, net: Path, routes: Path, out_dir: Path, step_s: float, seed: int, duration_s: float, extra: tuple[str, ...] = ()) -> None:
+def start(*, net: Path, routes: Path, out_dir: Path, step_s: float, seed: int, duration_s: float, extra: tuple[str, ...] = (),
+          fcd: bool = False) -> None:
     """Start headless SUMO with ballistic stepping, junction collision checks and outputs."""
     args = [
         binary("sumo"),
@@ -59,6 +61,7 @@ def start(*, net: Path, routes: Path, out_dir: Path, step_s: float, seed: int, d
         "--no-step-log", "true",
         "--log", str(out_dir / "sumo.log"),
         "--duration-log.disable", "true",
+        *(("--fcd-output", str(out_dir / "fcd.xml")) if fcd else ()),
         *extra,
     ]
     libsumo.start(args)
@@ -73,3 +76,21 @@ def close() -> None:
 
 def has_display() -> bool:
     return bool(os.environ.get("DISPLAY"))
+
+
+def _with_net(net: Path, fn):
+    """Load only a network into libsumo (no simulation running) and call fn()."""
+    libsumo.start([binary("sumo"), "--net-file", str(net), "--no-step-log", "true", "--no-warnings", "true"])
+    try:
+        return fn()
+    finally:
+        close()
+
+
+def xy_to_lonlat(net: Path, points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Network coordinates to longitude/latitude with SUMO's own projection."""
+    return _with_net(net, lambda: [tuple(simulation.convertGeo(x, y, False)) for x, y in points])
+
+
+def lonlat_to_xy(net: Path, lon: float, lat: float) -> tuple[float, float]:
+    return _with_net(net, lambda: tuple(simulation.convertGeo(lon, lat, True)))

@@ -1,0 +1,6 @@
+"""sumo-gui export and replay of recorded runs (DESIGN §5.5)."""
+
+from cavsumo.export.bundle import export_run
+from cavsumo.export.replay import CHECK_TOLERANCE_M, ReplayResult, replay
+
+__all__ = ["CHECK_TOLERANCE_M", "ReplayResult", "export_run", "replay"]

@@ -1,0 +1,180 @@
+"""Real junctions: import OpenStreetMap data, list candidate junctions, make one signal-free.
+
+`import_osm` runs netconvert with options chosen for this tool (DESIGN §5.6):
+`--junctions.join` merges the clusters of nodes OSM draws at one intersection,
+`--tls.discard-loaded` drops OSM's traffic signals, `--keep-edges.by-vclass passenger`
+keeps the roads cars use, `--remove-edges.isolated` drops the bits left over,
+`--geometry.remove` simplifies edge geometry, `--osm.turn-lanes` reads turn lanes,
+`--output.original-names` keeps the OSM ids, `--no-turnarounds` forbids U-turns and
+`--junctions.limit-turn-speed -1` lets CAVs cross at the crossing speed (the model's
+assumption). `signal_free` then gives the chosen junction the `right_before_left` type
+(junction collision checks stay on; `unregulated` would switch them off).
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import sumolib
+
+from cavsumo.errors import NetworkError
+from cavsumo.network.build import netconvert_binary
+
+OSM_OPTIONS: tuple[str, ...] = (
+    "--geometry.remove",
+    "--junctions.join",
+    "--tls.discard-loaded",
+    "--no-turnarounds",
+    "--osm.turn-lanes",
+    "--output.original-names",
+    "--keep-edges.by-vclass", "passenger",
+    "--remove-edges.isolated",
+    "--junctions.limit-turn-speed", "-1",
+)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A junction where strategies can be compared: three or more arms."""
+
+    junction_id: str
+    lon: float | None
+    lat: float | None
+    x: float
+    y: float
+    arms: int
+    lanes_per_arm: tuple[int, ...]
+    node_type: str
+
+
+def _netconvert(args: list[str], what: str) -> None:
+    cmd = [netconvert_binary(), *args]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+    except FileNotFoundError:
+        raise NetworkError("netconvert not found; install eclipse-sumo") from None
+    if proc.returncode != 0:
+        lines = [ln.strip() for ln in (proc.stderr or proc.stdout).splitlines() if ln.strip()]
+        errors = [ln for ln in lines if ln.startswith("Error")]
+        raise NetworkError(f"netconvert rejected {what}: {(errors or lines or ['exit code %d' % proc.returncode])[0]}")
+
+
+def import_osm(osm_file: Path, out_dir: Path) -> Path:
+    """Convert an OSM file into `out_dir/net.xml` for this tool."""
+    osm_file = Path(osm_file)
+    if not osm_file.exists():
+        raise NetworkError(f"{osm_file}: no such OSM file")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    net = out_dir / "net.xml"
+    _netconvert(["--osm-files", str(osm_file.resolve()), *OSM_OPTIONS, "--output-file", str(net)], str(osm_file))
+    if not net.exists() or not _read(net).getEdges():
+        raise NetworkError(f"{osm_file}: the import has no roads for passenger cars")
+    return net
+
+
+def _read(net_path: Path):
+    try:
+        return sumolib.net.readNet(str(net_path), withInternal=True)
+    except Exception as exc:  # noqa: BLE001 - sumolib raises many kinds on bad files
+        raise NetworkError(f"{net_path}: not a readable SUMO network ({type(exc).__name__}: {exc})") from None
+
+
+def _normal_incoming(node) -> list:
+    return [e for e in node.getIncoming() if not e.getID().startswith(":") and e.allows("passenger")]
+
+
+def candidates(net_path: Path) -> list[Candidate]:
+    """Junctions with at least three incoming roads, with their position and lanes per arm."""
+    from cavsumo.sim import sumo
+
+    net = _read(Path(net_path))
+    nodes = [n for n in net.getNodes() if len(_normal_incoming(n)) >= 3]
+    geo = net.hasGeoProj() if hasattr(net, "hasGeoProj") else False
+    lonlat = sumo.xy_to_lonlat(Path(net_path), [n.getCoord()[:2] for n in nodes]) if nodes and geo else [None] * len(nodes)
+    out = []
+    for node, ll in zip(nodes, lonlat):
+        inc = _normal_incoming(node)
+        x, y = node.getCoord()[:2]
+        out.append(Candidate(node.getID(), ll[0] if ll else None, ll[1] if ll else None, x, y, len(inc),
+                             tuple(len(e.getLanes()) for e in inc), node.getType()))
+    return sorted(out, key=lambda c: (-c.arms, c.junction_id))
+
+
+def junction_at(net_path: Path, lon: float, lat: float) -> str:
+    """The candidate junction nearest to a longitude/latitude; outside the network is an error."""
+    from cavsumo.sim import sumo
+
+    net = _read(Path(net_path))
+    if not (hasattr(net, "hasGeoProj") and net.hasGeoProj()):
+        raise NetworkError(f"{net_path} has no geo-reference: give --junction ID instead of --lonlat")
+    x, y = sumo.lonlat_to_xy(Path(net_path), lon, lat)
+    (xmin, ymin), (xmax, ymax) = _bounds(net)
+    if not (xmin <= x <= xmax and ymin <= y <= ymax):
+        raise NetworkError(f"lon/lat {lon:g},{lat:g} is outside the network")
+    cands = [n for n in net.getNodes() if len(_normal_incoming(n)) >= 3]
+    if not cands:
+        raise NetworkError(f"{net_path} has no junction with three or more arms")
+    best = min(cands, key=lambda n: math.dist(n.getCoord()[:2], (x, y)))
+    return best.getID()
+
+
+def _bounds(net):
+    b = net.getBoundary()  # xmin, ymin, xmax, ymax
+    return (b[0], b[1]), (b[2], b[3])
+
+
+def check_junction(net_path: Path, junction_id: str) -> None:
+    """A usable junction exists, has three or more arms and at least one conflict."""
+    net = _read(Path(net_path))
+    if not net.hasNode(junction_id):
+        raise NetworkError(f"junction {junction_id!r} is not in {net_path}")
+    node = net.getNode(junction_id)
+    arms = len(_normal_incoming(node))
+    if arms < 3:
+        raise NetworkError(f"junction {junction_id!r} has {arms} arm(s); strategies need three or more")
+
+
+def signal_free(net_path: Path, junction_id: str, out_dir: Path) -> Path:
+    """A copy of the network in `out_dir/net.xml` with `junction_id` of type right_before_left.
+
+    The network goes through SUMO's plain XML (nodes, edges, connections, signal plans):
+    the junction's type is changed and its signal plan dropped there, then netconvert
+    rebuilds it (patching a signalised junction of a built net directly crashes
+    netconvert 1.28 on some networks). Coordinates and geo-reference are kept.
+    """
+    check_junction(net_path, junction_id)
+    out_dir = Path(out_dir)
+    plain = out_dir / "plain"
+    _netconvert(["--sumo-net-file", str(Path(net_path).resolve()), "--plain-output-prefix", str(plain)], str(net_path))
+    nodes = ET.parse(f"{plain}.nod.xml")
+    tl_ids = set()
+    for node in nodes.getroot().iter("node"):
+        if node.get("id") == junction_id:
+            node.set("type", "right_before_left")
+            if node.get("tl"):
+                tl_ids.add(node.attrib.pop("tl"))
+    nodes.write(f"{plain}.nod.xml", encoding="UTF-8", xml_declaration=True)
+    args = ["--node-files", f"{plain}.nod.xml", "--edge-files", f"{plain}.edg.xml", "--connection-files", f"{plain}.con.xml"]
+    tll = Path(f"{plain}.tll.xml")
+    if tll.exists():
+        tree = ET.parse(tll)
+        root = tree.getroot()
+        for el in list(root):
+            if (el.tag == "tlLogic" and el.get("id") in tl_ids) or (el.tag == "connection" and el.get("tl") in tl_ids):
+                root.remove(el)
+        tree.write(tll, encoding="UTF-8", xml_declaration=True)
+        args += ["--tllogic-files", str(tll)]
+    typ = Path(f"{plain}.typ.xml")
+    if typ.exists():
+        args += ["--type-files", str(typ)]
+    net = out_dir / "net.xml"
+    _netconvert([*args, "--no-turnarounds", "--offset.disable-normalization", "--junctions.limit-turn-speed", "-1",
+                 "--output-file", str(net)], str(net_path))
+    for part in out_dir.glob("plain.*"):
+        part.unlink()
+    return net

@@ -1,0 +1,125 @@
+"""Real junctions: OSM import, candidate listing, strategies on 3-, 4- (multi-lane) and 5-arm
+junctions of a hand-made OSM file and of a real OSM-derived network shipped with SUMO."""
+
+from pathlib import Path
+
+import pytest
+import sumo as sumo_pkg
+
+from cavsumo.cli import main
+from cavsumo.config import DemandConfig, NetworkConfig, PluginConfig, RunConfig, Scenario
+from cavsumo.network import osm
+from cavsumo.run import run_scenario
+
+pytestmark = pytest.mark.sumo
+
+DATA = Path(__file__).parent / "data"
+INGOLSTADT = Path(sumo_pkg.__file__).parent / "tools" / "game" / "fkk_in" / "ingolstadt.net.xml.gz"
+
+
+@pytest.fixture(scope="module")
+def town(tmp_path_factory):
+    return osm.import_osm(DATA / "small_town.osm", tmp_path_factory.mktemp("town"))
+
+
+def test_import_drops_signals_and_footways(town):
+    cands = {c.junction_id: c for c in osm.candidates(town)}
+    assert {"1": 4, "5": 5, "9": 3} == {k: c.arms for k, c in cands.items()}
+    assert cands["1"].node_type == "priority"  # the OSM traffic signal is gone
+    assert cands["1"].lanes_per_arm.count(2) == 2  # the four-lane street: two lanes per direction
+    assert cands["1"].lon == pytest.approx(11.0, abs=1e-5) and cands["1"].lat == pytest.approx(48.0, abs=1e-5)
+    assert osm.junction_at(town, 11.0041, 48.0001) == "5"
+
+
+def test_cli_lists_junctions(town, capsys):
+    assert main(["osm", "junctions", str(town)]) == 0
+    out = capsys.readouterr().out
+    assert "lanes per arm" in out and "48.002000" in out
+
+
+@pytest.mark.parametrize("junction", ["1", "5", "9"])
+@pytest.mark.parametrize("strategy", ["fifo", "modified-fifo", "dr", "mcts", "exact"])
+def test_every_strategy_on_the_hand_made_junctions(town, tmp_path, junction, strategy):
+    params = (("iterations", 8),) if strategy == "mcts" else ()
+    sc = Scenario(run=RunConfig(duration_s=600.0, seed=1), network=NetworkConfig(net=str(town), junction=junction),
+                  demand=DemandConfig(rates_veh_h=(250.0,) * 4)).replace(strategy=PluginConfig(strategy, params))
+    res = run_scenario(sc, out_dir=tmp_path / "run")
+    s, v = res.summary, res.vehicles
+    assert s["collisions"] == 0
+    assert s["vehicles_crossed"] > 80
+    assert (v[v["crossed"]]["arrival_error_s"].abs() <= 0.1).mean() >= 0.99
+    assert s["min_headway_s"] >= 1.5 - 0.1
+    approaches = set(v["approach"])
+    assert len(approaches) == {"1": 4, "5": 5, "9": 3}[junction]
+
+
+@pytest.mark.parametrize("strategy", ["fifo", "dr", "mcts"])
+def test_real_osm_network_multilane_junction(tmp_path, strategy):
+    params = (("iterations", 8),) if strategy == "mcts" else ()
+    sc = Scenario(run=RunConfig(duration_s=600.0, seed=2), network=NetworkConfig(net=str(INGOLSTADT), junction="gneJ21"),
+                  demand=DemandConfig(rates_veh_h=(200.0,) * 4)).replace(strategy=PluginConfig(strategy, params))
+    res = run_scenario(sc, out_dir=tmp_path / "run")
+    assert res.summary["collisions"] == 0
+    assert res.summary["vehicles_crossed"] > 80
+    lanes = res.vehicles["movement"].nunique()
+    assert lanes >= 6
+
+
+def test_run_by_lonlat_and_scenario_file(town, tmp_path, capsys):
+    path = tmp_path / "s.toml"
+    path.write_text(f'[network]\nnet = "{town}"\nlonlat = [11.0041, 48.0001]\n[run]\nduration_s = 120.0\n')
+    assert main(["run", "--scenario", str(path), "--out", str(tmp_path / "r")]) == 0
+    from cavsumo.config import load_scenario
+
+    assert load_scenario(tmp_path / "r" / "config.toml").network.lonlat == (11.0041, 48.0001)
+    assert (tmp_path / "r" / "net.xml").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["--junction", "nope"], "junction 'nope' is not in"),
+        (["--junction", "4"], "has 1 arm(s)"),
+        (["--lonlat", "12.5,40.0"], "is outside the network"),
+        (["--lonlat", "11.0", ], "--lonlat must be 2 comma-separated numbers"),
+    ],
+)
+def test_bad_junctions_are_one_line_errors(town, tmp_path, capsys, argv, fragment):
+    out = tmp_path / "never"
+    code = main(["run", "--net", str(town), *argv, "--duration", "30", "--out", str(out)]) if argv[0] != "--lonlat" or "," in argv[1] else None
+    if code is None:
+        with pytest.raises(SystemExit) as exc:
+            main(["run", "--net", str(town), *argv, "--out", str(out)])
+        assert exc.value.code == 2
+    else:
+        assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert fragment in err
+    assert not out.exists()
+
+
+def test_junction_without_conflicts_and_short_zones(tmp_path, capsys):
+    assert main(["run", "--net", str(INGOLSTADT), "--junction", "307836291", "--out", str(tmp_path / "a")]) == 2
+    assert "has no conflicts" in capsys.readouterr().err
+    assert main(["run", "--net", str(INGOLSTADT), "--junction", "335525545", "--out", str(tmp_path / "b")]) == 2
+    assert "at least 75.0 m are needed" in capsys.readouterr().err
+
+
+def test_osm_file_netconvert_rejects(tmp_path, capsys):
+    bad = tmp_path / "bad.osm"
+    bad.write_text("<osm><node id='1' lat='x' lon='y'/></osm>")
+    assert main(["osm", "import", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("cavsumo: error:") and "\n" not in err
+    assert main(["osm", "import", str(tmp_path / "missing.osm"), "--out", str(tmp_path / "o")]) == 2
+    assert "no such OSM file" in capsys.readouterr().err
+
+
+def test_sweep_on_a_users_junction(town, tmp_path):
+    from cavsumo.experiments.sweep import load_sweep, run_sweep
+
+    path = tmp_path / "sw.toml"
+    path.write_text(f'[network]\nnet = "{town}"\njunction = "5"\n[run]\nduration_s = 120.0\n'
+                    '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n')
+    df = run_sweep(load_sweep(path), out_dir=tmp_path / "out", workers=2, progress=False)
+    assert (df["status"] == "complete").all() and set(df["strategy"]) == {"fifo", "dr"}

@@ -260,3 +260,27 @@ def controllers(*, calls: int = 20000, rate: float = 450.0, duration_s: float = 
     if out:
         _write_rows([fig], out)
     return fig
+
+
+def sweep_speedup(*, runs: int = 8, duration_s: float = 1200.0, rate: float = 450.0, out: Path | None = None) -> dict:
+    """Wall time of the same CPU-bound sweep with 1 and with 2 local workers (one run each)."""
+    from cavsumo.experiments.sweep import load_sweep, run_sweep
+
+    fig: dict = {"runs": float(runs), "duration_s": duration_s}
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / "sweep.toml"
+        seeds = ", ".join(str(s) for s in range(1, runs + 1))
+        spec.write_text(f"[run]\nduration_s = {duration_s}\n[demand]\nrates_veh_h = [{rate}, {rate}, {rate}, {rate}]\n"
+                        f"[sweep]\nseeds = [{seeds}]\n", encoding="utf-8")
+        plan = load_sweep(spec)
+        for workers in (1, 2):
+            t0 = time.perf_counter()
+            df = run_sweep(plan, out_dir=Path(tmp) / f"w{workers}", workers=workers, progress=False)
+            fig[f"workers_{workers}_s"] = time.perf_counter() - t0
+            assert (df["status"] == "complete").all()
+    fig["speedup"] = fig["workers_1_s"] / fig["workers_2_s"]
+    for key, value in fig.items():
+        print(f"{key:>14}: {value:.3f}")
+    if out:
+        _write_rows([fig], out)
+    return fig

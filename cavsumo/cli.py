@@ -152,8 +152,9 @@ def _parser() -> argparse.ArgumentParser:
                            description="overhead: bare SUMO vs cavsumo FIFO + analytic on the same demand; "
                                        "strategies: decision time and sequences evaluated vs number of CAVs; "
                                        "optimality: gap of each strategy to the exact optimum (and exact vs the HiGHS MILP); "
-                                       "controllers: cost per vehicle per step and whole-run wall time, analytic vs cbf-qp.")
-    bench.add_argument("which", choices=["overhead", "strategies", "optimality", "controllers"], help="which benchmark")
+                                       "controllers: cost per vehicle per step and whole-run wall time, analytic vs cbf-qp; "
+                                       "sweep: the same 8-run sweep with 1 and 2 workers.")
+    bench.add_argument("which", choices=["overhead", "strategies", "optimality", "controllers", "sweep"], help="which benchmark")
     bench.add_argument("--rate", type=float, default=450.0, metavar="VEH_H", help="overhead: arrival rate per lane (default 450)")
     bench.add_argument("--duration", type=float, default=1200.0, metavar="S", help="overhead: simulated time (default 1200)")
     bench.add_argument("--repeat", type=int, default=3, help="overhead: repetitions, the median is reported (default 3)")
@@ -342,8 +343,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         bench.strategies(samples=args.samples, seed=args.seed, out=args.out, plot=args.plot)
     elif args.which == "optimality":
         bench.optimality(count=args.count, seed=args.seed, out=args.out)
-    else:
+    elif args.which == "controllers":
         bench.controllers(rate=args.rate, duration_s=args.duration, repeat=args.repeat, out=args.out)
+    else:
+        bench.sweep_speedup(duration_s=args.duration, rate=args.rate, out=args.out)
     return 0
 
 

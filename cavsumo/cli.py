@@ -90,6 +90,26 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="root seed for SUMO, demand and strategies")
     run.add_argument("--out", type=Path, metavar="DIR", help="run directory (default: results/run-<UTC time>)")
     run.add_argument("--force", action="store_true", help="replace an existing non-empty output directory")
+    run.add_argument("--export", type=Path, metavar="DIR", help="also record FCD and export a self-contained sumo-gui replay folder")
+
+    ex = sub.add_parser("export", help="export a run (recorded with FCD) as a self-contained sumo-gui replay folder",
+                        description="Write DIR with a .sumocfg, the net, vehicle types, routes (first recorded state of every "
+                                    "vehicle), the FCD trajectories and gui settings; nothing refers outside DIR.")
+    ex.add_argument("run_dir", type=Path, metavar="RUN_DIR")
+    ex.add_argument("out", type=Path, metavar="DIR")
+    ex.add_argument("--color-by", choices=["state", "delay"], default="state", help="vehicle colours (default: state)")
+    ex.add_argument("--force", action="store_true", help="replace a non-empty DIR")
+
+    rp_ = sub.add_parser("replay", help="replay an exported run (every vehicle gets its recorded speed each step)",
+                         description="Replay without any strategy or controller code. --check compares the replay's positions "
+                                     "with the recorded FCD and prints max_deviation_m (exit 1 above 0.05 m). --gui opens "
+                                     "sumo-gui (needs a display: use xvfb-run -a on a headless machine).")
+    rp_.add_argument("export_dir", type=Path, metavar="DIR")
+    rp_.add_argument("--gui", action="store_true", help="show the replay in sumo-gui")
+    rp_.add_argument("--screenshot", type=Path, metavar="PNG", help="write a screenshot of sumo-gui (implies --gui)")
+    rp_.add_argument("--at", type=float, metavar="T", help="simulated time of the screenshot (default: half way)")
+    rp_.add_argument("--check", action="store_true", help="compare with the recorded FCD")
+    rp_.add_argument("--end", type=float, metavar="T", help="stop at this simulated time")
 
     net = sub.add_parser("network", help="build the 4-arm signal-free cross with netconvert",
                          description="Build the single-lane 4-arm signal-free intersection (right_before_left) "
@@ -231,12 +251,45 @@ def _print_summary(s: dict, out_dir: Path) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from cavsumo.run import run_scenario
 
     sc = _scenario_from_args(args)
+    if args.export is not None:
+        sc = sc.replace(run=dataclasses.replace(sc.run, fcd=True))
     out = args.out or Path("results") / ("run-" + datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S"))
+    if args.export is not None:
+        from cavsumo.export import export_run
+
+        if args.export.exists() and any(args.export.iterdir()) and not args.force:
+            raise CavsumoError(f"export directory {args.export} exists and is not empty (use --force to replace it)")
     result = run_scenario(sc, out_dir=out, overwrite=args.force)
     _print_summary(result.summary, result.out_dir)
+    if args.export is not None:
+        print(f"replay: {export_run(result.out_dir, args.export, overwrite=args.force)}")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from cavsumo.export import export_run
+
+    print(export_run(args.run_dir, args.out, color_by=args.color_by, overwrite=args.force))
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from cavsumo.export import CHECK_TOLERANCE_M, replay
+
+    res = replay(args.export_dir, gui=args.gui or args.screenshot is not None, screenshot=args.screenshot, at=args.at,
+                 check=args.check, end=args.end)
+    if res.screenshot is not None:
+        print(f"screenshot: {res.screenshot}")
+    if args.check:
+        print(f"max_deviation_m={res.max_deviation_m:.6f}")
+        if res.max_deviation_m is None or res.max_deviation_m > CHECK_TOLERANCE_M:
+            print(f"cavsumo: replay deviates more than {CHECK_TOLERANCE_M} m from the record", file=sys.stderr)
+            return 1
     return 0
 
 
@@ -354,6 +407,8 @@ COMMANDS = {
     "run": cmd_run,
     "network": cmd_network,
     "sweep": cmd_sweep,
+    "export": cmd_export,
+    "replay": cmd_replay,
     "osm": cmd_osm,
     "report": cmd_report,
     "plot": cmd_plot,

@@ -110,6 +110,8 @@ def _parser() -> argparse.ArgumentParser:
     rp_.add_argument("--at", type=float, metavar="T", help="simulated time of the screenshot (default: half way)")
     rp_.add_argument("--check", action="store_true", help="compare with the recorded FCD")
     rp_.add_argument("--end", type=float, metavar="T", help="stop at this simulated time")
+    rp_.add_argument("--realtime", type=float, default=1.0, metavar="X",
+                     help="--gui: play at X times real time (default 1; 0 = as fast as possible)")
 
     net = sub.add_parser("network", help="build the 4-arm signal-free cross with netconvert",
                          description="Build the single-lane 4-arm signal-free intersection (right_before_left) "
@@ -282,7 +284,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from cavsumo.export import CHECK_TOLERANCE_M, replay
 
     res = replay(args.export_dir, gui=args.gui or args.screenshot is not None, screenshot=args.screenshot, at=args.at,
-                 check=args.check, end=args.end)
+                 check=args.check, end=args.end, realtime=args.realtime)
     if res.screenshot is not None:
         print(f"screenshot: {res.screenshot}")
     if args.check:

@@ -44,12 +44,11 @@ STATE_COLORS: dict[str, tuple[int, int, int, int]] = {
 }
 NO_DELAY_COLOR = (200, 200, 200, 255)  # a CAV that never reached the stop line
 DELAY_SCALE_S = 10.0  # delay colour: green at 0 s, yellow at half, red at and above this
-VIEW_HALF_WIDTH_M = 130.0  # the initial view shows about this far around the junction (vertically)
+VIEW_HALF_WIDTH_M = 160.0  # the view shows this far up and down from the junction (about ±260 m across)
 
 # options of the original run carried into the replay (its physics must match), taken
 # from the configuration SUMO writes at the top of fcd.xml
 _CARRIED_GROUPS = ("processing",)
-_CARRIED_TIME = ("step-length",)
 _DEFAULT_OPTIONS = (
     ("step-method.ballistic", "true"),
     ("collision.check-junctions", "true"),
@@ -244,14 +243,18 @@ def _color_schedule(times: dict[str, float] | None, first_step: int, dt: float, 
     return schedule
 
 
-def _junction_center(net: Path) -> tuple[float, float]:
-    """Centre of the junction with most incoming lanes (the controlled intersection)."""
-    best, center = -1, (0.0, 0.0)
+def _junction_center(net: Path, junction_id: str | None = None) -> tuple[float, float]:
+    """Centre of the controlled junction: `junction_id` if the net has it, else the
+    right-before-left (then any non-dead-end) junction with most incoming lanes."""
+    best, center = (-1, -1), (0.0, 0.0)
     for _, elem in ET.iterparse(str(net), events=("end",)):
         if elem.tag == "junction" and elem.get("type") not in ("internal", "dead_end"):
-            n = len(elem.get("incLanes", "").split())
-            if n > best:
-                best, center = n, (float(elem.get("x", 0.0)), float(elem.get("y", 0.0)))
+            xy = (float(elem.get("x", 0.0)), float(elem.get("y", 0.0)))
+            if junction_id is not None and elem.get("id") == junction_id:
+                return xy
+            rank = (int(elem.get("type") == "right_before_left"), len(elem.get("incLanes", "").split()))
+            if rank > best:
+                best, center = rank, xy
         if elem.tag in ("edge", "junction", "connection"):
             elem.clear()
     return center
@@ -266,20 +269,22 @@ def _write_xml(root: ET.Element, path: Path) -> None:
     ET.ElementTree(root).write(path, encoding="UTF-8", xml_declaration=True)
 
 
-def gui_settings(center: tuple[float, float], *, snapshot: tuple[str, float] | None = None) -> ET.Element:
-    """`<viewsettings>`: the vehicles' own (setColor) colour, a view on the junction."""
+def gui_settings(center: tuple[float, float], zoom: float) -> ET.Element:
+    """`<viewsettings>`: vehicles drawn in their own colour (set by the replay driver with
+    setColor), a 50 m grid, and a view on the junction."""
     root = ET.Element("viewsettings")
     scheme = ET.SubElement(root, "scheme", name="cavsumo replay")
-    ET.SubElement(scheme, "background", backgroundColor="0.93,0.93,0.89", showGrid="0")
-    # vehicleMode 0: "given vehicle/type/route color", i.e. the colour set by the driver
-    ET.SubElement(scheme, "vehicles", vehicleMode="0", vehicleQuality="2", vehicleExaggeration="1.50",
-                  minVehicleSize="1.00", showBlinker="0")
+    ET.SubElement(scheme, "opengl", antialiase="1", dither="0")
+    ET.SubElement(scheme, "background", backgroundColor="0.93,0.93,0.89", showGrid="1", gridXSize="50.00", gridYSize="50.00")
+    # vehicleMode 0: "given vehicle/type/route color"; quality 1: filled boxes, so the
+    # whole vehicle shows its state colour; exaggerated to stay visible when zoomed out
+    ET.SubElement(scheme, "vehicles", vehicleMode="0", vehicleQuality="1", vehicle_exaggeration="2.00",
+                  vehicle_minSize="1.00", showBlinker="0")
     ET.SubElement(scheme, "legend", showSizeLegend="1")
-    # zoom 100 fits the whole network; this zoom shows about VIEW_HALF_WIDTH_M around the centre
-    ET.SubElement(root, "viewport", x=_fmt(center[0]), y=_fmt(center[1]), zoom="ZOOM")
+    ET.SubElement(root, "viewport", x=_fmt(center[0]), y=_fmt(center[1]), zoom=_fmt(zoom))
+    # 0: libsumo's close() hangs after a sumo-gui delay of ~50 ms or more (SUMO 1.28);
+    # `cavsumo replay --gui` paces the replay itself
     ET.SubElement(root, "delay", value="0")
-    if snapshot is not None:
-        ET.SubElement(root, "snapshot", file=snapshot[0], time=_fmt(snapshot[1]))
     return root
 
 
@@ -291,6 +296,16 @@ def _net_zoom(net: Path, center: tuple[float, float]) -> float:
             size = max(b[2] - b[0], b[3] - b[1])
             return max(100.0, 100.0 * size / (2 * VIEW_HALF_WIDTH_M))
     return 100.0
+
+
+def _dump_meta(meta: dict) -> str:
+    """replay.json: one line per top-level key and per vehicle (small, still readable)."""
+    def line(key: str, value: object, indent: str) -> str:
+        return f"{indent}{json.dumps(key)}: {json.dumps(value, allow_nan=False, separators=(', ', ': '))}"
+
+    head = [line(k, v, " ") for k, v in meta.items() if k != "vehicles"]
+    rows = [line(vid, v, "  ") for vid, v in meta["vehicles"].items()]
+    return "{\n" + ",\n".join(head) + ',\n "vehicles": {\n' + ",\n".join(rows) + "\n }\n}\n"
 
 
 def export_run(run_dir: Path, out_dir: Path, *, color_by: str = "state", overwrite: bool = False) -> Path:
@@ -355,7 +370,7 @@ def export_run(run_dir: Path, out_dir: Path, *, color_by: str = "state", overwri
         _write_xml(add, staging / VTYPES)
 
         routes = ET.Element("routes")
-        used_routes: dict[str, str] = {}
+        used_routes: dict[tuple[str, str], str] = {}  # (run's route id, edges) -> exported route id
         rows = []
         for order, (vid, (k, v)) in enumerate(first.items()):
             rid = _route_of(vid, owner)
@@ -365,12 +380,13 @@ def export_run(run_dir: Path, out_dir: Path, *, color_by: str = "state", overwri
             edge, _, lane_index = v.lane.rpartition("_")
             if edge not in edges:
                 raise CavsumoError(f"vehicle {vid} first appears on lane {v.lane}, which is not on its route")
-            edges = edges[edges.index(edge):]
-            key = " ".join(edges)
-            route_id = used_routes.setdefault(key, rid if rid not in used_routes.values() else f"{rid}_{len(used_routes)}")
-            rows.append((k, order, vid, v, route_id, lane_index))
-        for key, route_id in used_routes.items():
-            ET.SubElement(routes, "route", id=route_id, edges=key)
+            # the route from where the vehicle was first recorded (its first edge in cavsumo runs)
+            key = (rid, " ".join(edges[edges.index(edge):]))
+            if key not in used_routes:
+                used_routes[key] = rid if not any(r == rid for r in used_routes.values()) else f"{rid}_{len(used_routes)}"
+            rows.append((k, order, vid, v, used_routes[key], lane_index))
+        for (_, route_edges_text), route_id in used_routes.items():
+            ET.SubElement(routes, "route", id=route_id, edges=route_edges_text)
         vehicles_meta: dict[str, dict] = {}
         rows.sort(key=lambda r: (r[0], r[1]))  # sorted by depart: SUMO drops vehicles of unsorted files
         for k, _, vid, v, route_id, lane_index in rows:
@@ -388,10 +404,11 @@ def export_run(run_dir: Path, out_dir: Path, *, color_by: str = "state", overwri
             vehicles_meta[vid] = meta
         _write_xml(routes, staging / ROUTES)
 
-        center = _junction_center(net)
-        settings = gui_settings(center)
-        settings.find("viewport").set("zoom", _fmt(_net_zoom(net, center)))  # type: ignore[union-attr]
-        _write_xml(settings, staging / GUI_SETTINGS)
+        network = config.get("network", {})
+        junction = next((str(network[k]) for k in ("junction", "junction_id") if network.get(k)), None)
+        center = _junction_center(net, junction)
+        zoom = _net_zoom(net, center)
+        _write_xml(gui_settings(center, zoom), staging / GUI_SETTINGS)
 
         cfg = ET.Element("configuration")
         inp = ET.SubElement(cfg, "input")
@@ -428,10 +445,10 @@ def export_run(run_dir: Path, out_dir: Path, *, color_by: str = "state", overwri
             "state_colors": {k: list(v) for k, v in STATE_COLORS.items()},
             "delay_scale_s": DELAY_SCALE_S,
             "files": {"sumocfg": SUMOCFG, "net": NET, "vtypes": VTYPES, "routes": ROUTES, "fcd": FCD, "gui_settings": GUI_SETTINGS},
-            "view": {"x": center[0], "y": center[1], "zoom": _net_zoom(net, center)},
+            "view": {"x": center[0], "y": center[1], "zoom": zoom},
             "vehicles": vehicles_meta,
         }
-        (staging / REPLAY_JSON).write_text(json.dumps(meta_all, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+        (staging / REPLAY_JSON).write_text(_dump_meta(meta_all), encoding="utf-8")
         if out_dir.exists():
             shutil.rmtree(out_dir) if out_dir.is_dir() else out_dir.unlink()
         staging.replace(out_dir)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import tempfile
+import time
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +38,8 @@ ARRIVAL_MARGIN_M = 1e-3
 # two steps, so this removes about TRACKING_GAIN of the error every step.
 TRACKING_GAIN = 0.2
 CHECK_PRECISION = 6
+
+_gui_started = False  # libsumo cannot start sumo-gui a second time in one process
 
 
 @dataclass(frozen=True)
@@ -134,29 +137,28 @@ def _hold_before_arrival(V, vid: str, speed: float, dt: float, lane_length: dict
     return speed if speed <= cap else max(0.0, cap)
 
 
-def _snapshot_settings(export_dir: Path, meta: dict, path: Path, t: float, out: Path) -> Path:
-    """A copy of the export's gui settings with a `<snapshot>` at time t."""
-    import xml.etree.ElementTree as ET
-
-    root = ET.parse(export_dir / meta["files"]["gui_settings"]).getroot()
-    ET.SubElement(root, "snapshot", file=str(path), time=f"{t:g}")
-    ET.ElementTree(root).write(out, encoding="UTF-8", xml_declaration=True)
-    return out
-
-
 def replay(export_dir: Path, *, gui: bool = False, screenshot: Path | None = None, at: float | None = None,
-           check: bool = False, end: float | None = None) -> ReplayResult:
-    """Replay an export (see module doc). `screenshot` (implies `gui`) writes a PNG of the
-    view at time `at` (default: half way); `check` compares every recorded position with
-    the replay's own FCD; `end` stops early (seconds)."""
+           check: bool = False, end: float | None = None, realtime: float = 1.0) -> ReplayResult:
+    """Replay an export (see the module doc).
+
+    gui: show it in sumo-gui (needs a display; paced at `realtime` x real time, 0 = as
+    fast as possible). screenshot: write a PNG of the view at time `at` (default: half
+    way) and stop there unless `end` is given; implies gui, never paced. check: compare
+    every recorded (time, vehicle) position with the replay's own FCD. end: stop at this
+    simulated time (s)."""
     from cavsumo.sim import sumo
 
+    global _gui_started
     export_dir = Path(export_dir)
     meta = load_export(export_dir)
     if screenshot is not None:
         gui = True
     if gui and not sumo.has_display():
         raise CavsumoError(NO_DISPLAY)
+    if gui and _gui_started:
+        raise CavsumoError("sumo-gui can be started only once per process (libsumo): replay again in a new process")
+    if not (math.isfinite(realtime) and realtime >= 0):
+        raise CavsumoError(f"the real-time factor must be >= 0, got {realtime}")
     dt = float(meta["step_s"])
     stop = int(meta["last_step"])
     if end is not None:
@@ -168,12 +170,18 @@ def replay(export_dir: Path, *, gui: bool = False, screenshot: Path | None = Non
         screenshot = Path(screenshot).resolve()
         if at is None:
             at = stop * dt / 2
-        shot_step = step_index(at, dt)
-        if not 0 <= shot_step <= stop:
+        if not math.isfinite(at) or not 0 <= step_index(at, dt) <= stop:
             raise CavsumoError(f"--at {at:g} s is outside the replayed time 0..{stop * dt:g} s")
+        # the view exists only after the first step: frame 0 (no vehicle yet) cannot be shot
+        shot_step = max(step_index(at, dt), 1)
+        if end is None:
+            stop = shot_step  # nothing after the screenshot is needed
         screenshot.parent.mkdir(parents=True, exist_ok=True)
         if screenshot.exists():
             screenshot.unlink()
+    if gui:
+        stop = max(stop, 1)  # closing sumo-gui right after its first step kills the process
+    pace = dt / realtime if gui and screenshot is None and realtime > 0 else 0.0
     files = meta["files"]
     cfg = export_dir / files["sumocfg"]
 
@@ -183,30 +191,31 @@ def replay(export_dir: Path, *, gui: bool = False, screenshot: Path | None = Non
         for vid, v in meta["vehicles"].items():
             for s, c in v["colors"][1:]:
                 color_changes[s - 1].append((vid, tuple(c)))
-
-    # vehicles that left the network during the recording: removed when the record drops
-    # them, and kept from arriving earlier (their last recorded frame) by rounding
-    leaving: dict[int, list[str]] = defaultdict(list)
-    final: dict[int, set[str]] = defaultdict(set)
+    # vehicles that left the network during the recording, by their last recorded frame
+    last_frame: dict[int, set[str]] = defaultdict(set)
     for vid, v in meta["vehicles"].items():
         if v["last_step"] < int(meta["last_step"]):
-            leaving[v["last_step"]].append(vid)
-            final[v["last_step"]].add(vid)
+            last_frame[v["last_step"]].add(vid)
     lane_length: dict[str, float] = {}
 
     with tempfile.TemporaryDirectory(prefix="cavsumo-replay-") as tmp:
         tmpdir = Path(tmp)
-        args = [sumo.binary("sumo-gui" if gui else "sumo"), "-c", str(cfg), "--end", f"{(stop + 1) * dt:g}",
+        # end one step after the last one run: sumo-gui must not reach its end on its own
+        # while libsumo still holds it (a very short replay then hung or exited)
+        args = [sumo.binary("sumo-gui" if gui else "sumo"), "-c", str(cfg), "--end", f"{(stop + 2) * dt:g}",
                 "--log", str(tmpdir / "sumo.log")]
         if check:
             # more digits than the record: the deviation is then the replay's, not SUMO's rounding
             args += ["--fcd-output", str(tmpdir / "fcd.xml"), "--precision", str(CHECK_PRECISION)]
         if not gui:
             args += ["--no-warnings", "true"]  # the original run's log has them (collisions etc.)
-        if gui:
-            settings = export_dir / files["gui_settings"]
-            args += ["--start", "--quit-on-end", "--window-size", WINDOW_SIZE, "-g", str(settings)]
+        else:
+            # a sumo-gui delay of ~50 ms or more makes libsumo's close() hang (1.28): pace here
+            args += ["--start", "--quit-on-end", "--delay", "0", "--window-size", WINDOW_SIZE,
+                     "-g", str(export_dir / files["gui_settings"])]
         try:
+            if gui:
+                _gui_started = True
             sumo.libsumo.start(args)
         except sumo.TraCIException as exc:
             raise SimulationError(f"SUMO could not load {cfg}: {exc}") from None
@@ -214,12 +223,13 @@ def replay(export_dir: Path, *, gui: bool = False, screenshot: Path | None = Non
         set_speed, set_color, get_position = V.setSpeed, V.setColor, V.getPosition
         frames = _frames_by_step(export_dir / files["fcd"], dt)
         pending: list = []
-        current = {v.id: v for v in _frame_at(frames, pending, 0)}
+        current = {v.id: v for v in _frame_at(frames, pending, 0)}  # recorded frame k
         seen: set[str] = set()
         steps = 0
+        wall0 = time.perf_counter()
         try:
             for k in range(stop + 1):
-                sumo.step()
+                sumo.step()  # the simulation now shows frame k
                 steps += 1
                 present = set(V.getIDList())
                 for vid in present - seen:
@@ -227,31 +237,36 @@ def replay(export_dir: Path, *, gui: bool = False, screenshot: Path | None = Non
                     seen.add(vid)
                 if k == stop:
                     break
-                for vid in leaving.get(k, ()):
-                    if vid in present:  # it left the network in the next recorded step
+                for vid in last_frame.get(k, ()):
+                    if vid in present:  # the record drops it in frame k+1: it left the network
                         V.remove(vid, sumo.libsumo.constants.REMOVE_ARRIVED)
                         present.discard(vid)
-                last = final.get(k + 1, ())
+                leaving = last_frame.get(k + 1, ())
                 nxt = _frame_at(frames, pending, k + 1)
                 for v in nxt:
-                    if v.id in present:
-                        speed = v.speed
-                        r = current.get(v.id)
-                        if r is not None:
-                            # along-track error to the recorded position of this frame
-                            x, y = get_position(v.id)
-                            a = math.radians(r.angle)
-                            e = (r.x - x) * math.sin(a) + (r.y - y) * math.cos(a)
-                            speed = max(0.0, speed + TRACKING_GAIN * e / dt)
-                        if v.id in last:
-                            speed = _hold_before_arrival(V, v.id, speed, dt, lane_length)
-                        set_speed(v.id, speed)
+                    if v.id not in present:
+                        continue  # inserted in the next step at its recorded state
+                    speed = v.speed
+                    r = current.get(v.id)
+                    if r is not None:  # along-track error to the recorded position of frame k
+                        x, y = get_position(v.id)
+                        a = math.radians(r.angle)
+                        e = (r.x - x) * math.sin(a) + (r.y - y) * math.cos(a)
+                        speed = max(0.0, speed + TRACKING_GAIN * e / dt)
+                    if v.id in leaving:
+                        speed = _hold_before_arrival(V, v.id, speed, dt, lane_length)
+                    set_speed(v.id, speed)
                 current = {v.id: v for v in nxt}
                 for vid, c in color_changes.get(k, ()):
                     if vid in present:
                         set_color(vid, c)
-                if shot_step is not None and k + 1 == shot_step:
+                if k + 1 == shot_step:
+                    # taken when the view is next drawn, i.e. after the next step: frame k+1
                     sumo.libsumo.gui.screenshot(VIEW, str(screenshot))
+                if pace:
+                    lag = wall0 + (k + 1) * pace - time.perf_counter()
+                    if lag > 0:
+                        time.sleep(lag)
         except sumo.TraCIException as exc:
             raise SimulationError(f"SUMO failed during the replay: {exc}") from None
         finally:

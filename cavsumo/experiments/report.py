@@ -138,42 +138,55 @@ def plot_computation(table: pd.DataFrame, path: Path) -> None:
     plt.close(fig)
 
 
-def travel_times(sweep_dir: Path, df: pd.DataFrame) -> dict[str, np.ndarray]:
-    out: dict[str, list] = {}
+def travel_times(sweep_dir: Path, df: pd.DataFrame, key: str = "strategy", column: str = "travel_time_s") -> dict:
+    """Pooled per-CAV times of the runs, by the value of `key`: `travel_time_s` (intended
+    depart to stop line, point-queue wait included) or `zone_time_s` (zone entry to stop line)."""
+    out: dict = {}
     for _, row in df.iterrows():
         v = pd.read_csv(sweep_dir / "runs" / row["run_id"] / "vehicles.csv")
-        out.setdefault(row["strategy"], []).append(v.loc[v["crossed"], "travel_time_s"].to_numpy())
+        v = v[v["crossed"]]
+        values = v["t_arrive_s"] - v["t_enter_zone_s"] if column == "zone_time_s" else v[column]
+        out.setdefault(row[key], []).append(values.to_numpy())
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
-def plot_fairness(tt: dict[str, np.ndarray], path: Path) -> None:
+def plot_fairness(tt: dict[str, np.ndarray], zt: dict[str, np.ndarray], path: Path) -> None:
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 4))
-    bins = np.linspace(min(a.min() for a in tt.values()), max(a.max() for a in tt.values()), 50)
-    for name in ("fifo", "dr"):
-        if name in tt:
-            a = tt[name]
-            ax.hist(a, bins=bins, alpha=0.55, label=f"{STRATEGY_LABEL[name]}: mean {a.mean():.2f} s, std {a.std(ddof=1):.2f} s")
-    ax.set(xlabel="travel time (s)", ylabel="CAVs", title="Travel times at 0.5 veh/s per lane")
-    ax.legend()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, data, what in ((axes[0], tt, "travel time incl. point queue (s)"), (axes[1], zt, "time in the control zone (s)")):
+        bins = np.linspace(min(a.min() for a in data.values()), max(a.max() for a in data.values()), 50)
+        for name in ("fifo", "dr"):
+            if name in data:
+                a = data[name]
+                ax.hist(a, bins=bins, alpha=0.55, label=f"{STRATEGY_LABEL[name]}: mean {a.mean():.2f} s, std {a.std(ddof=1):.2f} s")
+        ax.set(xlabel=what, ylabel="CAVs")
+        ax.legend()
+    fig.suptitle("0.5 veh/s per lane")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def tradeoff(df: pd.DataFrame, key: str) -> pd.DataFrame:
-    g = df.groupby(key).agg(travel_time_mean_s=("travel_time_mean_s", "mean"), travel_time_std_s=("travel_time_std_s", "mean"),
-                            mean_delay_s=("mean_delay_s", "mean"), runs=("run_id", "size")).reset_index()
-    return g.sort_values(key)
+def tradeoff(sweep_dir: Path, df: pd.DataFrame, key: str) -> pd.DataFrame:
+    """Per parameter value: mean and std of the travel time and of the time in the zone
+    (pooled over the seeds' CAVs), and the mean delay."""
+    tt = travel_times(sweep_dir, df, key=key)
+    zt = travel_times(sweep_dir, df, key=key, column="zone_time_s")
+    rows = []
+    for value in sorted(tt):
+        rows.append({key: value, "travel_time_mean_s": float(tt[value].mean()), "travel_time_std_s": float(tt[value].std(ddof=1)),
+                     "zone_time_mean_s": float(zt[value].mean()), "zone_time_std_s": float(zt[value].std(ddof=1)),
+                     "mean_delay_s": float(df[df[key] == value]["mean_delay_s"].mean()), "runs": int((df[key] == value).sum())})
+    return pd.DataFrame(rows)
 
 
 def plot_tradeoff(g: pd.DataFrame, key: str, path: Path, title: str) -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(g["travel_time_std_s"], g["travel_time_mean_s"], marker="o")
+    ax.plot(g["zone_time_std_s"], g["zone_time_mean_s"], marker="o")
     for _, r in g.iterrows():
-        ax.annotate(f"{key.split('.')[-1]}={r[key]:g}", (r["travel_time_std_s"], r["travel_time_mean_s"]), textcoords="offset points", xytext=(4, 4), fontsize=8)
-    ax.set(xlabel="standard deviation of travel time (s) — fairness", ylabel="mean travel time (s) — efficiency", title=title)
+        ax.annotate(f"{key.split('.')[-1]}={r[key]:g}", (r["zone_time_std_s"], r["zone_time_mean_s"]), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax.set(xlabel="std of the time in the control zone (s) — fairness", ylabel="mean time in the control zone (s) — efficiency", title=title)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -279,14 +292,21 @@ def build_report(root: Path, out: Path) -> dict:
     df = load_results(root / "fairness")
     if df is not None and not df.empty:
         tt = travel_times(root / "fairness", df)
-        plot_fairness(tt, out / "fairness_travel_times.png")
-        md += ["## Fairness (paper §V, Fig. 7)", "", "| strategy | mean travel time (s), ours | std (s), ours | mean, paper | std, paper |", "|---|---|---|---|---|"]
+        zt = travel_times(root / "fairness", df, column="zone_time_s")
+        fig_path = out / "fairness_travel_times.png"
+        plot_fairness(tt, zt, fig_path)
+        md += ["## Fairness (paper §V, Fig. 7)", "",
+               "Travel time from the intended depart (the point-queue wait included, as defined here) and time in the control "
+               "zone. At 0.5 veh/s per lane the point queue grows for the whole run, so the first is dominated by when a CAV "
+               "arrived; the second shows how the strategy treats the CAVs in the zone.", "",
+               "| strategy | travel time mean / std (s), ours | time in zone mean / std (s), ours | travel time mean / std, paper |", "|---|---|---|---|"]
         for n in ("fifo", "dr"):
             if n in tt:
                 p = paper.FAIRNESS[n]
-                md.append(f"| {STRATEGY_LABEL[n]} | {tt[n].mean():.2f} | {tt[n].std(ddof=1):.2f} | {p[0]:.2f} | {p[1]:.2f} |")
-        md += ["", "![fairness](fairness_travel_times.png)", ""]
+                md.append(f"| {STRATEGY_LABEL[n]} | {tt[n].mean():.2f} / {tt[n].std(ddof=1):.2f} | {zt[n].mean():.2f} / {zt[n].std(ddof=1):.2f} | {p[0]:.2f} / {p[1]:.2f} |")
+        md += ["", f"![fairness]({fig_path.name})", ""]
         conclusions["fairness_travel_time"] = {n: [float(a.mean()), float(a.std(ddof=1))] for n, a in tt.items()}
+        conclusions["fairness_zone_time"] = {n: [float(a.mean()), float(a.std(ddof=1))] for n, a in zt.items()}
     else:
         missing.append("fairness")
     for name, key, title in (("dr_alpha", "strategy.alpha", "DR balancing factor α (paper Fig. 8)"),
@@ -295,12 +315,14 @@ def build_report(root: Path, out: Path) -> dict:
         if df is None or df.empty:
             missing.append(name)
             continue
-        g = tradeoff(df, key)
+        g = tradeoff(root / name, df, key)
         plot_tradeoff(g, key, out / f"{name}.png", title)
-        md += [f"## {title}", "", f"| {key.split('.')[-1]} | mean travel time (s) | std of travel time (s) | mean delay (s) | runs |", "|---|---|---|---|---|"]
-        md += [f"| {r[key]:g} | {r['travel_time_mean_s']:.2f} | {r['travel_time_std_s']:.2f} | {r['mean_delay_s']:.3f} | {r['runs']} |" for _, r in g.iterrows()]
+        md += [f"## {title}", "", f"| {key.split('.')[-1]} | time in zone mean / std (s) | travel time mean / std (s) | mean delay (s) | runs |",
+               "|---|---|---|---|---|"]
+        md += [f"| {r[key]:g} | {r['zone_time_mean_s']:.2f} / {r['zone_time_std_s']:.2f} | {r['travel_time_mean_s']:.2f} / "
+               f"{r['travel_time_std_s']:.2f} | {r['mean_delay_s']:.3f} | {int(r['runs'])} |" for _, r in g.iterrows()]
         md += ["", f"![{name}]({name}.png)", ""]
-        conclusions[f"{name}_tradeoff"] = g[[key, "travel_time_mean_s", "travel_time_std_s"]].values.tolist()
+        conclusions[f"{name}_tradeoff"] = g[[key, "zone_time_mean_s", "zone_time_std_s", "travel_time_mean_s", "travel_time_std_s"]].values.tolist()
     df = load_results(root / "trajectories")
     if df is not None and not df.empty and plot_trajectories(root / "trajectories", df, out / "trajectories.png"):
         md += ["## Time–space trajectories on one lane (paper Fig. 3)", "", "![trajectories](trajectories.png)", ""]

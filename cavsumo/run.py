@@ -35,7 +35,7 @@ from cavsumo.metrics.measures import (
 )
 from cavsumo.network.build import build_cross
 from cavsumo.network import osm
-from cavsumo.network.model import IntersectionModel, load_intersection
+from cavsumo.network.model import IntersectionModel, check_approach_names, load_intersection
 from cavsumo.network.zones import control_zones
 from cavsumo.sim import sumo
 from cavsumo.sim.runner import Runner
@@ -88,11 +88,7 @@ def zone_lengths(scenario: Scenario, model: IntersectionModel) -> dict[str, floa
     net = scenario.network
     if not net.custom:
         return dict(zip(APPROACHES, net.lengths_m))
-    given = dict(net.approach_lengths)
-    names = {a.name for a in model.approaches}
-    unknown = sorted(set(given) - names)
-    if unknown:
-        raise ConfigError(f"network.approach_lengths: no approach {unknown[0]!r} at this junction (approaches: {', '.join(sorted(names))})")
+    given = check_approach_names(model, dict(net.approach_lengths), field="network.approach_lengths")
     return {a.name: given.get(a.name, net.zone_length_m) for a in model.approaches}
 
 

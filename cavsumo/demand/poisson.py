@@ -14,7 +14,7 @@ from xml.sax.saxutils import quoteattr
 
 from cavsumo.config import APPROACHES, DemandConfig, VehicleConfig
 from cavsumo.errors import ConfigError
-from cavsumo.network.model import IntersectionModel
+from cavsumo.network.model import IntersectionModel, check_approach_names
 
 VTYPE_ID = "cav"
 
@@ -40,11 +40,8 @@ def approach_rates(model: IntersectionModel, demand: DemandConfig, *, generated:
     networks `approach_rates` by name, the rest at the (then uniform) `rates_veh_h`."""
     if generated:
         return dict(zip(APPROACHES, demand.rates_veh_h))
-    given = dict(demand.approach_rates)
+    given = check_approach_names(model, dict(demand.approach_rates), field="demand.approach_rates")
     names = {a.name for a in model.approaches}
-    unknown = sorted(set(given) - names)
-    if unknown:
-        raise ConfigError(f"demand.approach_rates: no approach {unknown[0]!r} at this junction (approaches: {', '.join(sorted(names))})")
     if set(names) - set(given) and len(set(demand.rates_veh_h)) > 1 and not set(names) <= set(APPROACHES):
         raise ConfigError("demand.rates_veh_h differs per N,E,S,W but this junction's approaches are "
                           f"{', '.join(sorted(names))}: give demand.approach_rates by name")

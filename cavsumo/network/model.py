@@ -569,3 +569,14 @@ def load_intersection(net_path: Path, junction_id: str | None = None, *,
     conflicts["geometry"] = _geometry_model(movements, paths, vehicle_width)
     return IntersectionModel(junction_id=jid, approaches=approaches, movements=tuple(movements),
                              conflicts=MappingProxyType(conflicts))
+
+
+def check_approach_names(model: IntersectionModel, given: dict, *, field: str) -> dict:
+    """`given` (values by approach name) after checking every name is an approach here."""
+    names = {a.name for a in model.approaches}
+    unknown = sorted(set(given) - names)
+    if unknown:
+        from cavsumo.errors import ConfigError
+
+        raise ConfigError(f"{field}: no approach {unknown[0]!r} at this junction (approaches: {', '.join(sorted(names))})")
+    return given

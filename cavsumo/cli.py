@@ -433,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cavsumo: error: {exc}", file=sys.stderr)
         return getattr(exc, "exit_code", EXIT_USAGE)
     except KeyboardInterrupt:
-        print("cavsumo: interrupted", file=sys.stderr)
+        print("cavsumo: interrupted (a run directory written so far is marked partial in its summary.json)", file=sys.stderr)
         return 130
 
 

@@ -147,10 +147,7 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
         routes = write_routes(flows=flows, vehicle=scenario.vehicle, duration_s=scenario.run.duration_s, path=route_file,
                               tau=controller.time_gap_s or 1.0, at_zone_start=not scenario.network.custom)
         runner = Runner(scenario=scenario, model=model, zones=zones, routes=routes, strategy=strategy, controller=controller)
-        try:
-            record = runner.run(staging, net=net, route_file=route_file)
-        except sumo.TraCIException as exc:
-            raise SimulationError(f"SUMO failed during the run: {exc}") from None
+        record = runner.run(staging, net=net, route_file=route_file)
         vehicles = vehicles_table(record, model)
         decisions = decisions_table(record)
         gaps = headways(record)
@@ -164,7 +161,8 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
             "wall_s": time.perf_counter() - wall0,
             "sumo_version": sumo.version(),
             "cavsumo_version": cavsumo.__version__,
-            "status": "complete",
+            "status": record.status,
+            "error": record.error,
         }
         vehicles.to_csv(staging / "vehicles.csv", index=False)
         decisions.to_csv(staging / "decisions.csv", index=False)
@@ -178,4 +176,9 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
+    # an interrupted or failed simulation still leaves its run directory, marked as such
+    if record.status == "partial":
+        raise KeyboardInterrupt
+    if record.status == "failed":
+        raise SimulationError(f"{record.error} (results so far in {out_dir}, marked failed)")
     return RunResult(out_dir, vehicles, decisions, summary)

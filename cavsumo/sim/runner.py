@@ -80,6 +80,8 @@ class RunRecord:
     controller_fallbacks: int = 0
     trajectories: list[tuple[float, str, int, float, float]] | None = None
     uncontrolled: int = 0
+    status: str = "complete"  # or "partial" (interrupted) / "failed" (SUMO error): what was measured until then
+    error: str = ""
 
 
 def _interp(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: float, target: float) -> float:
@@ -414,6 +416,12 @@ class Runner:
                     next_period += period  # type: ignore[operator]
                 self._control(t, dt, vc)
             not_inserted = len(sumo.simulation.getPendingVehicles())
+        except KeyboardInterrupt:
+            status, error = "partial", "interrupted (Ctrl-C)"
+        except sumo.TraCIException as exc:
+            status, error = "failed", f"SUMO failed at t={steps * dt - dt:.1f} s: {exc}"
+        else:
+            status, error = "complete", ""
         finally:
             wall = time.perf_counter() - wall0
             sumo.close()
@@ -423,6 +431,7 @@ class Runner:
             min_rear_gap_m=self.min_rear_gap, min_rear_barrier_m=self.min_barrier,
             barrier_violations=self.barrier_violations, tracking_replans=self.tracking_replans,
             controller_fallbacks=self.controller.fallbacks, trajectories=self.trajectory_rows, uncontrolled=self.uncontrolled,
+            status=status, error=error,
         )
 
     def _release_reservations(self, r: Tracked) -> None:

@@ -1,0 +1,49 @@
+"""Faults: a SUMO error mid-run and Ctrl-C leave a run directory marked failed / partial."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from cavsumo.config import RunConfig, Scenario
+from cavsumo.errors import SimulationError
+from cavsumo.run import run_scenario
+from cavsumo.sim import runner as runner_mod
+from cavsumo.sim import sumo
+
+pytestmark = pytest.mark.sumo
+
+
+def test_vehicle_removed_externally_marks_the_run_failed(tmp_path, monkeypatch):
+    original = runner_mod.Runner._control
+
+    def sabotage(self, t, dt, vc):
+        original(self, t, dt, vc)
+        if 30.0 <= t < 30.05 and self.active:  # someone else removes a controlled CAV from SUMO
+            sumo.vehicle.remove(next(iter(self.active)))
+
+    monkeypatch.setattr(runner_mod.Runner, "_control", sabotage)
+    out = tmp_path / "run"
+    with pytest.raises(SimulationError, match="SUMO failed at t=30"):
+        run_scenario(Scenario(run=RunConfig(duration_s=120.0)), out_dir=out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and "SUMO failed" in summary["error"]
+    assert summary["vehicles_crossed"] > 0  # what was measured until then is kept
+
+
+def test_ctrl_c_writes_results_so_far_marked_partial(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "cavsumo", "run", "--strategy", "mcts", "--duration", "1200", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(6.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert "interrupted" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "partial"
+    assert (out / "vehicles.csv").exists() and (out / "config.toml").exists()
+    assert not list(tmp_path.glob(".*partial*"))

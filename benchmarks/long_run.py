@@ -4,7 +4,8 @@
 
 Prints per strategy: peak RSS of the run's process (MiB), CAVs crossed, collisions,
 and the mean decision time in the first and in the last 10 simulated minutes
-(replanning instants for time-driven strategies).
+(replanning instants for time-driven strategies), also compared at equal numbers of
+CAVs in the zone (decision time depends on that, not on how long the run has gone).
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=7200.0)
     ap.add_argument("--strategies", default="fifo,modified-fifo,dr,exact,mcts")
     args = ap.parse_args()
-    print("strategy,peak_rss_mib,crossed,collisions,decision_ms_first_10min,decision_ms_last_10min,wall_s")
+    print("strategy,peak_rss_mib,crossed,collisions,decision_ms_first_10min,decision_ms_last_10min,"
+          "same_n_first_ms,same_n_last_ms,cavs_in_zone_first,cavs_in_zone_last,wall_s")
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.strategies.split(","):
             out = Path(tmp) / name
@@ -48,9 +50,14 @@ def main() -> None:
             dec = pd.read_csv(out / "decisions.csv")
             if (dec["reason"] == "period").any():
                 dec = dec[dec["reason"] == "period"]
-            first = dec[dec["t_s"] < 600]["wall_ms"].mean()
-            last = dec[dec["t_s"] >= args.duration - 600]["wall_ms"].mean()
-            print(f"{name},{rss:.0f},{s['vehicles_crossed']},{s['collisions']},{first:.3f},{last:.3f},{s['wall_s']:.0f}", flush=True)
+            a, b = dec[dec["t_s"] < 600], dec[dec["t_s"] >= args.duration - 600]
+            first, last = a["wall_ms"].mean(), b["wall_ms"].mean()
+            # the same comparison at equal zone occupancy: mean over the CAV counts seen in both windows
+            common = sorted(set(a["n_vehicles"]) & set(b["n_vehicles"]))
+            fa = a[a["n_vehicles"].isin(common)].groupby("n_vehicles")["wall_ms"].mean().mean()
+            fb = b[b["n_vehicles"].isin(common)].groupby("n_vehicles")["wall_ms"].mean().mean()
+            print(f"{name},{rss:.0f},{s['vehicles_crossed']},{s['collisions']},{first:.3f},{last:.3f},{fa:.3f},{fb:.3f},"
+                  f"{a['n_vehicles'].mean():.1f},{b['n_vehicles'].mean():.1f},{s['wall_s']:.0f}", flush=True)
 
 
 if __name__ == "__main__":

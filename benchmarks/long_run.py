@@ -3,9 +3,10 @@
     python benchmarks/long_run.py [--duration 7200] [--strategies fifo,dr,...]
 
 Prints per strategy: peak RSS of the run's process (MiB), CAVs crossed, collisions,
-and the mean decision time in the first and in the last 10 simulated minutes
+and the median decision time in the first and in the last 10 simulated minutes
 (replanning instants for time-driven strategies), also compared at equal numbers of
 CAVs in the zone (decision time depends on that, not on how long the run has gone).
+Medians: a sub-millisecond decision preempted by another process would dominate a mean.
 """
 
 from __future__ import annotations
@@ -51,11 +52,11 @@ def main() -> None:
             if (dec["reason"] == "period").any():
                 dec = dec[dec["reason"] == "period"]
             a, b = dec[dec["t_s"] < 600], dec[dec["t_s"] >= args.duration - 600]
-            first, last = a["wall_ms"].mean(), b["wall_ms"].mean()
+            first, last = a["wall_ms"].median(), b["wall_ms"].median()
             # the same comparison at equal zone occupancy: mean over the CAV counts seen in both windows
             common = sorted(set(a["n_vehicles"]) & set(b["n_vehicles"]))
-            fa = a[a["n_vehicles"].isin(common)].groupby("n_vehicles")["wall_ms"].mean().mean()
-            fb = b[b["n_vehicles"].isin(common)].groupby("n_vehicles")["wall_ms"].mean().mean()
+            fa = a[a["n_vehicles"].isin(common)].groupby("n_vehicles")["wall_ms"].median().mean()
+            fb = b[b["n_vehicles"].isin(common)].groupby("n_vehicles")["wall_ms"].median().mean()
             print(f"{name},{rss:.0f},{s['vehicles_crossed']},{s['collisions']},{first:.3f},{last:.3f},{fa:.3f},{fb:.3f},"
                   f"{a['n_vehicles'].mean():.1f},{b['n_vehicles'].mean():.1f},{s['wall_s']:.0f}", flush=True)
 

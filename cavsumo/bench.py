@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from cavsumo.config import DemandConfig, RunConfig, Scenario
+from cavsumo.errors import CavsumoError
 
 
 def _free_flow_routes(routes: Path, out: Path) -> Path:
@@ -70,14 +71,15 @@ def overhead(*, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3
     fig["ratio_total"] = fig["cavsumo_total_s"] / fig["bare_sumo_s"]
     fig["ratio_loop_vs_free_flow"] = fig["cavsumo_loop_s"] / fig["bare_sumo_free_flow_s"]
     fig["ratio_total_vs_free_flow"] = fig["cavsumo_total_s"] / fig["bare_sumo_free_flow_s"]
+    return _emit(fig, out)
+
+
+def _emit(fig: dict, out: Path | None) -> dict:
+    """Print a benchmark's figures, one per line, and write them as a one-row CSV."""
+    width = max(len(k) for k in fig)
     for key, value in fig.items():
-        print(f"{key:>24}: {value:.3f}")
-    if out:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        with open(out, "w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(fig))
-            writer.writeheader()
-            writer.writerow(fig)
+        print(f"{key:>{width}}: {value:.3f}")
+    _write_rows([fig], out)
     return fig
 
 
@@ -255,11 +257,7 @@ def controllers(*, calls: int = 20000, rate: float = 450.0, duration_s: float = 
     fig["analytic_run_s"] = statistics.median(walls["analytic"])
     fig["cbf_qp_run_s"] = statistics.median(walls["cbf-qp"])
     fig["run_ratio_cbf_over_analytic"] = fig["cbf_qp_run_s"] / fig["analytic_run_s"]
-    for key, value in fig.items():
-        print(f"{key:>28}: {value:.3f}")
-    if out:
-        _write_rows([fig], out)
-    return fig
+    return _emit(fig, out)
 
 
 def sweep_speedup(*, runs: int = 8, duration_s: float = 1200.0, rate: float = 450.0, out: Path | None = None) -> dict:
@@ -277,10 +275,7 @@ def sweep_speedup(*, runs: int = 8, duration_s: float = 1200.0, rate: float = 45
             t0 = time.perf_counter()
             df = run_sweep(plan, out_dir=Path(tmp) / f"w{workers}", workers=workers, progress=False)
             fig[f"workers_{workers}_s"] = time.perf_counter() - t0
-            assert (df["status"] == "complete").all()
+            if not (df["status"] == "complete").all():
+                raise CavsumoError(f"benchmark sweep run failed: {df.loc[df['status'] != 'complete', 'error'].iloc[0]}")
     fig["speedup"] = fig["workers_1_s"] / fig["workers_2_s"]
-    for key, value in fig.items():
-        print(f"{key:>14}: {value:.3f}")
-    if out:
-        _write_rows([fig], out)
-    return fig
+    return _emit(fig, out)

@@ -360,7 +360,7 @@ class Runner:
         next_period = period if period else math.inf
         sumo.start(net=net, routes=route_file, out_dir=out_dir, step_s=dt, seed=sc.run.seed, duration_s=sc.run.duration_s, fcd=sc.run.fcd)
         V = sumo.vehicle
-        get_distance, get_speed, set_speed, get_fuel = V.getDistance, V.getSpeed, V.setSpeed, V.getFuelConsumption
+        get_distance, get_speed, get_fuel = V.getDistance, V.getSpeed, V.getFuelConsumption
         wall0 = time.perf_counter()
         steps = 0
         not_inserted = 0

@@ -11,7 +11,7 @@ insertion point are recomputed, so earlier CAVs can be delayed.
 
 from __future__ import annotations
 
-from cavsumo.scheduling.schedule import ScheduleState, feasible, objective, occupy, place
+from cavsumo.scheduling.schedule import ScheduleState, feasible, objective, place
 from cavsumo.strategies.base import STRATEGIES, CrossingPlan, Strategy, ZoneSnapshot, fixed_prefix
 
 

@@ -15,6 +15,7 @@ from cavsumo import __version__
 from cavsumo.errors import CavsumoError, ConfigError
 
 EXIT_USAGE = 2
+EXIT_UNSAFE = 3  # the run finished but SUMO saw collisions: its results are not a clean run
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
@@ -240,7 +241,7 @@ def _print_summary(s: dict, out_dir: Path) -> None:
         ("mean delay (s)", fmt(s["mean_delay_s"])),
         ("mean energy (m^2/s^3)", fmt(s["mean_energy"], ".4f")),
         ("travel time mean / std (s)", f"{fmt(s['travel_time_mean_s'], '.2f')} / {fmt(s['travel_time_std_s'], '.2f')}"),
-        ("collisions", str(s["collisions"])),
+        ("collisions / safety interventions", f"{s['collisions']} / {s.get('safety_interventions', 0)}"),
         ("min headway at a resource (s)", fmt(s["min_headway_s"])),
         ("arrivals within 0.1 s of plan", fmt(s["arrival_within_0_1s_share"], ".2%") if s["arrival_within_0_1s_share"] is not None else "-"),
         ("decision time mean / max (ms)", f"{fmt(s['decision_ms_mean'])} / {fmt(s['decision_ms_max'])}"),
@@ -270,7 +271,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     _print_summary(result.summary, result.out_dir)
     if args.export is not None:
         print(f"replay: {export_run(result.out_dir, args.export, overwrite=args.force)}")
-    return 0
+    return _unsafe_exit(result.summary)
+
+
+def _unsafe_exit(s: dict) -> int:
+    """0 for a clean run; for one with collisions a prominent warning on stderr and EXIT_UNSAFE."""
+    if s.get("status") != "unsafe":
+        return 0
+    bar = "!" * 78
+    print(f"{bar}\ncavsumo: UNSAFE RUN: SUMO detected {s['collisions']} collision(s): {s.get('collisions_where', '')}\n"
+          f"these results are not a clean run (summary.json status \"unsafe\"); please report it with the run's config.toml\n{bar}",
+          file=sys.stderr)
+    return EXIT_UNSAFE
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -421,7 +433,15 @@ COMMANDS = {
 }
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Python warnings from cavsumo (truncated zones, skipped movements, coarse steps) on one line."""
+    print(f"cavsumo: warning: {message}", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
+    import warnings
+
+    warnings.showwarning = _show_warning
     parser = _parser()
     args = parser.parse_args(argv)
     if not args.command:

@@ -63,6 +63,7 @@ class NetworkConfig:
     lonlat: tuple[float, ...] = ()  # or the junction nearest to this longitude, latitude
     zone_length_m: float = 250.0  # control-zone length of every approach of `net` ...
     approach_lengths: tuple[tuple[str, float], ...] = ()  # ... unless given per approach name
+    road_speeds: bool = True  # custom nets: cap v_max and the crossing speed by the zone's speed limit
 
     @property
     def custom(self) -> bool:
@@ -70,6 +71,7 @@ class NetworkConfig:
 
     def __post_init__(self) -> None:
         _check(isinstance(self.net, str) and isinstance(self.junction, str), "network.net", "net and junction must be strings")
+        _check(isinstance(self.road_speeds, bool), "network.road_speeds", f"must be true or false, got {self.road_speeds!r}")
         if self.lonlat:
             _check(len(self.lonlat) == 2, "network.lonlat", f"needs 2 values (lon, lat), got {len(self.lonlat)}")
             _check(-180 <= self.lonlat[0] <= 180 and -90 <= self.lonlat[1] <= 90, "network.lonlat", f"not a longitude, latitude: {self.lonlat}")
@@ -214,6 +216,22 @@ class Scenario:
         )
         for name, length in zip(APPROACHES, self.network.lengths_m):
             _check(length >= reach, "network.lengths_m", f"{name} control zone {length:g} m is too short to reach the crossing speed")
+        # SUMO moves CAVs and sees them cross stop lines and conflict points once per step, so a
+        # headway is resolved only to within a step: refuse a step above 1/5 of the smallest
+        # headway (with 1 s steps a 1.5 s headway was measured as 1.4968 s), warn above 1/10
+        import warnings
+
+        refuse, warn = 5, 10
+        field_name, headway = min(((n, getattr(self.headway, n)) for n in ("rear_s", "left_s", "straight_s", "right_s")),
+                                  key=lambda p: p[1])
+        step = self.run.step_s
+        _check(step <= headway / refuse * (1 + 1e-9), "run.step_s",
+               f"{step:g} s is too coarse for the {headway:g} s headway (headway.{field_name}): SUMO resolves a crossing only "
+               f"to within a step; use <= {math.floor(round(headway / refuse * 1000, 6)) / 1000:g} s (1/{refuse} of the smallest headway)")
+        if step > headway / warn * (1 + 1e-9):
+            warnings.warn(f"run.step_s {step:g} s is coarse for the {headway:g} s headway (headway.{field_name}): headways and "
+                          f"arrival times are resolved only to a step; <= {math.floor(round(headway / warn * 1000, 6)) / 1000:g} s is recommended",
+                          stacklevel=3)
 
     def replace(self, **sections: Any) -> "Scenario":
         """A copy with some sections replaced; `strategy='dr'` style names are accepted."""

@@ -25,6 +25,8 @@ from cavsumo.control.base import CONTROLLERS
 from cavsumo.demand.poisson import approach_rates, make_flows, write_routes
 from cavsumo.errors import CavsumoError, ConfigError, NetworkError, SimulationError
 from cavsumo.metrics.measures import (
+    collision_places,
+    collision_records,
     count_collisions,
     count_emergency_brakes,
     decisions_table,
@@ -36,7 +38,7 @@ from cavsumo.metrics.measures import (
 from cavsumo.network.build import build_cross
 from cavsumo.network import osm
 from cavsumo.network.model import IntersectionModel, check_approach_names, load_intersection
-from cavsumo.network.zones import control_zones
+from cavsumo.network.zones import control_zones, refusal, zone_rows
 from cavsumo.sim import sumo
 from cavsumo.sim.runner import Runner
 from cavsumo.strategies.base import STRATEGIES
@@ -119,15 +121,24 @@ def build_intersection(scenario: Scenario, out_dir: Path):
         print(f"cavsumo: warning: {w.message}", file=sys.stderr)
     if net_cfg.custom:
         # CAVs enter in SUMO's traffic at any speed: the zone must let one stopped at its
-        # start reach the crossing speed, and one at full speed stop
-        veh = scenario.vehicle
-        need = veh.crossing_speed**2 / (2 * veh.a_max) + veh.v_max**2 / (2 * -veh.a_min)
-        for z in zones.values():
-            if z.length < need:
-                raise NetworkError(f"approach {z.approach} of junction {model.junction_id!r}: the network offers a control zone of "
-                                   f"only {z.length:.1f} m, at least {need:.1f} m are needed (stop from v_max, reach the crossing speed)")
+        # start reach the crossing speed, and one at full speed stop (at the approach's speeds)
+        rows = zone_rows(net, model, zone_lengths(scenario, model), scenario.vehicle, road_speeds=net_cfg.road_speeds)
+        for row in rows:
+            if row.v_max < scenario.vehicle.v_min + 0.5:
+                raise NetworkError(f"approach {row.approach} of junction {model.junction_id!r}: the road's speed limit "
+                                   f"{row.v_max:.2f} m/s leaves no room above [vehicle] v_min {scenario.vehicle.v_min:g} m/s")
+            if not row.ok:
+                raise NetworkError(refusal(row, model.junction_id))
     rates = approach_rates(model, scenario.demand, generated=not net_cfg.custom)
-    flows = make_flows(model, {name: z.upstream for name, z in zones.items()}, rates, scenario.demand)
+    from cavsumo.demand.poisson import route_gaps  # (kept inside the demand part of this function)
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        # only routes SUMO can drive: a movement a car cannot reach is left out with a warning
+        flows = make_flows(model, {name: z.upstream for name, z in zones.items()}, rates, scenario.demand,
+                           gaps=route_gaps(net))
+    for w in caught:
+        print(f"cavsumo: warning: {w.message}", file=sys.stderr)
     if not flows:
         raise ConfigError("the demand has no flow: every approach rate is 0")
     return model, zones, flows, net
@@ -151,6 +162,10 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
         vehicles = vehicles_table(record, model)
         decisions = decisions_table(record)
         gaps = headways(record)
+        crashes = collision_records(staging / "collisions.xml")
+        status = record.status
+        if status == "complete" and (crashes or count_collisions(staging / "collisions.xml")):
+            status = "unsafe"  # a run with a collision is not a clean run (docs/reliability.md)
         summary = {
             "strategy": scenario.strategy.name,
             "controller": scenario.controller.name,
@@ -161,8 +176,9 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
             "wall_s": time.perf_counter() - wall0,
             "sumo_version": sumo.version(),
             "cavsumo_version": cavsumo.__version__,
-            "status": record.status,
+            "status": status,
             "error": record.error,
+            "collisions_where": collision_places(crashes) if crashes else "",
         }
         vehicles.to_csv(staging / "vehicles.csv", index=False)
         decisions.to_csv(staging / "decisions.csv", index=False)

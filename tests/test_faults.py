@@ -17,13 +17,31 @@ from cavsumo.sim import sumo
 pytestmark = pytest.mark.sumo
 
 
-def test_vehicle_removed_externally_marks_the_run_failed(tmp_path, monkeypatch):
+def test_vehicle_removed_externally_is_counted_and_the_run_goes_on(tmp_path, monkeypatch):
+    original = runner_mod.Runner._control
+    removed = []
+
+    def sabotage(self, t, dt):
+        original(self, t, dt)
+        if 30.0 <= t < 30.05 and self.active:  # someone else removes a controlled CAV from SUMO
+            removed.append(next(iter(self.active)))
+            sumo.vehicle.remove(removed[-1])
+
+    monkeypatch.setattr(runner_mod.Runner, "_control", sabotage)
+    out = tmp_path / "run"
+    summary = run_scenario(Scenario(run=RunConfig(duration_s=120.0)), out_dir=out).summary
+    assert len(removed) == 1
+    assert summary["status"] == "complete" and summary["vehicles_lost"] == 1
+    assert summary["collisions"] == 0 and summary["vehicles_crossed"] > 0
+
+
+def test_a_sumo_error_mid_run_marks_the_run_failed(tmp_path, monkeypatch):
     original = runner_mod.Runner._control
 
-    def sabotage(self, t, dt, vc):
-        original(self, t, dt, vc)
-        if 30.0 <= t < 30.05 and self.active:  # someone else removes a controlled CAV from SUMO
-            sumo.vehicle.remove(next(iter(self.active)))
+    def sabotage(self, t, dt):
+        original(self, t, dt)
+        if 30.0 <= t < 30.05:
+            sumo.vehicle.getSpeed("no-such-vehicle")  # SUMO raises mid-run
 
     monkeypatch.setattr(runner_mod.Runner, "_control", sabotage)
     out = tmp_path / "run"

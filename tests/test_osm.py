@@ -102,7 +102,8 @@ def test_junction_without_conflicts_and_short_zones(tmp_path, capsys):
     assert main(["run", "--net", str(INGOLSTADT), "--junction", "307836291", "--out", str(tmp_path / "a")]) == 2
     assert "has no conflicts" in capsys.readouterr().err
     assert main(["run", "--net", str(INGOLSTADT), "--junction", "335525545", "--out", str(tmp_path / "b")]) == 2
-    assert "at least 75.0 m are needed" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "m are needed to stop from v_max" in err and "set [vehicle] v_max and crossing_speed to at most" in err
 
 
 def test_osm_file_netconvert_rejects(tmp_path, capsys):

@@ -90,6 +90,7 @@ class Trajectory:
     v: tuple[float, ...]
     u: tuple[float, ...]
     jerk: tuple[float, ...]
+    following: bool = False  # True: (partly) on the constrained arc behind a leader (cavsumo.control.following)
 
     def __post_init__(self) -> None:
         k = len(self.x)
@@ -310,7 +311,7 @@ def _solve(T: float, L: float, v0: float, vc: float, vmin: float, vmax: float, a
     return [(h, -u, -j) for h, u, j in mirrored]
 
 
-def _trajectory(t0: float, v0: float, pieces: list[Piece], end: float) -> Trajectory:
+def _trajectory(t0: float, v0: float, pieces: list[Piece], end: float, *, following: bool = False) -> Trajectory:
     span = max(end - t0, 0.0)
     keep = [p for p in pieces if p[0] > 1e-13 * span] or [(0.0, 0.0, 0.0)]
     times, xs, vs, us, js = [t0], [], [], [], []
@@ -325,7 +326,7 @@ def _trajectory(t0: float, v0: float, pieces: list[Piece], end: float) -> Trajec
         t += h
         times.append(t)
     times[-1] = end
-    return Trajectory(t0=t0, times=tuple(times), x=tuple(xs), v=tuple(vs), u=tuple(us), jerk=tuple(js))
+    return Trajectory(t0=t0, times=tuple(times), x=tuple(xs), v=tuple(vs), u=tuple(us), jerk=tuple(js), following=following)
 
 
 def energy_optimal(
@@ -385,11 +386,14 @@ def energy_optimal(
 
 
 from cavsumo.control.base import CONTROLLERS, Controller  # noqa: E402  (base only type-imports this module)
+from cavsumo.control.following import LeaderPath, follow_plan  # noqa: E402  (following imports the solver above)
 
 
 @CONTROLLERS.register("analytic")
 class AnalyticController(Controller):
-    """Energy-optimal arrival at the planned time (DESIGN §3.4), re-solved when the plan changes.
+    """Energy-optimal arrival at the planned time (docs/controllers.md), re-solved when the plan changes;
+    behind a same-lane CAV it keeps the paper's rear-end constraint with a constrained arc
+    (`cavsumo.control.following`).
 
     Each step the CAV is given the plan's speed one step ahead; with ballistic stepping
     SUMO realises exactly that speed, so the plan is tracked without feedback gains.
@@ -398,8 +402,10 @@ class AnalyticController(Controller):
     def __init__(self) -> None:
         pass
 
-    def plan(self, *, t0: float, distance: float, speed: float, arrival_time: float, final_speed: float, limits: Limits) -> Trajectory:
-        return energy_optimal(t0=t0, distance=distance, speed=speed, arrival_time=arrival_time, final_speed=final_speed, limits=limits)
+    def plan(self, *, t0: float, distance: float, speed: float, arrival_time: float, final_speed: float, limits: Limits,
+             leader: LeaderPath | None = None, spacing: float = 0.0) -> Trajectory:
+        return follow_plan(energy_optimal, t0=t0, distance=distance, speed=speed, arrival_time=arrival_time,
+                           final_speed=final_speed, limits=limits, leader=leader, spacing=spacing)
 
     def command(self, *, t: float, dt: float, distance: float, speed: float, trajectory: Trajectory,
                 leader_gap: float | None, leader_speed: float | None, limits: Limits) -> float:

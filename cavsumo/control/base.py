@@ -13,6 +13,7 @@ from cavsumo.registry import Registry
 
 if TYPE_CHECKING:
     from cavsumo.control.analytic import Limits, Trajectory
+    from cavsumo.control.following import LeaderPath
 
 
 class Controller:
@@ -20,7 +21,11 @@ class Controller:
 
     name: ClassVar[str] = ""
 
-    def plan(self, *, t0: float, distance: float, speed: float, arrival_time: float, final_speed: float, limits: Limits) -> Trajectory:
+    def plan(self, *, t0: float, distance: float, speed: float, arrival_time: float, final_speed: float, limits: Limits,
+             leader: LeaderPath | None = None, spacing: float = 0.0) -> Trajectory:
+        """Trajectory to the stop line arriving at `arrival_time` with `final_speed`; it must stay
+        `spacing` metres (front to front) behind `leader`, the planned path of the same-lane CAV
+        ahead (None: no CAV ahead). Raises InfeasibleError when no such plan exists."""
         raise NotImplementedError
 
     def command(

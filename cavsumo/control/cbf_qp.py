@@ -28,6 +28,7 @@ import math
 from cavsumo.config import VehicleConfig
 from cavsumo.control.analytic import Limits, Trajectory, energy_optimal
 from cavsumo.control.base import CONTROLLERS, Controller
+from cavsumo.control.following import LeaderPath, follow_plan
 
 
 def solve_cbf_qp(*, u_ref: float, e: float, lo: float, hi: float, eps: float, p: float) -> float:
@@ -62,8 +63,10 @@ class CbfQpController(Controller):
     def time_gap_s(self) -> float:
         return self.phi
 
-    def plan(self, *, t0: float, distance: float, speed: float, arrival_time: float, final_speed: float, limits: Limits) -> Trajectory:
-        return energy_optimal(t0=t0, distance=distance, speed=speed, arrival_time=arrival_time, final_speed=final_speed, limits=limits)
+    def plan(self, *, t0: float, distance: float, speed: float, arrival_time: float, final_speed: float, limits: Limits,
+             leader: LeaderPath | None = None, spacing: float = 0.0) -> Trajectory:
+        return follow_plan(energy_optimal, t0=t0, distance=distance, speed=speed, arrival_time=arrival_time,
+                           final_speed=final_speed, limits=limits, leader=leader, spacing=spacing)
 
     def command(self, *, t: float, dt: float, distance: float, speed: float, trajectory: Trajectory,
                 leader_gap: float | None, leader_speed: float | None, limits: Limits) -> float:

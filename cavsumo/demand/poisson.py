@@ -4,19 +4,29 @@ One `<flow period="exp(λ)">` per approach and outgoing edge: splitting each app
 Poisson stream by turning share keeps every part Poisson. SUMO draws the arrivals from its `--seed`,
 and a blocked insertion waits in SUMO's backlog with its intended time kept: the
 paper's point queue.
+
+A flow's route is the approach's control-zone edges plus the outgoing edge. On a user's
+network a route may be impossible for a car (e.g. the zone's upstream edge reaches the
+approach only through a bus lane); `route_gaps` finds such routes with sumolib before SUMO
+would stop on them, and `make_flows` leaves those movements out with a warning.
 """
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 from cavsumo.config import APPROACHES, DemandConfig, VehicleConfig
-from cavsumo.errors import ConfigError
+from cavsumo.errors import ConfigError, NetworkError
 from cavsumo.network.model import IntersectionModel, check_approach_names
 
 VTYPE_ID = "cav"
+VCLASS = "passenger"  # the vehicle class of the CAV type (SUMO's default)
+
+RouteGap = Callable[[tuple[str, ...]], "tuple[str, str] | None"]
 
 
 @dataclass(frozen=True)
@@ -49,17 +59,62 @@ def approach_rates(model: IntersectionModel, demand: DemandConfig, *, generated:
     return {a.name: given.get(a.name, by_compass.get(a.name, demand.rates_veh_h[0])) for a in model.approaches}
 
 
+def route_gaps(net_path: Path, vclass: str = VCLASS) -> RouteGap:
+    """A function giving the first consecutive pair of edges of a route that `vclass` cannot
+    drive from one to the other (None: the route is drivable). Two edges are joined when a
+    connection between them is open to `vclass` on its from-lane, its to-lane, itself and its
+    internal lane, which is what SUMO asks of a route ("No connection between edge ...")."""
+    import sumolib
+
+    net = sumolib.net.readNet(str(net_path), withInternal=True)
+
+    def usable(conn) -> bool:
+        if not (conn.allows(vclass) and conn.getFromLane().allows(vclass) and conn.getToLane().allows(vclass)):
+            return False
+        via = conn.getViaLaneID()
+        if not via:
+            return True
+        try:
+            return net.getLane(via).allows(vclass)
+        except (KeyError, AttributeError):
+            return True  # no internal lanes in the file: the connection decides
+
+    def first_gap(edges: tuple[str, ...]) -> tuple[str, str] | None:
+        for a, b in zip(edges, edges[1:]):
+            if not (net.hasEdge(a) and net.hasEdge(b)):
+                return a, b
+            to = net.getEdge(b)
+            if not any(usable(c) for c in net.getEdge(a).getOutgoing().get(to, ())):
+                return a, b
+        return None
+
+    return first_gap
+
+
 def make_flows(model: IntersectionModel, upstream: dict[str, tuple[str, ...]], rates_veh_h: dict[str, float],
-               demand: DemandConfig) -> list[Flow]:
+               demand: DemandConfig, *, gaps: RouteGap | None = None) -> list[Flow]:
     """Split each approach's rate over its outgoing edges by turning share (renormalised
-    over the turns the approach offers; equal parts among edges of the same turn)."""
+    over the turns the approach offers; equal parts among edges of the same turn).
+
+    With `gaps` (see `route_gaps`) a movement whose route a car cannot drive is left out
+    with a warning naming the approach and the outgoing edge (the approach's rate goes to
+    its other movements); a junction with no drivable route at all is a NetworkError."""
     shares = demand.shares()
     flows: list[Flow] = []
+    skipped: list[tuple[str, str, tuple[str, str]]] = []  # approach, outgoing edge, unjoined edges
+    drivable: dict[str, int] = {}  # approach -> movements a car can drive
     for approach in model.approaches:
         targets: dict[str, str] = {}
         for m in model.movements:
             if m.approach == approach.name:
                 targets.setdefault(edge_of(m.to_lane), m.turn)
+        if gaps is not None:
+            for to_edge in sorted(targets):
+                gap = gaps(upstream[approach.name] + (to_edge,))
+                if gap is not None:
+                    skipped.append((approach.name, to_edge, gap))
+                    del targets[to_edge]
+            drivable[approach.name] = len(targets)
         per_turn: dict[str, int] = {}
         for turn in targets.values():
             per_turn[turn] = per_turn.get(turn, 0) + 1
@@ -70,6 +125,15 @@ def make_flows(model: IntersectionModel, upstream: dict[str, tuple[str, ...]], r
             if r > 0:
                 rid = f"{approach.name}_{turn}_{len(flows)}".replace(" ", "_")
                 flows.append(Flow(rid, approach.name, to_edge, turn, upstream[approach.name] + (to_edge,), r))
+    if gaps is not None and skipped and not any(drivable.values()):
+        name, to_edge, (a, b) = skipped[0]
+        raise NetworkError(f"junction {model.junction_id!r}: no drivable route through it for {VCLASS} cars "
+                           f"(e.g. approach {name} to {to_edge}: edges {a} and {b} are not connected for them); pick another junction")
+    for name, to_edge, (a, b) in skipped:
+        then = ("the approach has no other drivable movement: no CAVs enter from it" if not drivable[name]
+                else "its share goes to the approach's other movements")
+        warnings.warn(f"approach {name}: no drivable route to outgoing edge {to_edge} (edges {a} and {b} are not "
+                      f"connected for {VCLASS} cars): movement skipped, {then}", stacklevel=2)
     return flows
 
 

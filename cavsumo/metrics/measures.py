@@ -68,6 +68,24 @@ def count_collisions(path: Path) -> int:
         return sum(1 for line in path.read_text(encoding="utf-8", errors="replace").splitlines() if "<collision " in line)
 
 
+def collision_records(path: Path) -> list[dict]:
+    """SUMO's <collision> records (time, lane, collider, victim, type, speeds) in file order."""
+    if not path.exists() or path.stat().st_size == 0:
+        return []
+    try:
+        return [dict(el.attrib) for el in ET.parse(path).getroot().iter("collision")]
+    except ET.ParseError:
+        return []
+
+
+def collision_places(records: list[dict], limit: int = 3) -> str:
+    """A short 'where' for a warning: the lanes and times of the first collisions."""
+    parts = [f"{r.get('lane', '?')} at t={r.get('time', '?')} s ({r.get('collider', '?')} into {r.get('victim', '?')})"
+             for r in records[:limit]]
+    more = f" and {len(records) - limit} more" if len(records) > limit else ""
+    return "; ".join(parts) + more
+
+
 def count_emergency_brakes(log: Path) -> int:
     """SUMO's 'performs emergency braking' warnings in its log."""
     if not log.exists():
@@ -111,6 +129,10 @@ def summarise(*, vehicles: pd.DataFrame, decisions: pd.DataFrame, gaps: pd.DataF
         "rear_barrier_violations": int(record.barrier_violations),
         "cbf_infeasible": int(record.controller_fallbacks),
         "tracking_replans": int(record.tracking_replans),
+        "safety_interventions": int(record.safety_interventions),
+        "rear_end_plans": int(record.rear_end_plans),
+        "rear_end_unresolved": int(record.rear_end_unresolved),
+        "vehicles_lost": int(record.lost),
         "steps": int(record.steps),
         "loop_wall_s": _f(record.wall_s),
     }

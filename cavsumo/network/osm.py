@@ -58,22 +58,52 @@ def _netconvert(args: list[str], what: str) -> None:
     except FileNotFoundError:
         raise NetworkError("netconvert not found; install eclipse-sumo") from None
     if proc.returncode != 0:
-        lines = [ln.strip() for ln in (proc.stderr or proc.stdout).splitlines() if ln.strip()]
+        lines = [ln.strip() for ln in f"{proc.stderr}\n{proc.stdout}".splitlines() if ln.strip()]
         errors = [ln for ln in lines if ln.startswith("Error")]
-        raise NetworkError(f"netconvert rejected {what}: {(errors or lines or ['exit code %d' % proc.returncode])[0]}")
+        other = [ln for ln in lines if not ln.startswith(("Warning", "Quitting", "pj_obj_create"))]
+        raise NetworkError(f"netconvert rejected {what}: {(errors or other or ['exit code %d' % proc.returncode])[0]}")
 
 
 def import_osm(osm_file: Path, out_dir: Path) -> Path:
-    """Convert an OSM file into `out_dir/net.xml` for this tool."""
+    """Convert an OSM file into `out_dir/net.xml` for this tool.
+
+    netconvert writes into a hidden file next to `net.xml`, which is renamed into place only
+    once the network is read back and has a road for passenger cars: a failed import leaves
+    no (partial or empty) `net.xml`, an existing one untouched, and removes the directories
+    it created."""
+    import os
+
     osm_file = Path(osm_file)
-    if not osm_file.exists():
+    if not osm_file.is_file():
         raise NetworkError(f"{osm_file}: no such OSM file")
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise NetworkError(f"{out_dir} exists and is not a directory")
+    created = [d for d in (out_dir, *out_dir.parents) if not d.exists()]  # deepest first
     net = out_dir / "net.xml"
-    _netconvert(["--osm-files", str(osm_file.resolve()), *OSM_OPTIONS, "--output-file", str(net)], str(osm_file))
-    if not net.exists() or not _read(net).getEdges():
-        raise NetworkError(f"{osm_file}: the import has no roads for passenger cars")
+    part = out_dir / f".net.partial-{os.getpid()}.xml"
+    try:
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise NetworkError(f"cannot create {out_dir} ({exc.strerror})") from None
+        try:
+            _netconvert(["--osm-files", str(osm_file.resolve()), *OSM_OPTIONS, "--output-file", str(part)], str(osm_file))
+        except NetworkError as exc:
+            if "No edges loaded" in str(exc):  # what is left after keeping passenger roads only
+                raise NetworkError(f"{osm_file}: the import has no roads for passenger cars ({exc})") from None
+            raise
+        if not part.exists() or not any(not e.getID().startswith(":") and e.allows("passenger") for e in _read(part).getEdges()):
+            raise NetworkError(f"{osm_file}: the import has no roads for passenger cars")
+        os.replace(part, net)
+    except BaseException:
+        part.unlink(missing_ok=True)
+        for d in created:  # only what we made, and only if still empty
+            try:
+                d.rmdir()
+            except OSError:
+                break
+        raise
     return net
 
 

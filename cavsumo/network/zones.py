@@ -1,15 +1,23 @@
 """Control zones: how far upstream of each approach's stop line CAVs are controlled.
 
 On the generated cross the zone is the whole incoming lane. On any other network the
-zone of an approach is walked upstream from the stop line over incoming lanes and the
-junctions between them (preferring the straight predecessor, then the longest), up to
-the requested length; where the network ends sooner the zone is truncated and a
-warning says so. The walked edges are also the start of every route through that
-approach, so CAVs are inserted upstream and enter the zone in motion.
+zone of an approach is walked upstream from the stop line, edge by edge, as long as the
+road stays the road the planner assumes (docs/osm.md, "The zone rule"):
+
+* it passes a node only where no other road enters (so no vehicle can join the zone
+  from a side road, and no upstream junction's right of way lies inside it);
+* it never takes in a stretch with a lower speed limit than the road at the stop line
+  (internal lanes of curves included), so the planned speeds are legal everywhere;
+* it stops at the requested length, or where the network ends.
+
+Where the walk stops short of the requested length the zone is truncated and a warning
+says why. The walked edges are also the start of every route through that approach, so
+CAVs are inserted upstream and enter the zone in motion.
 """
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +25,8 @@ from pathlib import Path
 import sumolib
 
 from cavsumo.network.model import IntersectionModel
+
+SPEED_TOL = 0.01  # m/s: speed limits closer than this count as equal
 
 
 @dataclass(frozen=True)
@@ -29,6 +39,8 @@ class ControlZone:
     requested: float  # zone length asked for (m)
     upstream: tuple[str, ...]  # edges from the route start to `edge_id` (inclusive)
     available: float  # driving distance from the start of upstream[0] to the stop line (m)
+    speed_limit: float = float("inf")  # lowest speed limit (m/s) of the lanes in the zone
+    stop_reason: str = ""  # why the walk upstream stopped
 
     @property
     def truncated(self) -> bool:
@@ -39,46 +51,144 @@ def _is_normal(edge) -> bool:
     return not edge.getID().startswith(":") and edge.getFunction() in ("", "normal")
 
 
-def _predecessor(net, edge, seen: set[str]):
-    """The upstream edge to extend the zone over, with the length of the link into `edge`."""
-    best = None
-    for pred, conns in edge.getIncoming().items():
-        if not _is_normal(pred) or pred.getID() in seen or not pred.allows("passenger"):
-            continue
-        straight = any(c.getDirection() == "s" for c in conns)
-        via = 0.0
-        for c in conns:
-            lane_id = c.getViaLaneID()
-            if lane_id:
-                via = max(via, net.getLane(lane_id).getLength())
-        key = (straight, pred.getLength())
-        if best is None or key > best[0]:
-            best = (key, pred, via)
-    return None if best is None else (best[1], best[2])
+def _car_incoming(node) -> list:
+    return [e for e in node.getIncoming() if _is_normal(e) and e.allows("passenger")]
+
+
+def _car_link(conn) -> bool:
+    """A connection a passenger car may drive (its lanes allow cars)."""
+    return conn.getFromLane().allows("passenger") and conn.getToLane().allows("passenger")
+
+
+def _edge_speed(edge) -> float:
+    return min(lane.getSpeed() for lane in edge.getLanes() if lane.allows("passenger"))
+
+
+def _links(node, pred, edge) -> list[int]:
+    return [c.getJunctionIndex() for c in pred.getOutgoing().get(edge, [])]
+
+
+def _crossed(node, ours: list[int]) -> bool:
+    """Whether any other link of `node` is a foe of the zone's links there (cross or merging traffic)."""
+    others = {c.getJunctionIndex() for e in _car_incoming(node) for conns in e.getOutgoing().values() for c in conns}
+    others -= set(ours)
+    try:
+        return any(node.areFoes(a, b) or node.areFoes(b, a) for a in ours for b in others if a >= 0 and b >= 0)
+    except (IndexError, KeyError, TypeError, AttributeError):  # no request table: assume the worst
+        return bool(others)
+
+
+def _step_upstream(net, edge, seen: set[str], limit: float):
+    """(predecessor, link length, reason): the edge to extend the zone over, or None and why not."""
+    node = edge.getFromNode()
+    incoming = _car_incoming(node)
+    if not incoming:
+        return None, 0.0, "the network ends"
+    feeders = [e for e in incoming if any(_car_link(c) for c in e.getOutgoing().get(edge, []))]
+    if len(feeders) != 1:
+        return None, 0.0, f"another road enters at node {node.getID()}"
+    pred = feeders[0]
+    if pred.getID() in seen:
+        return None, 0.0, f"the road loops back at node {node.getID()}"
+    if _crossed(node, _links(node, pred, edge)):
+        return None, 0.0, f"other traffic crosses at node {node.getID()}"
+    via_len, via_speed = 0.0, float("inf")
+    for conn in [c for c in pred.getOutgoing()[edge] if _car_link(c)]:
+        lane_id = conn.getViaLaneID()
+        if lane_id:
+            via = net.getLane(lane_id)
+            via_len = max(via_len, via.getLength())
+            via_speed = min(via_speed, via.getSpeed())
+    speed = min(via_speed, _edge_speed(pred))
+    if speed < limit - SPEED_TOL:
+        return None, 0.0, f"the speed limit drops to {speed:.2f} m/s upstream of node {node.getID()}"
+    return pred, via_len, ""
 
 
 def control_zones(net_path: Path, model: IntersectionModel, lengths: dict[str, float], *, warn: bool = True) -> dict[str, ControlZone]:
-    """Zone of every approach of `model` walked upstream to `lengths[approach]` metres."""
+    """Zone of every approach of `model` walked upstream to `lengths[approach]` metres (module doc)."""
     net = sumolib.net.readNet(str(net_path), withInternal=True)
     zones: dict[str, ControlZone] = {}
     for approach in model.approaches:
         want = lengths[approach.name]
         edge = net.getEdge(approach.edge_id)
         available = approach.zone_length
+        limit = min(net.getLane(lane).getSpeed() for lane in approach.lane_ids)
         path = [edge]
         seen = {edge.getID()} | {e.getID() for e in net.getNode(model.junction_id).getOutgoing()}
+        reason = "the requested length is reached"
         while available < want:
-            step = _predecessor(net, path[0], seen)
-            if step is None:
+            pred, via, why = _step_upstream(net, path[0], seen, limit)
+            if pred is None:
+                reason = why
                 break
-            pred, via = step
             path.insert(0, pred)
             seen.add(pred.getID())
             available += via + pred.getLength()
         length = min(want, available)
-        zone = ControlZone(approach.name, approach.edge_id, length, want, tuple(e.getID() for e in path), available)
+        zone = ControlZone(approach.name, approach.edge_id, length, want, tuple(e.getID() for e in path), available,
+                           speed_limit=limit, stop_reason=reason)
         if zone.truncated and warn:
-            warnings.warn(f"approach {approach.name}: the network upstream is only {available:.1f} m long, "
+            warnings.warn(f"approach {approach.name}: the zone ends {available:.1f} m upstream ({reason}), "
                           f"control zone truncated from {want:g} m", stacklevel=2)
         zones[approach.name] = zone
     return zones
+
+
+def approach_speeds(zone: ControlZone, *, v_max: float, crossing_speed: float, road_speeds: bool) -> tuple[float, float]:
+    """(v_max, crossing speed) planned on an approach: the vehicle's, capped by the zone's speed
+    limit when `road_speeds` (a CAV is never planned faster than the road allows)."""
+    vmax = min(v_max, zone.speed_limit) if road_speeds else v_max
+    return vmax, min(crossing_speed, vmax)
+
+
+def required_length(*, v_max: float, crossing_speed: float, a_max: float, a_min: float) -> float:
+    """Shortest zone a CAV entering at any speed can be planned in: stop from v_max, then reach the
+    crossing speed from standstill."""
+    return crossing_speed**2 / (2 * a_max) + v_max**2 / (2 * -a_min)
+
+
+@dataclass(frozen=True)
+class ZoneRow:
+    """One approach's zone as `cavsumo osm junctions` and the run's checks see it."""
+
+    approach: str
+    edge_id: str
+    lanes: int
+    walked_m: float  # how far the walk upstream got
+    zone_m: float  # zone used (requested length, or less where truncated)
+    requested_m: float
+    truncated: bool
+    stop_reason: str
+    v_max: float
+    crossing_speed: float
+    needed_m: float
+    fitting_speed: float  # the highest v_max = crossing speed this zone would accept
+
+    @property
+    def ok(self) -> bool:
+        return self.zone_m >= self.needed_m - 1e-6
+
+
+def zone_rows(net_path: Path, model: IntersectionModel, lengths: dict[str, float], vehicle, *, road_speeds: bool) -> list[ZoneRow]:
+    """Zones of every approach with the speeds planned there and the length they need."""
+    zones = control_zones(net_path, model, lengths, warn=False)
+    rows = []
+    for a in model.approaches:
+        z = zones[a.name]
+        vmax, vc = approach_speeds(z, v_max=vehicle.v_max, crossing_speed=vehicle.crossing_speed, road_speeds=road_speeds)
+        need = required_length(v_max=vmax, crossing_speed=vc, a_max=vehicle.a_max, a_min=vehicle.a_min)
+        a_max, dec = vehicle.a_max, -vehicle.a_min
+        fit = math.sqrt(2 * z.length * a_max * dec / (a_max + dec))
+        rows.append(ZoneRow(a.name, a.edge_id, len(a.lane_ids), z.available, z.length, z.requested, z.truncated,
+                            z.stop_reason, vmax, vc, need, fit))
+    return rows
+
+
+def refusal(row: ZoneRow, junction_id: str) -> str:
+    """The one-line reason a zone is too short, with what the user can change."""
+    return (f"approach {row.approach} of junction {junction_id!r}: the control zone can only be {row.zone_m:.1f} m "
+            f"({row.stop_reason}), but {row.needed_m:.1f} m are needed to stop from v_max {row.v_max:.2f} m/s and reach "
+            f"the crossing speed {row.crossing_speed:.2f} m/s; set [vehicle] v_max and crossing_speed to at most "
+            f"{math.floor(row.fitting_speed * 10) / 10:.1f} m/s, or pick another junction "
+            f"(`cavsumo osm junctions NET` shows every approach's zone)")

@@ -16,10 +16,11 @@ from pathlib import Path
 from cavsumo.config import Scenario
 from cavsumo.control.analytic import Limits, Trajectory
 from cavsumo.control.base import Controller
+from cavsumo.control.following import LeaderPath, RearEndInfeasible, constant_speed, keeps_distance
 from cavsumo.errors import InfeasibleError, SimulationError
 from cavsumo.demand.poisson import Flow, edge_of
 from cavsumo.network.model import ConflictModel, IntersectionModel
-from cavsumo.network.zones import ControlZone
+from cavsumo.network.zones import ControlZone, approach_speeds
 from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival, latest_arrival
 from cavsumo.scheduling.schedule import SchedulingProblem
 from cavsumo.sim import sumo
@@ -29,6 +30,10 @@ APPROACH, JUNCTION, DONE = 0, 1, 2
 MONITOR_PHI_S = 1.8  # reaction time of the rear-end barrier monitored for every controller
 BARRIER_TOL_M = 0.05
 TRACKING_TOL_M = 0.1  # a CAV this far off its planned position gets its plan re-solved
+SPACING_MARGIN_M = 0.5  # planned standstill gap beyond SUMO's min gap (which SUMO's collision check uses)
+SAFETY_MARGIN_M = 0.25  # on top of SUMO's min gap  # the last line of defence keeps at least this bumper gap to any vehicle ahead
+SAFETY_LOOKAHEAD_M = 200.0
+FOLLOW_REACTION_S = 0.5  # least delay of a follower's shadow path behind its leader's
 
 
 @dataclass
@@ -47,6 +52,8 @@ class Tracked:
     sigma_hat: float
     uses: tuple[tuple[int, float], ...]  # (resource, offset m) sorted by offset
     clearance: float
+    limits: Limits
+    vc: float  # crossing speed of this CAV's approach
     phase: int = APPROACH
     planned: float | None = None
     trajectory: Trajectory | None = None
@@ -80,6 +87,11 @@ class RunRecord:
     controller_fallbacks: int = 0
     trajectories: list[tuple[float, str, int, float, float]] | None = None
     uncontrolled: int = 0
+    safety_interventions: int = 0
+    safety_log: list[tuple[float, str, str, float, float]] | None = None  # t, vehicle, leader, gap m, speed cut m/s
+    rear_end_plans: int = 0  # plans that needed the constrained (leader-following) arc
+    rear_end_unresolved: int = 0  # plans left unconstrained because no arc behind the leader met the arrival
+    lost: int = 0  # CAVs that left SUMO while controlled (teleport, removal)
     status: str = "complete"  # or "partial" (interrupted) / "failed" (SUMO error): what was measured until then
     error: str = ""
 
@@ -113,12 +125,22 @@ class Runner:
         self.controller = controller
         veh = scenario.vehicle
         self.limits = Limits(v_min=veh.v_min, v_max=veh.v_max, a_min=veh.a_min, a_max=veh.a_max)
+        # planned speeds per approach: the vehicle's, capped by the road's limit on a custom net
+        road = scenario.network.custom and scenario.network.road_speeds
+        self.speeds: dict[str, tuple[Limits, float]] = {}
+        for name, zone in zones.items():
+            vmax, vc = approach_speeds(zone, v_max=veh.v_max, crossing_speed=veh.crossing_speed, road_speeds=road)
+            self.speeds[name] = (Limits(v_min=min(veh.v_min, vmax / 2), v_max=vmax, a_min=veh.a_min, a_max=veh.a_max), vc)
+        self.spacing = veh.length_m + veh.min_gap_m + SPACING_MARGIN_M  # the paper's rear-end distance l
         self.conflicts: ConflictModel = model.conflict_model(scenario.network.conflict_model_name())
         lanes = [lane for a in model.approaches for lane in a.lane_ids]
         self.lane_index = {lane: i for i, lane in enumerate(lanes)}
         self.lane_length: dict[str, float] = {}  # filled from SUMO on first use
         self.edge_length = {a.edge_id: a.zone_length for a in model.approaches}
         self.active: dict[str, Tracked] = {}
+        # CAVs past the junction hold their crossing speed until their route ends there (the
+        # outgoing edge): no SUMO car-following with other time gaps closes in on the junction
+        self.exiting: dict[str, float] = {}
         self.order: list[str] = []  # current plan order (vehicle ids)
         self.done: list[Tracked] = []
         self.decisions: list[tuple[float, str, int, float, int, float]] = []
@@ -134,12 +156,22 @@ class Runner:
         self.rear_headway = scenario.headway.rear_s
         if phi is not None:
             veh = scenario.vehicle
-            self.rear_headway = max(self.rear_headway, phi + (veh.length_m + veh.min_gap_m) / veh.crossing_speed)
+            slowest = min(vc for _, vc in self.speeds.values())
+            self.rear_headway = max(self.rear_headway, phi + (veh.length_m + veh.min_gap_m) / slowest)
+        # a follower crossing the stop line the rear headway after its leader must be able to follow
+        # it at the planned spacing with some reaction time (cavsumo.control.following)
+        slowest = min(vc for _, vc in self.speeds.values())
+        self.rear_headway = max(self.rear_headway, self.spacing / slowest + FOLLOW_REACTION_S)
         self.monitor_phi = phi if phi is not None else MONITOR_PHI_S
         self.min_rear_gap = math.inf
         self.min_barrier = math.inf
         self.barrier_violations = 0
         self.tracking_replans = 0
+        self.safety_interventions = 0
+        self.safety_log: list[tuple[float, str, str, float, float]] = []
+        self.rear_end_plans = 0
+        self.rear_end_unresolved = 0
+        self.lost = 0
 
     # ---- entry --------------------------------------------------------------------
     def _depart(self, vid: str) -> None:
@@ -182,9 +214,10 @@ class Runner:
         dist = V.getDrivingDistance(vid, zone.edge_id, length, int(lane_id.rsplit("_", 1)[1]))
         speed = V.getSpeed(vid)
         veh = self.sc.vehicle
-        sigma = t + earliest_arrival(distance=dist, speed=speed, v_max=veh.v_max, a_max=veh.a_max)
+        limits, vc = self.speeds[flow.approach]
+        sigma = t + earliest_arrival(distance=dist, speed=speed, v_max=limits.v_max, a_max=veh.a_max)
         sigma_hat = t + earliest_trackable_arrival(
-            distance=dist, speed=speed, crossing_speed=veh.crossing_speed, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min
+            distance=dist, speed=speed, crossing_speed=vc, v_max=limits.v_max, a_max=veh.a_max, a_min=veh.a_min
         )
         rec = Tracked(
             vid=vid,
@@ -199,6 +232,8 @@ class Runner:
             sigma_hat=sigma_hat,
             uses=tuple(sorted(self.conflicts.uses[mv.index], key=lambda p: p[1])),
             clearance=self.sc.headway.lateral(mv.turn),
+            limits=limits,
+            vc=vc,
             speed=speed,
         )
         self.active[vid] = rec
@@ -229,9 +264,7 @@ class Runner:
 
     # ---- snapshot and plan --------------------------------------------------------
     def _snapshot(self, t: float, reason: str, new: list[str]) -> tuple[ZoneSnapshot, list[Tracked]]:
-        veh = self.sc.vehicle
-        vc = veh.crossing_speed
-        brake = -veh.a_min
+        brake = -self.sc.vehicle.a_min
         recs = [self.active[v] for v in self.order if v in self.active] + [self.active[v] for v in new]
         committed = self._committed(recs, brake)
         vehicles, lane, earliest, latest, reference, uses, clearance, fixed, counted = [], [], [], [], [], [], [], [], []
@@ -253,7 +286,7 @@ class Runner:
                 earliest.append(lo)
                 latest.append(hi)
             reference.append(r.sigma)
-            uses.append(tuple((z, s / vc) for z, s in r.uses))
+            uses.append(tuple((z, s / r.vc) for z, s in r.uses))
             clearance.append(r.clearance)
             fixed.append(r.t_arrive if in_junction else (r.planned if is_fixed else None))
             counted.append(not in_junction)
@@ -302,22 +335,63 @@ class Runner:
         wall_ms = (time.perf_counter() - t0) * 1000.0
         self.decisions.append((t, reason, len(recs), wall_ms, plan.sequences_evaluated, plan.objective_s))
         self.order = [recs[i].vid for i in plan.order]
-        for i, a in zip(plan.order, plan.arrivals):
+        changed: set[str] = set()
+        for i, a in zip(plan.order, plan.arrivals):  # crossing order keeps lane order: leaders first
             r = recs[i]
             if r.phase != APPROACH:
                 continue
-            if r.planned is None or abs(a - r.planned) > 1e-9:
-                if r.planned is not None:
+            if r.planned is None or abs(a - r.planned) > 1e-9 or (self._leader_changed(r, changed) and not self._keeps_distance(r, t)):
+                if r.planned is not None and abs(a - r.planned) > 1e-9:
                     r.plan_changes += 1
                 self._retarget(r, t, a)
+                changed.add(r.vid)
+
+    def _leader(self, r: Tracked) -> Tracked | None:
+        """The controlled CAV physically ahead on r's lane (None: r is first)."""
+        queue = self.lane_queue[r.lane]
+        k = queue.index(r.vid)
+        return self.active[queue[k - 1]] if k > 0 else None
+
+    def _leader_changed(self, r: Tracked, changed: set[str]) -> bool:
+        lead = self._leader(r)
+        return lead is not None and lead.vid in changed
+
+    def _keeps_distance(self, r: Tracked, t: float) -> bool:
+        """Whether r's current plan still keeps its distance behind its leader's (new) plan."""
+        if r.trajectory is None:
+            return False
+        leader = self._leader_path(r, t, base=r.zone_length - r.traj_x0)
+        return leader is None or keeps_distance(r.trajectory, leader, self.spacing, brake=-r.limits.a_min, t_start=t)
+
+    def _leader_path(self, r: Tracked, t: float, *, base: float | None = None) -> LeaderPath | None:
+        """The planned path of r's leader in the coordinates of r's plan whose stop line is at `base`
+        (default: a plan made now)."""
+        lead = self._leader(r)
+        if lead is None:
+            return None
+        if base is None:
+            base = r.zone_length - r.travelled
+        if lead.phase == APPROACH and lead.trajectory is not None:
+            return LeaderPath(offset=base - lead.zone_length + lead.traj_x0, path=lead.trajectory)
+        # in the junction it holds the crossing speed; not yet planned: it keeps its speed until it is
+        speed = lead.vc if lead.phase != APPROACH else lead.speed
+        return LeaderPath(offset=base - (lead.zone_length - lead.travelled), path=constant_speed(t0=t, speed=speed))
+
+    def _cascade(self, r: Tracked, t: float) -> None:
+        """Re-plan the CAVs behind r on its lane after r's plan changed outside a decision."""
+        queue = self.lane_queue[r.lane]
+        for vid in queue[queue.index(r.vid) + 1:]:
+            f = self.active[vid]
+            if f.phase != APPROACH or f.planned is None or self._keeps_distance(f, t):
+                return
+            self._retarget(f, t, f.planned)
 
     def _window(self, r: Tracked, t: float) -> tuple[float, float]:
         """Earliest and latest stop-line arrival at the crossing speed from the current state."""
-        veh = self.sc.vehicle
+        lim = r.limits
         dist = r.zone_length - r.travelled
-        vc = veh.crossing_speed
-        lo = t + earliest_trackable_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min)
-        hi = t + latest_arrival(distance=dist, speed=r.speed, crossing_speed=vc, v_min=veh.v_min, a_max=veh.a_max, a_min=veh.a_min)
+        lo = t + earliest_trackable_arrival(distance=dist, speed=r.speed, crossing_speed=r.vc, v_max=lim.v_max, a_max=lim.a_max, a_min=lim.a_min)
+        hi = t + latest_arrival(distance=dist, speed=r.speed, crossing_speed=r.vc, v_min=lim.v_min, a_max=lim.a_max, a_min=lim.a_min)
         return lo, hi
 
     def _retarget(self, r: Tracked, t: float, a: float) -> None:
@@ -329,20 +403,31 @@ class Runner:
         r.planned = traj.end  # = a unless the target was impossible (counted)
 
     def _trajectory(self, r: Tracked, t: float, a: float) -> Trajectory:
-        """The controller's plan to arrive at `a`; an impossible target is counted and the
-        closest feasible arrival is used instead (or the current plan is kept)."""
+        """The controller's plan to arrive at `a` behind r's leader; an impossible target is
+        counted and the closest feasible arrival is used instead (or the current plan is kept)."""
         dist = r.zone_length - r.travelled
-        vc = self.sc.vehicle.crossing_speed
+        leader = self._leader_path(r, t)
         plan = self.controller.plan
+        kw = dict(t0=t, distance=dist, speed=r.speed, final_speed=r.vc, limits=r.limits, leader=leader, spacing=self.spacing)
         try:
-            return plan(t0=t, distance=dist, speed=r.speed, arrival_time=a, final_speed=vc, limits=self.limits)
+            traj = plan(arrival_time=a, **kw)
+            if traj.following:
+                self.rear_end_plans += 1
+            return traj
+        except RearEndInfeasible as exc:
+            # keep the schedule (the lateral headways rest on it); the safety check guards the gap
+            self.rear_end_unresolved += 1
+            return exc.free
         except InfeasibleError:
             self.infeasible_plans += 1
             r.fallbacks += 1
         lo, hi = self._window(r, t)
         if math.isfinite(lo) and hi >= lo:
             try:
-                return plan(t0=t, distance=dist, speed=r.speed, arrival_time=min(max(a, lo), hi), final_speed=vc, limits=self.limits)
+                return plan(arrival_time=min(max(a, lo), hi), **kw)
+            except RearEndInfeasible as exc:
+                self.rear_end_unresolved += 1
+                return exc.free
             except InfeasibleError:
                 pass
         if r.trajectory is not None:
@@ -354,7 +439,6 @@ class Runner:
         sc = self.sc
         dt = sc.run.step_s
         n_steps = int(round(sc.run.duration_s / dt))
-        vc = sc.vehicle.crossing_speed
         vlen = sc.vehicle.length_m
         period = self.strategy.period_s
         next_period = period if period else math.inf
@@ -369,13 +453,19 @@ class Runner:
                 sumo.step()
                 steps += 1
                 t = k * dt  # the state just read is the FCD state of time k*dt (DESIGN §5.4)
+                self._drop_vanished(t)
                 new = self._arrivals(t)
                 finished: list[str] = []
                 rows = self.trajectory_rows
+                vanished: list[str] = []
                 for vid, r in self.active.items():
                     x_prev, v_prev = r.travelled, r.speed
-                    x = get_distance(vid) - r.odo0
-                    v = get_speed(vid)
+                    try:
+                        x = get_distance(vid) - r.odo0
+                        v = get_speed(vid)
+                    except sumo.TraCIException:  # removed by someone else since the last step
+                        vanished.append(vid)
+                        continue
                     r.travelled, r.speed = x, v
                     if rows is not None:
                         rows.append((t, vid, r.lane, r.zone_length - x, v))
@@ -398,28 +488,24 @@ class Runner:
                             r.t_exit = _interp(t - dt, x_prev, v_prev, v, dt, end)
                         if x >= end + vlen:
                             finished.append(vid)
-                for vid in finished:
-                    r = self.active.pop(vid)
-                    self.lane_queue[r.lane].remove(vid)
-                    self._release_reservations(r)
-                    r.phase = DONE
-                    self.done.append(r)
-                    V.setSpeed(vid, -1)
-                    V.setSpeedMode(vid, sumo.SPEED_MODE_DEFAULT)
-                if finished:
-                    gone = set(finished)
-                    self.order = [v for v in self.order if v not in gone]
+                for vid in vanished:
+                    self._finish(vid)
+                    self.lost += 1
+                for vid in finished:  # out of the junction: measured; it keeps its crossing speed to its route's end
+                    self.exiting[vid] = self._finish(vid).vc
                 if self.active and (new or t >= next_period - 1e-9):
                     reason = "arrival" if new and (period is None or t < next_period - 1e-9) else "period"
                     self._decide(t, reason, new)
                 while t >= next_period - 1e-9:
                     next_period += period  # type: ignore[operator]
-                self._control(t, dt, vc)
+                self._control(t, dt)
             not_inserted = len(sumo.simulation.getPendingVehicles())
         except KeyboardInterrupt:
             status, error = "partial", "interrupted (Ctrl-C)"
         except sumo.TraCIException as exc:
             status, error = "failed", f"SUMO failed at t={steps * dt - dt:.1f} s: {exc}"
+        except sumo.FatalTraCIError as exc:
+            status, error = "failed", f"SUMO stopped at t={steps * dt - dt:.1f} s: {exc}"
         else:
             status, error = "complete", ""
         finally:
@@ -431,31 +517,84 @@ class Runner:
             min_rear_gap_m=self.min_rear_gap, min_rear_barrier_m=self.min_barrier,
             barrier_violations=self.barrier_violations, tracking_replans=self.tracking_replans,
             controller_fallbacks=self.controller.fallbacks, trajectories=self.trajectory_rows, uncontrolled=self.uncontrolled,
-            status=status, error=error,
+            safety_interventions=self.safety_interventions, safety_log=self.safety_log, rear_end_plans=self.rear_end_plans,
+            rear_end_unresolved=self.rear_end_unresolved, lost=self.lost, status=status, error=error,
         )
+
+    def _finish(self, vid: str) -> Tracked:
+        """End the tracking of a CAV (crossed, or gone from SUMO)."""
+        r = self.active.pop(vid)
+        self.lane_queue[r.lane].remove(vid)
+        if not math.isnan(r.t_arrive):
+            self._release_reservations(r)
+        r.phase = DONE
+        self.done.append(r)
+        self.order = [v for v in self.order if v != vid]
+        return r
+
+    def _drop_vanished(self, t: float) -> None:
+        """CAVs that SUMO removed while controlled (route end, teleport, another client) end their
+        tracking here and are counted, instead of failing the run at the next getter."""
+        gone = set(sumo.simulation.getArrivedIDList()) | set(sumo.simulation.getStartingTeleportIDList())
+        for vid in gone:
+            if vid in self.active:
+                r = self._finish(vid)
+                if r.passed < len(r.uses) or math.isnan(r.t_arrive):
+                    self.lost += 1
+            self.pending.pop(vid, None)
+            self.exiting.pop(vid, None)
 
     def _release_reservations(self, r: Tracked) -> None:
         """Keep what a leaving CAV still blocks: each resource for the headway after its passage."""
-        vc = self.sc.vehicle.crossing_speed
         for z, s in r.uses:
-            self.resource_free[z] = max(self.resource_free[z], r.t_arrive + s / vc + r.clearance)
+            self.resource_free[z] = max(self.resource_free[z], r.t_arrive + s / r.vc + r.clearance)
         self.lane_last[r.lane] = max(self.lane_last.get(r.lane, -math.inf), r.t_arrive)
 
-    def _control(self, t: float, dt: float, vc: float) -> None:
-        """Set every CAV's speed for the next step; monitor rear-end gaps on the way."""
+    def _safe_speed(self, vid: str, speed: float, wanted: float, dt: float, t: float) -> float:
+        """The last line of defence: `wanted`, or less so that the CAV can still stop behind
+        whatever vehicle is ahead on its route (controlled or not) if that one brakes fully.
+        Every cut is counted (`safety_interventions`): with a sound plan there is none."""
+        found = sumo.vehicle.getLeader(vid, SAFETY_LOOKAHEAD_M)
+        if not found or not found[0]:
+            return wanted
+        leader, gap = found
+        gap -= SAFETY_MARGIN_M  # getLeader's gap is net of the min gap, below which SUMO counts a collision
+        b = -self.sc.vehicle.a_min
+        v_lead = sumo.vehicle.getSpeed(leader)
+        # largest v' with gap - (v + v')/2 dt + v_lead^2 / 2b >= v'^2 / 2b (ballistic step, then full braking)
+        c = gap - speed * dt / 2 + v_lead * v_lead / (2 * b)
+        disc = (b * dt / 2) ** 2 + 2 * b * max(c, 0.0)
+        v_safe = max(0.0, -b * dt / 2 + math.sqrt(disc))
+        if wanted <= v_safe + 1e-9:
+            return wanted
+        self.safety_interventions += 1
+        if len(self.safety_log) < 1000:
+            self.safety_log.append((t, vid, leader, gap, wanted - v_safe))
+        return max(v_safe, speed + self.sc.vehicle.a_min * dt * 3)  # never brake harder than SUMO's emergency rate
+
+    def _control(self, t: float, dt: float) -> None:
+        """Set every CAV's speed for the next step (through the safety check); monitor rear-end gaps on the way."""
         set_speed = sumo.vehicle.setSpeed
         command = self.controller.command
-        limits = self.limits
         vlen = self.sc.vehicle.length_m
         min_gap = self.sc.vehicle.min_gap_m
         phi = self.monitor_phi
         active = self.active
+        get_speed = sumo.vehicle.getSpeed
+        gone = []
+        for vid, vc in self.exiting.items():
+            try:
+                set_speed(vid, self._safe_speed(vid, get_speed(vid), vc, dt, t))
+            except sumo.TraCIException:  # removed by someone else: nothing left to control
+                gone.append(vid)
+        for vid in gone:
+            del self.exiting[vid]
         for queue in self.lane_queue.values():
             prev: Tracked | None = None
             for vid in queue:
                 r = active[vid]
                 if r.phase != APPROACH or r.trajectory is None:
-                    set_speed(vid, vc)
+                    set_speed(vid, self._safe_speed(vid, r.speed, r.vc, dt, t))
                     prev = r
                     continue
                 dist = r.zone_length - r.travelled
@@ -475,7 +614,9 @@ class Runner:
                     # the controller deviated (e.g. a barrier held it back): re-solve to the same time
                     self.tracking_replans += 1
                     self._retarget(r, t, r.planned)
+                    self._cascade(r, t)
                     traj = r.trajectory
-                u = command(t=t, dt=dt, distance=dist, speed=r.speed, trajectory=traj, leader_gap=gap, leader_speed=lead_v, limits=limits)
-                set_speed(vid, max(0.0, r.speed + u * dt))
+                u = command(t=t, dt=dt, distance=dist, speed=r.speed, trajectory=traj, leader_gap=gap, leader_speed=lead_v,
+                            limits=r.limits)
+                set_speed(vid, self._safe_speed(vid, r.speed, max(0.0, r.speed + u * dt), dt, t))
                 prev = r

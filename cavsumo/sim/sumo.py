@@ -17,6 +17,7 @@ vehicle = libsumo.vehicle
 simulation = libsumo.simulation
 lane = libsumo.lane
 TraCIException = libsumo.TraCIException
+FatalTraCIError = libsumo.FatalTraCIError
 step = libsumo.simulationStep
 
 # speed mode 32: follow setSpeed exactly (no safe-speed, accel or right-of-way checks)

@@ -1,0 +1,200 @@
+"""Plans that keep the rear-end constraint of the paper's problem: ``x_p(t) − x_i(t) ≥ l``.
+
+The energy-optimal arrival (`cavsumo.control.analytic`) ignores the CAV ahead on the
+same lane. That is harmless in free flow, but in a queue two CAVs with similar delays
+get nearly the same plan and stop at the same spot. When the unconstrained plan would
+come closer than ``l`` (length + min gap) to the leader's planned path, the follower
+is planned on a constrained arc instead:
+
+* the *shadow* of the leader, ``G(t) = X_p(t − τ) − l``, is the leader's own path moved
+  back by ``l`` and delayed by ``τ`` so that it reaches the stop line exactly at the
+  follower's planned arrival (the leader crosses at the crossing speed, so ``G`` does
+  too). ``G`` respects every speed and acceleration bound (the leader's plan does) and
+  never comes closer than ``l`` to the leader (``X_p`` never decreases);
+* the follower joins the shadow with an energy-optimal arc from its current state to
+  ``(G(t1), G'(t1))`` at the join time ``t1`` of least total energy whose arc also
+  keeps the constraint, and then follows it to the stop line.
+
+In a queue this is the physical behaviour: stop ``l`` behind the leader, start ``τ``
+after it. Nothing here touches SUMO; the simulation layer gives each follower its
+leader's planned path (docs/controllers.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from cavsumo.control.analytic import Limits, Piece, Trajectory, _trajectory
+from cavsumo.errors import InfeasibleError
+
+CHECK_STEP_S = 0.1  # time grid on which a plan is checked against its leader
+JOIN_COARSE_S = 1.0  # candidate join times of the constrained arc: every second, then
+JOIN_STEP_S = 0.25  # every quarter second around the best one
+TOL_M = 0.01  # positions closer than this to the constraint still count as satisfying it (m)
+LAG_S = 0.2  # the leader's stopping point is taken this much earlier (covers one step of up to 0.2 s)
+JOIN_TOL_M = 0.05  # a follower this little ahead of the shadow (tracking noise) may still join it
+GRACE_S = 2.0  # a plan may take this long to remove a violation it starts with
+
+
+class RearEndInfeasible(InfeasibleError):
+    """No plan to the requested arrival keeps the distance to the leader; `free` is the
+    unconstrained plan (the simulation layer's safety check then guards the gap)."""
+
+    def __init__(self, message: str, free: Trajectory) -> None:
+        super().__init__(message)
+        self.free = free
+
+
+@dataclass(frozen=True)
+class LeaderPath:
+    """The same-lane CAV ahead in the follower's plan coordinates: ``X_p(t) = offset + path.position(t)``
+    (the follower is at 0 at its planning time, the stop line is at its distance to go).
+    Valid from ``path.t0`` on; after the leader's own plan ends it moves at its final speed."""
+
+    offset: float
+    path: Trajectory
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        return self.offset + positions(self.path, t)
+
+
+def constant_speed(*, t0: float, speed: float) -> Trajectory:
+    """A plan that holds `speed` from t0 on (a leader inside the junction)."""
+    return Trajectory(t0=t0, times=(t0, t0), x=(0.0,), v=(speed,), u=(0.0,), jerk=(0.0,))
+
+
+def _eval(traj: Trajectory, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`traj.position` and `traj.velocity` at many times at once."""
+    times = np.asarray(traj.times)
+    t = np.asarray(t, dtype=float)
+    k = len(traj.x)
+    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, k - 1)
+    s = np.clip(t - times[i], 0.0, None)
+    x, v, u, j = (np.asarray(a)[i] for a in (traj.x, traj.v, traj.u, traj.jerk))
+    pos = x + s * (v + s * (u / 2 + s * j / 6))
+    vel = v + s * (u + s * j / 2)
+    end = traj.times[-1]
+    xe, ve = traj.final_position, traj.final_speed
+    after = t >= end
+    pos = np.where(after, xe + ve * (t - end), pos)
+    vel = np.where(after, ve, vel)
+    before = t <= traj.t0
+    return np.where(before, 0.0, pos), np.where(before, traj.v[0], vel)
+
+
+def positions(traj: Trajectory, t: np.ndarray) -> np.ndarray:
+    """`traj.position` at many times at once."""
+    return _eval(traj, t)[0]
+
+
+def _grid(t0: float, t1: float) -> np.ndarray:
+    n = max(int(math.ceil((t1 - t0) / CHECK_STEP_S)), 1)
+    return np.linspace(t0, t1, n + 1)
+
+
+def keeps_distance(plan: Trajectory, leader: LeaderPath, spacing: float, *, brake: float, t_end: float | None = None,
+                   t_start: float | None = None) -> bool:
+    """Whether `plan` stays `spacing` behind the leader from its start to `t_end` (its end), and
+    could always stop `spacing` behind the point where the leader would stop braking at `brake`
+    (that point as it was LAG_S earlier, so a check one simulation step late still holds).
+
+    A violation the plan starts with (a CAV that entered too close) only has to shrink to
+    nothing within GRACE_S."""
+    start = plan.t0 if t_start is None else max(plan.t0, t_start)
+    ts = _grid(start, max(plan.end if t_end is None else t_end, start))
+    xf, vf = _eval(plan, ts)
+    xl, vl = _eval(leader.path, ts)
+    xl = xl + leader.offset
+    xl_lag, vl_lag = _eval(leader.path, np.maximum(ts - LAG_S, leader.path.t0))
+    stop_lag = xl_lag + leader.offset + vl_lag * vl_lag / (2 * brake)
+    viol = np.maximum(xf - (xl - spacing), xf + vf * vf / (2 * brake) - (stop_lag - spacing))
+    allow = TOL_M + max(float(viol[0]), 0.0) * np.clip(1.0 - (ts - start) / GRACE_S, 0.0, 1.0)
+    return bool(np.all(viol <= allow))
+
+
+def _time_at(traj: Trajectory, x: float) -> float:
+    """First absolute time at which `traj` reaches position x (inf if never)."""
+    if x <= 0.0:
+        return traj.t0
+    xe, ve = traj.final_position, traj.final_speed
+    if x >= xe:
+        return traj.end + (x - xe) / ve if ve > 0 else (traj.end if x <= xe + 1e-9 else math.inf)
+    lo, hi = traj.t0, traj.end
+    for _ in range(80):  # positions never decrease along a plan
+        mid = 0.5 * (lo + hi)
+        if traj.position(mid) < x:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+def _cut(traj: Trajectory, ta: float, tb: float) -> list[Piece]:
+    """The pieces of `traj` between absolute times ta < tb (constant final speed after its end)."""
+    pieces: list[Piece] = []
+    for i in range(len(traj.x)):
+        a, b = max(traj.times[i], ta), min(traj.times[i + 1], tb)
+        if b > a:
+            s = a - traj.times[i]
+            pieces.append((b - a, traj.u[i] + s * traj.jerk[i], traj.jerk[i]))
+    if tb > traj.end:
+        pieces.append((tb - max(ta, traj.end), 0.0, 0.0))
+    return pieces
+
+
+def _energy(pieces: list[Piece]) -> float:
+    return sum(h * (u * u + h * (u * j + h * j * j / 3)) for h, u, j in pieces)
+
+
+def follow_plan(plan: Callable[..., Trajectory], *, t0: float, distance: float, speed: float, arrival_time: float,
+                final_speed: float, limits: Limits, leader: LeaderPath | None, spacing: float) -> Trajectory:
+    """`plan(...)` (an energy-optimal arrival) when it keeps `spacing` behind `leader`, else the
+    least-energy join of the leader's shadow (module doc). Raises InfeasibleError when the
+    arrival itself is impossible, RearEndInfeasible when only the leader prevents it."""
+    free = plan(t0=t0, distance=distance, speed=speed, arrival_time=arrival_time, final_speed=final_speed, limits=limits)
+    brake = -limits.a_min
+    if leader is None or keeps_distance(free, leader, spacing, brake=brake):
+        return free
+    lead = leader.path
+    s_star = _time_at(lead, distance + spacing - leader.offset)  # the shadow reaches the stop line then
+    tau = arrival_time - s_star
+    if not (math.isfinite(s_star) and tau >= LAG_S - 1e-9) or abs(lead.velocity(s_star) - final_speed) > 1e-3:
+        raise RearEndInfeasible(f"arrival at {arrival_time:.3f} s is too close behind the leader", free)
+    first = max(t0 + CHECK_STEP_S, lead.t0 + tau)
+
+    def join(t1: float) -> tuple[float, Trajectory] | None:
+        """Energy and plan of joining the shadow at t1 (None: no such arc keeps the distance)."""
+        x1 = leader.offset + lead.position(t1 - tau) - spacing
+        v1 = lead.velocity(t1 - tau)
+        if x1 < -JOIN_TOL_M or not limits.v_min - 1e-6 <= v1 <= limits.v_max + 1e-6:
+            return None
+        try:
+            arc = plan(t0=t0, distance=max(x1, 0.0), speed=speed, arrival_time=t1,
+                       final_speed=min(max(v1, limits.v_min), limits.v_max), limits=limits)
+        except InfeasibleError:
+            return None
+        if not keeps_distance(arc, leader, spacing, brake=brake):
+            return None
+        tail = _cut(lead, t1 - tau, s_star)
+        pieces = [(h, u, j) for h, u, j in zip(np.diff(arc.times), arc.u, arc.jerk)]
+        return arc.energy() + _energy(tail), _trajectory(t0, speed, pieces + tail, arrival_time, following=True)
+
+    # coarse candidates first, then finer ones around the best
+    coarse = [float(t) for t in np.arange(first, arrival_time - 1e-6, JOIN_COARSE_S)]
+    found = [(t1, j) for t1 in coarse if (j := join(t1)) is not None]
+    if not found:  # a join may only exist between the coarse candidates
+        found = [(float(t1), j) for t1 in np.arange(first, arrival_time - 1e-6, JOIN_STEP_S) if (j := join(float(t1))) is not None]
+    best = min(found, key=lambda tj: tj[1][0])[1] if found else None
+    if best is not None:
+        t_best = min(found, key=lambda tj: tj[1][0])[0]
+        for t1 in np.arange(max(first, t_best - JOIN_COARSE_S), min(t_best + JOIN_COARSE_S, arrival_time - 1e-6), JOIN_STEP_S):
+            j = join(float(t1))
+            if j is not None and j[0] < best[0]:
+                best = j
+    if best is None:
+        raise RearEndInfeasible(f"no plan to arrive at {arrival_time:.3f} s keeps {spacing:g} m behind the leader", free)
+    return best[1]

@@ -1,0 +1,75 @@
+"""The rear-end constraint of the paper's problem (x_p − x ≥ l) in the planned trajectories."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cavsumo.control.analytic import Limits, energy_optimal
+from cavsumo.control.following import LeaderPath, RearEndInfeasible, constant_speed, follow_plan, keeps_distance
+from cavsumo.errors import InfeasibleError
+
+LIM = Limits(v_min=0.0, v_max=15.0, a_min=-3.0, a_max=3.0)
+SPACING = 8.0  # length 5 + min gap 2.5 + margin 0.5
+VC = 15.0
+
+
+def _leader(zone=250.0, t0=0.0, arrival=60.0):
+    """A leader that entered the zone at full speed and waits (stops) for a late crossing."""
+    return energy_optimal(t0=t0, distance=zone, speed=15.0, arrival_time=arrival, final_speed=VC, limits=LIM)
+
+
+def _sample(traj, t0, t1, n=4000):
+    ts = np.linspace(t0, t1, n)
+    return ts, np.array([traj.position(t) for t in ts]), np.array([traj.velocity(t) for t in ts])
+
+
+def test_the_unconstrained_plans_of_a_queue_collide():
+    """Two CAVs with similar long delays get nearly the same plan: they stop at the same spot."""
+    lead = _leader()
+    # follower enters 2 s later at the zone start, crosses 1.5 s after the leader
+    free = energy_optimal(t0=2.0, distance=250.0, speed=15.0, arrival_time=61.5, final_speed=VC, limits=LIM)
+    path = LeaderPath(offset=250.0 - 250.0 + lead.position(2.0) * 0 + 0.0, path=lead)  # same zone start
+    ts = np.linspace(2.0, 61.5, 2000)
+    gap = np.array([path.offset + lead.position(t) - free.position(t) for t in ts])
+    assert gap.min() < SPACING  # the plain energy-optimal plan violates x_p − x ≥ l
+    assert not keeps_distance(free, path, SPACING, brake=3.0)
+
+
+@pytest.mark.parametrize("delay", [1.5, 2.5, 6.0])
+def test_the_constrained_plan_keeps_the_distance_and_the_arrival(delay):
+    lead = _leader()
+    # the follower is 30 m behind the leader's zone start when it is planned at t = 2 s
+    t0, behind = 2.0, 30.0 - 15.0 * 2.0
+    dist = 250.0 + behind
+    path = LeaderPath(offset=dist - 250.0, path=lead)
+    arrival = 60.0 + delay
+    plan = follow_plan(energy_optimal, t0=t0, distance=dist, speed=15.0, arrival_time=arrival, final_speed=VC, limits=LIM,
+                       leader=path, spacing=SPACING)
+    assert plan.following
+    ts, x, v = _sample(plan, t0, arrival)
+    xl = np.array([path.offset + lead.position(t) for t in ts])
+    assert (xl - x).min() >= SPACING - 0.02  # planner tolerance: still 0.5 m above SUMO's min gap
+    assert abs(plan.position(arrival) - dist) < 1e-6 and abs(plan.velocity(arrival) - VC) < 1e-6
+    assert v.min() >= -1e-9 and v.max() <= LIM.v_max + 1e-9
+    acc = np.diff(v) / np.diff(ts)
+    assert acc.min() >= LIM.a_min - 1e-3 and acc.max() <= LIM.a_max + 1e-3
+
+
+def test_a_free_plan_is_kept_when_it_is_far_enough_behind():
+    lead = energy_optimal(t0=0.0, distance=250.0, speed=15.0, arrival_time=250.0 / 15.0, final_speed=VC, limits=LIM)
+    path = LeaderPath(offset=0.0, path=lead)
+    plan = follow_plan(energy_optimal, t0=0.0, distance=250.0 - 0.0 + 0.0 + 40.0, speed=15.0, arrival_time=290.0 / 15.0 + 1.0,
+                       final_speed=VC, limits=LIM, leader=LeaderPath(offset=40.0, path=lead), spacing=SPACING)
+    assert not plan.following
+    assert path.offset == 0.0
+
+
+def test_an_arrival_that_leaves_no_braking_margin_is_refused_with_the_free_plan():
+    """10 m behind a leader at the same speed, with an arrival that forbids slowing down."""
+    lead = constant_speed(t0=0.0, speed=VC)
+    with pytest.raises(RearEndInfeasible) as info:
+        follow_plan(energy_optimal, t0=0.0, distance=100.0, speed=15.0, arrival_time=100.0 / 15.0, final_speed=VC, limits=LIM,
+                    leader=LeaderPath(offset=10.0, path=lead), spacing=SPACING)
+    assert isinstance(info.value, InfeasibleError)
+    assert abs(info.value.free.end - 100.0 / 15.0) < 1e-9

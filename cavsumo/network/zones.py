@@ -170,16 +170,20 @@ class ZoneRow:
         return self.zone_m >= self.needed_m - 1e-6
 
 
-def zone_rows(net_path: Path, model: IntersectionModel, lengths: dict[str, float], vehicle, *, road_speeds: bool) -> list[ZoneRow]:
-    """Zones of every approach with the speeds planned there and the length they need."""
+def zone_rows(net_path: Path, model: IntersectionModel, lengths: dict[str, float], vehicle, *, road_speeds: bool,
+              step_s: float = 0.1) -> list[ZoneRow]:
+    """Zones of every approach with the speeds planned there and the length they need: a CAV
+    is inserted with its rear at the zone start where the network ends there, and is seen
+    inside the zone one step later, so a car length and one step at v_max come on top."""
     zones = control_zones(net_path, model, lengths, warn=False)
     rows = []
     for a in model.approaches:
         z = zones[a.name]
         vmax, vc = approach_speeds(z, v_max=vehicle.v_max, crossing_speed=vehicle.crossing_speed, road_speeds=road_speeds)
-        need = required_length(v_max=vmax, crossing_speed=vc, a_max=vehicle.a_max, a_min=vehicle.a_min)
+        slack = vehicle.length_m + vmax * step_s
+        need = required_length(v_max=vmax, crossing_speed=vc, a_max=vehicle.a_max, a_min=vehicle.a_min) + slack
         a_max, dec = vehicle.a_max, -vehicle.a_min
-        fit = math.sqrt(2 * z.length * a_max * dec / (a_max + dec))
+        fit = math.sqrt(2 * max(z.length - slack, 0.0) * a_max * dec / (a_max + dec))
         rows.append(ZoneRow(a.name, a.edge_id, len(a.lane_ids), z.available, z.length, z.requested, z.truncated,
                             z.stop_reason, vmax, vc, need, fit))
     return rows
@@ -189,6 +193,6 @@ def refusal(row: ZoneRow, junction_id: str) -> str:
     """The one-line reason a zone is too short, with what the user can change."""
     return (f"approach {row.approach} of junction {junction_id!r}: the control zone can only be {row.zone_m:.1f} m "
             f"({row.stop_reason}), but {row.needed_m:.1f} m are needed to stop from v_max {row.v_max:.2f} m/s and reach "
-            f"the crossing speed {row.crossing_speed:.2f} m/s; set [vehicle] v_max and crossing_speed to at most "
+            f"the crossing speed {row.crossing_speed:.2f} m/s (plus a car length at entry); set [vehicle] v_max and crossing_speed to at most "
             f"{math.floor(row.fitting_speed * 10) / 10:.1f} m/s, or pick another junction "
             f"(`cavsumo osm junctions NET` shows every approach's zone)")

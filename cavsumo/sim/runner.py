@@ -19,6 +19,7 @@ from cavsumo.control.base import Controller
 from cavsumo.control.following import LeaderPath, RearEndInfeasible, constant_speed, keeps_distance
 from cavsumo.errors import InfeasibleError, SimulationError
 from cavsumo.demand.poisson import Flow, edge_of
+from cavsumo.network.clearance import needed_clearance
 from cavsumo.network.model import ConflictModel, IntersectionModel
 from cavsumo.network.zones import ControlZone, approach_speeds
 from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival, latest_arrival
@@ -31,7 +32,7 @@ MONITOR_PHI_S = 1.8  # reaction time of the rear-end barrier monitored for every
 BARRIER_TOL_M = 0.05
 TRACKING_TOL_M = 0.1  # a CAV this far off its planned position gets its plan re-solved
 SPACING_MARGIN_M = 0.5  # planned standstill gap beyond SUMO's min gap (which SUMO's collision check uses)
-SAFETY_MARGIN_M = 0.25  # on top of SUMO's min gap  # the last line of defence keeps at least this bumper gap to any vehicle ahead
+SAFETY_MARGIN_M = 0.05  # bumper gap the last line of defence keeps beyond SUMO's min gap (below which SUMO counts a collision)
 SAFETY_LOOKAHEAD_M = 200.0
 FOLLOW_REACTION_S = 0.5  # least delay of a follower's shadow path behind its leader's
 
@@ -132,6 +133,9 @@ class Runner:
             vmax, vc = approach_speeds(zone, v_max=veh.v_max, crossing_speed=veh.crossing_speed, road_speeds=road)
             self.speeds[name] = (Limits(v_min=min(veh.v_min, vmax / 2), v_max=vmax, a_min=veh.a_min, a_max=veh.a_max), vc)
         self.spacing = veh.length_m + veh.min_gap_m + SPACING_MARGIN_M  # the paper's rear-end distance l
+        # a lateral headway never shorter than the time a body blocks the conflict (docs/model.md)
+        self.body_clearance = needed_clearance(model, speeds={m.index: self.speeds[m.approach][1] for m in model.movements},
+                                               length=veh.length_m, min_gap=veh.min_gap_m + SPACING_MARGIN_M)
         self.conflicts: ConflictModel = model.conflict_model(scenario.network.conflict_model_name())
         lanes = [lane for a in model.approaches for lane in a.lane_ids]
         self.lane_index = {lane: i for i, lane in enumerate(lanes)}
@@ -141,6 +145,8 @@ class Runner:
         # CAVs past the junction hold their crossing speed until their route ends there (the
         # outgoing edge): no SUMO car-following with other time gaps closes in on the junction
         self.exiting: dict[str, float] = {}
+        self.exit_via: dict[str, tuple[str, ...]] = {}
+        self.junction_lanes = {lane for m in model.movements for lane in m.via}
         self.order: list[str] = []  # current plan order (vehicle ids)
         self.done: list[Tracked] = []
         self.decisions: list[tuple[float, str, int, float, int, float]] = []
@@ -231,7 +237,7 @@ class Runner:
             sigma=sigma,
             sigma_hat=sigma_hat,
             uses=tuple(sorted(self.conflicts.uses[mv.index], key=lambda p: p[1])),
-            clearance=self.sc.headway.lateral(mv.turn),
+            clearance=max(self.sc.headway.lateral(mv.turn), self.body_clearance[mv.index]),
             limits=limits,
             vc=vc,
             speed=speed,
@@ -492,7 +498,9 @@ class Runner:
                     self._finish(vid)
                     self.lost += 1
                 for vid in finished:  # out of the junction: measured; it keeps its crossing speed to its route's end
-                    self.exiting[vid] = self._finish(vid).vc
+                    done = self._finish(vid)
+                    self.exiting[vid] = done.vc
+                    self.exit_via[vid] = self.model.movements[done.movement].via
                 if self.active and (new or t >= next_period - 1e-9):
                     reason = "arrival" if new and (period is None or t < next_period - 1e-9) else "period"
                     self._decide(t, reason, new)
@@ -543,12 +551,23 @@ class Runner:
                     self.lost += 1
             self.pending.pop(vid, None)
             self.exiting.pop(vid, None)
+            self.exit_via.pop(vid, None)
 
     def _release_reservations(self, r: Tracked) -> None:
         """Keep what a leaving CAV still blocks: each resource for the headway after its passage."""
         for z, s in r.uses:
             self.resource_free[z] = max(self.resource_free[z], r.t_arrive + s / r.vc + r.clearance)
         self.lane_last[r.lane] = max(self.lane_last.get(r.lane, -math.inf), r.t_arrive)
+
+    def _on_my_path(self, vid: str, leader: str) -> bool:
+        """Whether `leader` is on vid's own lanes (SUMO also reports foes approaching a merge on
+        other internal lanes of the junction as leaders; those are kept apart by the schedule)."""
+        lane = sumo.vehicle.getLaneID(leader)
+        if lane not in self.junction_lanes:
+            return True
+        r = self.active.get(vid)
+        own = self.model.movements[r.movement].via if r is not None else self.exit_via.get(vid, ())
+        return lane in own
 
     def _safe_speed(self, vid: str, speed: float, wanted: float, dt: float, t: float) -> float:
         """The last line of defence: `wanted`, or less so that the CAV can still stop behind
@@ -558,6 +577,8 @@ class Runner:
         if not found or not found[0]:
             return wanted
         leader, gap = found
+        if not self._on_my_path(vid, leader):
+            return wanted  # a foe still on another lane of the junction: the schedule's business
         gap -= SAFETY_MARGIN_M  # getLeader's gap is net of the min gap, below which SUMO counts a collision
         b = -self.sc.vehicle.a_min
         v_lead = sumo.vehicle.getSpeed(leader)

@@ -1,0 +1,59 @@
+"""Above capacity CAVs queue inside the zone: no collision and no safety intervention, with every
+strategy and both controllers; a run that does collide is flagged unsafe and exits 3."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from cavsumo.cli import EXIT_UNSAFE, main
+from cavsumo.config import DemandConfig, PluginConfig, RunConfig, Scenario
+from cavsumo.control import analytic
+from cavsumo.control.analytic import energy_optimal
+from cavsumo.run import run_scenario
+from cavsumo.sim import runner as runner_mod
+
+pytestmark = pytest.mark.sumo
+
+STRATEGIES = {
+    "fifo": (),
+    "modified-fifo": (),
+    "dr": (),
+    "mcts": (("iterations", 20),),
+    "exact": (("budget_ms", 20),),
+}
+
+
+@pytest.mark.parametrize("controller", ["analytic", "cbf-qp"])
+@pytest.mark.parametrize("strategy", list(STRATEGIES))
+@pytest.mark.parametrize("rate", [800.0, 1800.0, 3600.0])
+def test_queues_in_the_zone_are_collision_free(tmp_path, rate, strategy, controller):
+    sc = Scenario(run=RunConfig(duration_s=150.0, seed=1), demand=DemandConfig(rates_veh_h=(rate,) * 4),
+                  strategy=PluginConfig(strategy, STRATEGIES[strategy]), controller=PluginConfig(controller))
+    s = run_scenario(sc, out_dir=tmp_path / "run").summary
+    assert s["status"] == "complete"
+    assert s["collisions"] == 0
+    assert s["safety_interventions"] == 0, "the last line of defence had to override the plan"
+    assert s["vehicles_lost"] == 0
+    assert s["min_rear_gap_m"] > sc.vehicle.min_gap_m  # SUMO counts a collision below the min gap
+    if rate >= 1800:  # the demand really is above capacity: CAVs wait in the point queue and in the zone
+        assert s["vehicles_not_inserted"] > 0 and s["mean_delay_s"] > 3.0
+
+
+def test_an_unconstrained_queue_collides_and_the_run_says_so(tmp_path, monkeypatch, capsys):
+    """Without the rear-end constraint and the safety check (the plain energy-optimal plans of the
+    first round) the same queue collides: the run is marked unsafe and the CLI exits 3."""
+
+    def unconstrained(plan, *, leader, spacing, **kw):
+        return energy_optimal(**kw)
+
+    monkeypatch.setattr(analytic, "follow_plan", unconstrained)
+    monkeypatch.setattr(runner_mod.Runner, "_safe_speed", lambda self, vid, speed, wanted, dt, t: wanted)
+    out = tmp_path / "run"
+    code = main(["run", "--rate", "800", "--duration", "300", "--seed", "1", "--out", str(out)])
+    err = capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert code == EXIT_UNSAFE
+    assert summary["status"] == "unsafe" and summary["collisions"] > 0
+    assert "UNSAFE RUN" in err and f"{summary['collisions']} collision(s)" in err and "_in_0 at t=" in err

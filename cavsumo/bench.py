@@ -74,6 +74,23 @@ def overhead(*, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3
     return _emit(fig, out)
 
 
+def machine_info() -> str:
+    """One line naming the machine a benchmark ran on (figures only compare within one machine)."""
+    import os
+    import platform
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), cpu)
+    except OSError:
+        pass
+    import numpy
+
+    return (f"machine: {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {numpy.__version__}, "
+            f"SUMO {__import__('cavsumo.sim.sumo', fromlist=['version']).version()}")
+
+
 def _emit(fig: dict, out: Path | None) -> dict:
     """Print a benchmark's figures, one per line, and write them as a one-row CSV."""
     width = max(len(k) for k in fig)

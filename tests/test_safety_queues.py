@@ -57,3 +57,34 @@ def test_an_unconstrained_queue_collides_and_the_run_says_so(tmp_path, monkeypat
     assert code == EXIT_UNSAFE
     assert summary["status"] == "unsafe" and summary["collisions"] > 0
     assert "UNSAFE RUN" in err and f"{summary['collisions']} collision(s)" in err and "_in_0 at t=" in err
+
+
+def test_sweeps_keep_unsafe_runs_and_the_report_flags_them(tmp_path, monkeypatch, capsys):
+    """A sweep member that collided is finished (not rerun), recorded as unsafe, makes the sweep
+    exit 1, and every report table built from it carries the flag."""
+    from cavsumo.config import load_scenario
+
+    root = tmp_path / "study"
+    spec = tmp_path / "fair.toml"
+    spec.write_text('[run]\nduration_s = 300.0\n[demand]\nrates_veh_h = [800.0, 800.0, 800.0, 800.0]\n'
+                    '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n')
+    assert main(["sweep", str(spec), "--out", str(root / "fairness"), "--no-progress"]) == 0
+    runs = root / "fairness" / "runs"
+    fifo = next(d for d in runs.iterdir() if load_scenario(d / "config.toml").strategy.name == "fifo")
+    # the same member once more, without the rear-end constraint and the safety check: it collides
+    monkeypatch.setattr(analytic, "follow_plan", lambda plan, *, leader, spacing, **kw: energy_optimal(**kw))
+    monkeypatch.setattr(runner_mod.Runner, "_safe_speed", lambda self, vid, speed, wanted, dt, t: wanted)
+    assert main(["run", "--scenario", str(fifo / "config.toml"), "--out", str(fifo), "--force"]) == EXIT_UNSAFE
+    monkeypatch.undo()
+    capsys.readouterr()
+    assert main(["sweep", str(spec), "--out", str(root / "fairness"), "--no-progress"]) == 1  # resumed: nothing rerun
+    assert "1 unsafe (collisions)" in capsys.readouterr().out
+    import pandas as pd
+
+    results = pd.read_csv(root / "fairness" / "results.csv")
+    assert sorted(results["status"]) == ["complete", "unsafe"]
+    assert json.loads((fifo / "summary.json").read_text())["status"] == "unsafe"  # kept as it was
+    assert main(["report", str(root), "--out", str(tmp_path / "report")]) == 0
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "⚠ Unsafe runs" in text and "| FIFO ⚠ 1 unsafe |" in text
+    assert json.loads((tmp_path / "report" / "conclusions.json").read_text())["unsafe_runs"] == {"fairness": 1}

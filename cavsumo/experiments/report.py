@@ -49,7 +49,16 @@ def load_results(sweep_dir: Path) -> pd.DataFrame | None:
     if not path.exists():
         return None
     df = pd.read_csv(path)
-    return df[df["status"] == "complete"]
+    return df[df["status"].isin(["complete", "unsafe"])]  # unsafe runs stay in, flagged in every table
+
+
+def _unsafe(rows: pd.DataFrame) -> int:
+    return int((rows["status"] == "unsafe").sum()) if "status" in rows else 0
+
+
+def _flag(n: int) -> str:
+    """The mark an aggregate built from runs with collisions carries."""
+    return f" ⚠ {n} unsafe" if n else ""
 
 
 def _plt():
@@ -77,8 +86,9 @@ def rate_table(df: pd.DataFrame, ref: dict, key: str) -> tuple[str, dict]:
             e = ci95(rows["mean_energy"].to_numpy())
             means[(level, name)] = (d[0], e[0])
             p = ref.get((int(level) if key == "demand.rate" else str(level), name))
-            lines.append(f"| {level} | {STRATEGY_LABEL[name]} | {_fmt(*d)} | {p[0]:.4f} | {_fmt(*e, digits=4)} | {p[1]:.4f} | {len(rows)} |"
-                         if p else f"| {level} | {STRATEGY_LABEL[name]} | {_fmt(*d)} | – | {_fmt(*e, digits=4)} | – | {len(rows)} |")
+            flag = _flag(_unsafe(rows))
+            lines.append(f"| {level} | {STRATEGY_LABEL[name]} | {_fmt(*d)} | {p[0]:.4f} | {_fmt(*e, digits=4)} | {p[1]:.4f} | {len(rows)}{flag} |"
+                         if p else f"| {level} | {STRATEGY_LABEL[name]} | {_fmt(*d)} | – | {_fmt(*e, digits=4)} | – | {len(rows)}{flag} |")
     return "\n".join(lines), means
 
 
@@ -284,7 +294,8 @@ def build_report(root: Path, out: Path) -> dict:
                "Decisions in SUMO at 450 veh/h/lane, grouped by the number of CAVs in the zone (time-driven strategies at their "
                "replanning instants). Per-size table: `computation_time.csv`.", "",
                "| strategy | mean decision time (ms) | mean sequences per decision |", "|---|---|---|"]
-        md += [f"| {STRATEGY_LABEL.get(n, n)} | {overall[n]:.3f} | {seqs[n]:.1f} |" for n in ORDER if n in overall]
+        md += [f"| {STRATEGY_LABEL.get(n, n)}{_flag(_unsafe(df[df['strategy'] == n]))} | {overall[n]:.3f} | {seqs[n]:.1f} |"
+               for n in ORDER if n in overall]
         md += ["", "![computation time](computation_time.png)", ""]
     else:
         missing.append("computation_time")
@@ -303,7 +314,7 @@ def build_report(root: Path, out: Path) -> dict:
         for n in ("fifo", "dr"):
             if n in tt:
                 p = paper.FAIRNESS[n]
-                md.append(f"| {STRATEGY_LABEL[n]} | {tt[n].mean():.2f} / {tt[n].std(ddof=1):.2f} | {zt[n].mean():.2f} / {zt[n].std(ddof=1):.2f} | {p[0]:.2f} / {p[1]:.2f} |")
+                md.append(f"| {STRATEGY_LABEL[n]}{_flag(_unsafe(df[df['strategy'] == n]))} | {tt[n].mean():.2f} / {tt[n].std(ddof=1):.2f} | {zt[n].mean():.2f} / {zt[n].std(ddof=1):.2f} | {p[0]:.2f} / {p[1]:.2f} |")
         md += ["", f"![fairness]({fig_path.name})", ""]
         conclusions["fairness_travel_time"] = {n: [float(a.mean()), float(a.std(ddof=1))] for n, a in tt.items()}
         conclusions["fairness_zone_time"] = {n: [float(a.mean()), float(a.std(ddof=1))] for n, a in zt.items()}
@@ -319,7 +330,7 @@ def build_report(root: Path, out: Path) -> dict:
         plot_tradeoff(g, key, out / f"{name}.png", title)
         md += [f"## {title}", "", f"| {key.split('.')[-1]} | time in zone mean / std (s) | travel time mean / std (s) | mean delay (s) | runs |",
                "|---|---|---|---|---|"]
-        md += [f"| {r[key]:g} | {r['zone_time_mean_s']:.2f} / {r['zone_time_std_s']:.2f} | {r['travel_time_mean_s']:.2f} / "
+        md += [f"| {r[key]:g}{_flag(_unsafe(df[df[key] == r[key]]))} | {r['zone_time_mean_s']:.2f} / {r['zone_time_std_s']:.2f} | {r['travel_time_mean_s']:.2f} / "
                f"{r['travel_time_std_s']:.2f} | {r['mean_delay_s']:.3f} | {int(r['runs'])} |" for _, r in g.iterrows()]
         md += ["", f"![{name}]({name}.png)", ""]
         conclusions[f"{name}_tradeoff"] = g[[key, "zone_time_mean_s", "zone_time_std_s", "travel_time_mean_s", "travel_time_std_s"]].values.tolist()
@@ -328,6 +339,16 @@ def build_report(root: Path, out: Path) -> dict:
         md += ["## Time–space trajectories on one lane (paper Fig. 3)", "", "![trajectories](trajectories.png)", ""]
     else:
         missing.append("trajectories")
+    unsafe = {}
+    for sweep in sorted(p for p in root.iterdir() if (p / "results.csv").exists()):
+        n = _unsafe(pd.read_csv(sweep / "results.csv"))
+        if n:
+            unsafe[sweep.name] = n
+    conclusions["unsafe_runs"] = unsafe
+    if unsafe:
+        md[3:3] = ["> **⚠ Unsafe runs.** SUMO detected collisions in " + ", ".join(f"{n} run(s) of {k}" for k, n in unsafe.items())
+                   + ". Their numbers are included and every aggregate built from them is marked ⚠; they are not a clean "
+                   "comparison (docs/reliability.md).", ""]
     if missing:
         md += ["## Not in this report", "", "No results found for: " + ", ".join(missing) + ".", ""]
     (out / "report.md").write_text("\n".join(md), encoding="utf-8")

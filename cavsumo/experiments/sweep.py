@@ -151,6 +151,10 @@ def _label(value: Any) -> Any:
     return ",".join(f"{v:g}" for v in value) if isinstance(value, list) else value
 
 
+FINISHED = ("complete", "unsafe")  # a run that simulated to the end; "unsafe" = SUMO saw collisions
+EXIT_UNSAFE = 3  # `cavsumo run`'s exit code for such a run
+
+
 def _complete(run_dir: Path) -> dict | None:
     path = run_dir / "summary.json"
     if not path.exists():
@@ -159,7 +163,7 @@ def _complete(run_dir: Path) -> dict | None:
         summary = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError):
         return None
-    return summary if summary.get("status") == "complete" else None
+    return summary if summary.get("status") in FINISHED else None
 
 
 def run_one(config_path: str, run_dir: str) -> dict:
@@ -167,8 +171,8 @@ def run_one(config_path: str, run_dir: str) -> dict:
     cmd = [sys.executable, "-m", "cavsumo", "run", "--scenario", config_path, "--out", run_dir, "--force"]
     proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
     summary = _complete(Path(run_dir))
-    if proc.returncode == 0 and summary is not None:
-        return summary
+    if proc.returncode in (0, EXIT_UNSAFE) and summary is not None:
+        return summary  # an unsafe run finished: it is kept (and flagged), not rerun
     lines = [ln.strip() for ln in (proc.stderr or proc.stdout or "").splitlines() if ln.strip()]
     return {"status": "failed", "error": lines[-1] if lines else f"exit code {proc.returncode}"}
 
@@ -222,7 +226,9 @@ def run_sweep(runs: list[SweepRun], *, out_dir: Path, workers: int = 1, executor
         _write_results(out_dir, runs, outcome)
         if bar is not None:
             bar.update(1)
-            if summary.get("status") != "complete":
+            if summary.get("status") == "unsafe":
+                bar.write(f"run {rid} UNSAFE: {summary.get('collisions')} collision(s): {summary.get('collisions_where', '')}")
+            elif summary.get("status") != "complete":
                 bar.write(f"run {rid} failed: {summary.get('error')}")
         if on_result is not None:
             on_result(by_id[rid], summary)

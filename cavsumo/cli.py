@@ -87,6 +87,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--junction", metavar="ID", help="junction id in --net (see `cavsumo osm junctions NET`)")
     run.add_argument("--lonlat", type=_lonlat, metavar="LON,LAT", help="or the junction of --net nearest to this point")
     run.add_argument("--zone", type=float, metavar="M", help="control-zone length of every approach of --net (default 250)")
+    run.add_argument("--conflict-zone", type=float, metavar="M",
+                     help="generated cross: length of the straight path through the junction (m, up to 100; default 0: netconvert's, 14.4 m)")
     run.add_argument("--duration", type=float, metavar="S", help="simulated time (s)")
     run.add_argument("--seed", type=int, help="root seed for SUMO, demand and strategies")
     run.add_argument("--out", type=Path, metavar="DIR", help="run directory (default: results/run-<UTC time>)")
@@ -119,6 +121,8 @@ def _parser() -> argparse.ArgumentParser:
                                      "with one control-zone length per approach.")
     net.add_argument("--lengths", type=_lengths, default=(250.0, 250.0, 250.0, 250.0), metavar="N,E,S,W",
                      help="control-zone length per approach in metres (default 250,250,250,250)")
+    net.add_argument("--conflict-zone", type=float, default=0.0, metavar="M",
+                     help="length of the straight path through the junction (m, up to 100; default 0: netconvert's, 14.4 m)")
     net.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory for net.xml")
 
     sw = sub.add_parser("sweep", help="run a scenario sweep (every run in its own process), resumable",
@@ -165,8 +169,36 @@ def _parser() -> argparse.ArgumentParser:
                                          "--remove-edges.isolated --junctions.limit-turn-speed -1; writes DIR/net.xml.")
     imp.add_argument("osm_file", type=Path, metavar="FILE.osm")
     imp.add_argument("--out", type=Path, required=True, metavar="DIR")
-    jl = osm_sub.add_parser("junctions", help="list junctions with three or more arms (id, lon/lat, arms, lanes per arm)")
+    jl = osm_sub.add_parser("junctions", help="list junctions with three or more arms, with every approach's control zone",
+                            description="One row per junction with three or more arms: id, lon/lat, arms, lanes per arm, type, "
+                                        "the zone of every approach (m; * truncated by the network) and a verdict (ok, too short "
+                                        "for the scenario's speeds, no conflicts, or why the junction cannot be modelled); under "
+                                        "it one indented line per approach: edge, lanes, walked length, zone used, length needed "
+                                        "and why the walk stopped.")
     jl.add_argument("net", type=Path, metavar="NET.xml")
+    jl.add_argument("--scenario", type=Path, metavar="FILE", help="scenario whose speeds and zone length are checked (default: built-in)")
+    jl.add_argument("--zone", type=float, metavar="M", help="requested control-zone length of every approach (default: the scenario's, 250)")
+    jl.add_argument("--as-is", action="store_true",
+                    help="read the network as given (fast) instead of rebuilding each junction signal-free as `cavsumo run` "
+                         "does (zones there are usually a few metres shorter, approach names can differ)")
+    jl.add_argument("--workers", type=int, default=2, help="parallel netconvert rebuilds (default 2)")
+    sc_ = osm_sub.add_parser("scan", help="run every junction with 3-5 arms (each in its own process) and tabulate the outcomes",
+                             description="One short `cavsumo run` per junction with three to five arms, --workers at a time; a "
+                                         "table (and --out CSV) of status (ok / refused / unsafe / failed), reason, collisions, "
+                                         "safety interventions, CAVs crossed, mean delay, CAVs lost and wall time. Exit code 1 "
+                                         "if any run failed or was unsafe, else 0.")
+    sc_.add_argument("net", type=Path, metavar="NET.xml")
+    sc_.add_argument("--strategy", help="crossing-sequence strategy (default: the scenario's)")
+    sc_.add_argument("--controller", help="lower-level controller (default: the scenario's)")
+    sc_.add_argument("--scenario", type=Path, metavar="FILE", help="scenario file for every run (its network.net/junction are replaced)")
+    sc_.add_argument("--duration", type=float, metavar="S", help="simulated time of every run (s)")
+    sc_.add_argument("--rate", type=float, metavar="VEH_H", help="arrival rate on every approach (veh/h)")
+    sc_.add_argument("--zone", type=float, metavar="M", help="control-zone length of every approach (m)")
+    sc_.add_argument("--seed", type=int, help="root seed of every run")
+    sc_.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
+    sc_.add_argument("--out", type=Path, metavar="CSV", help="also write the table as CSV")
+    sc_.add_argument("--keep", type=Path, metavar="DIR", help="keep the run directories in DIR (default: a temporary directory, deleted)")
+    sc_.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     sub.add_parser("strategies", help="list the crossing-sequence strategies and their parameters")
     sub.add_parser("controllers", help="list the controllers and their parameters")
@@ -219,6 +251,8 @@ def _scenario_from_args(args: argparse.Namespace):
             lonlat=tuple(args.lonlat) if args.lonlat else (() if args.junction else network.lonlat),
             zone_length_m=args.zone if args.zone is not None else network.zone_length_m,
         )
+    if args.conflict_zone is not None:
+        network = dataclasses.replace(network, conflict_zone_m=args.conflict_zone)
     if network != sc.network:
         changes["network"] = network
     if args.duration is not None or args.seed is not None:
@@ -311,9 +345,9 @@ def cmd_network(args: argparse.Namespace) -> int:
     from cavsumo.config import NetworkConfig
     from cavsumo.network.build import build_cross
 
-    NetworkConfig(lengths_m=tuple(args.lengths))  # validates
+    NetworkConfig(lengths_m=tuple(args.lengths), conflict_zone_m=args.conflict_zone)  # validates
     args.out.mkdir(parents=True, exist_ok=True)
-    path = build_cross(lengths=tuple(args.lengths), out_dir=args.out)
+    path = build_cross(lengths=tuple(args.lengths), out_dir=args.out, conflict_zone=args.conflict_zone)
     print(path)
     return 0
 
@@ -324,9 +358,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     runs = load_sweep(args.scenario, seeds=args.seeds, duration_s=args.duration)
     df = run_sweep(runs, out_dir=args.out, workers=args.workers, executor=args.executor, address=args.address,
                    progress=not args.no_progress)
-    failed = int((df["status"] != "complete").sum()) if len(df) else 0
-    print(f"{len(df)} runs, {len(df) - failed} complete, {failed} failed: {args.out / 'results.csv'}")
-    return 1 if failed else 0
+    unsafe = int((df["status"] == "unsafe").sum()) if len(df) else 0
+    failed = int((~df["status"].isin(["complete", "unsafe"])).sum()) if len(df) else 0
+    print(f"{len(df)} runs, {len(df) - failed - unsafe} complete, {unsafe} unsafe (collisions), {failed} failed: {args.out / 'results.csv'}")
+    return 1 if failed or unsafe else 0
 
 
 def cmd_osm(args: argparse.Namespace) -> int:
@@ -335,17 +370,61 @@ def cmd_osm(args: argparse.Namespace) -> int:
     if args.osm_command == "import":
         print(osm.import_osm(args.osm_file, args.out))
         return 0
-    if not args.net.exists():
+    from cavsumo.network import scan
+
+    if not args.net.is_file():
         raise CavsumoError(f"{args.net}: no such network file")
+    if args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    if args.osm_command == "scan":  # options checked once, before any run
+        scan.scan_scenario(args.scenario, net=args.net, strategy=args.strategy, controller=args.controller,
+                           duration_s=args.duration, rate=args.rate, zone_m=args.zone, seed=args.seed)
+        sc = None
+    else:
+        sc = scan.scan_scenario(args.scenario, net=args.net, zone_m=args.zone)
     rows = osm.candidates(args.net)
     if not rows:
         raise CavsumoError(f"{args.net} has no junction with three or more arms")
-    print(f"{'junction':<20} {'lon':>12} {'lat':>12} {'arms':>4}  lanes per arm  type")
-    for c in rows:
-        lon = f"{c.lon:12.6f}" if c.lon is not None else f"{'-':>12}"
-        lat = f"{c.lat:12.6f}" if c.lat is not None else f"{'-':>12}"
-        print(f"{c.junction_id:<20} {lon} {lat} {c.arms:>4}  {','.join(map(str, c.lanes_per_arm)):<13}  {c.node_type}")
-    return 0
+    if args.osm_command == "junctions":
+        zones = scan.junction_zones(args.net, rows, scenario=sc, rebuild=not args.as_is, workers=args.workers)
+        for line in _junction_table(zones):
+            print(line)
+        return 0
+    result = scan.scan_junctions(args.net, rows, strategy=args.strategy, controller=args.controller, scenario_file=args.scenario,
+                                 duration_s=args.duration, rate=args.rate, zone_m=args.zone, seed=args.seed,
+                                 workers=args.workers, keep=args.keep, out=args.out, progress=not args.no_progress)
+    for line in scan.scan_table(result):
+        print(line)
+    print(scan.scan_summary(result) + (f"; table: {args.out}" if args.out else "")
+          + (f"; run directories: {args.keep}" if args.keep else ""))
+    bad = scan.counts(result)
+    return 1 if bad["unsafe"] or bad["failed"] else 0
+
+
+def _junction_table(junctions) -> list[str]:
+    """`cavsumo osm junctions`: one row per junction (zones compact, * truncated), then one indented line per approach."""
+    from cavsumo.network.scan import format_columns
+
+    header = ("junction", "lon", "lat", "arms", "lanes per arm", "type", "zones (m, * truncated)", "verdict")
+    cells = []
+    for j in junctions:
+        c = j.candidate
+        zones = " | ".join(f"{z.approach} {z.zone_m:.0f}{'*' if z.truncated else ''}" for z in j.zones) or "-"
+        cells.append((c.junction_id, "-" if c.lon is None else f"{c.lon:.6f}", "-" if c.lat is None else f"{c.lat:.6f}",
+                      str(c.arms), ",".join(map(str, c.lanes_per_arm)), c.node_type, zones, j.verdict))
+    table = format_columns(header, cells, right=("lon", "lat", "arms"))
+    sub = [[(z.approach, "" if z.edge_id == z.approach else f"edge {z.edge_id}", f"{z.lanes} lane{'s' if z.lanes != 1 else ''}",
+             f"walked {z.walked_m:.1f} m", f"zone {z.zone_m:.1f} of {z.requested_m:g} m", f"needs {z.needed_m:.1f} m",
+             "ok" if z.ok else "too short", f"truncated: {z.stop_reason}" if z.truncated else "")
+            for z in j.zones] for j in junctions]
+    flat = [r for rs in sub for r in rs]
+    widths = [max((len(r[i]) for r in flat), default=0) for i in range(8)]
+    lines = [table[0]]
+    for row, approaches in zip(table[1:], sub):
+        lines.append(row)
+        for a in approaches:
+            lines.append(("    " + "  ".join(cell.ljust(w) for cell, w in zip(a, widths))).rstrip())
+    return lines
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -455,6 +534,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("cavsumo: interrupted (a run directory written so far is marked partial in its summary.json)", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 - SUMO's own errors outside a run's step loop: one line, never a traceback
+        if type(exc).__module__.split(".")[0] not in ("libsumo", "traci"):
+            raise
+        print(f"cavsumo: error: SUMO failed: {str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__}",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

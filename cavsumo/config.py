@@ -64,6 +64,7 @@ class NetworkConfig:
     zone_length_m: float = 250.0  # control-zone length of every approach of `net` ...
     approach_lengths: tuple[tuple[str, float], ...] = ()  # ... unless given per approach name
     road_speeds: bool = True  # custom nets: cap v_max and the crossing speed by the zone's speed limit
+    conflict_zone_m: float = 0.0  # generated cross: straight path through the junction (m); 0: netconvert's default (14.4 m)
 
     @property
     def custom(self) -> bool:
@@ -87,6 +88,7 @@ class NetworkConfig:
                f"must be 'auto', 'subzones' or 'geometry', got {self.conflict_model!r}")
         _check(_finite(self.lane_width_m) and 2.0 <= self.lane_width_m <= 5.0, "network.lane_width_m", f"must be in [2, 5] m, got {self.lane_width_m}")
         _check(_finite(self.exit_length_m) and self.exit_length_m >= 20.0, "network.exit_length_m", f"must be >= 20 m, got {self.exit_length_m}")
+        _check(_finite(self.conflict_zone_m) and 0 <= self.conflict_zone_m <= 100 and not (self.custom and self.conflict_zone_m), "network.conflict_zone_m", "applies to the generated cross only" if self.custom and self.conflict_zone_m else f"must be 0 (netconvert's default junction) or a straight path length of at most 100 m, got {self.conflict_zone_m}")
 
     def conflict_model_name(self) -> str:
         """The conflict model in use: the paper's subzones on the generated cross by default."""

@@ -109,7 +109,8 @@ def build_intersection(scenario: Scenario, out_dir: Path):
         model = load_intersection(net, junction)
     else:
         net = build_cross(lengths=net_cfg.lengths_m, out_dir=out_dir, lane_width=net_cfg.lane_width_m,
-                          speed=scenario.vehicle.v_max, exit_length=net_cfg.exit_length_m)
+                          speed=scenario.vehicle.v_max, exit_length=net_cfg.exit_length_m,
+                          conflict_zone=net_cfg.conflict_zone_m)
         model = load_intersection(net)
     model.conflict_model(net_cfg.conflict_model_name())  # a clear error if the model does not exist here
     if not any(model.conflict_model(net_cfg.conflict_model_name()).uses):
@@ -122,7 +123,8 @@ def build_intersection(scenario: Scenario, out_dir: Path):
     if net_cfg.custom:
         # CAVs enter in SUMO's traffic at any speed: the zone must let one stopped at its
         # start reach the crossing speed, and one at full speed stop (at the approach's speeds)
-        rows = zone_rows(net, model, zone_lengths(scenario, model), scenario.vehicle, road_speeds=net_cfg.road_speeds)
+        rows = zone_rows(net, model, zone_lengths(scenario, model), scenario.vehicle, road_speeds=net_cfg.road_speeds,
+                         step_s=scenario.run.step_s)
         for row in rows:
             if row.v_max < scenario.vehicle.v_min + 0.5:
                 raise NetworkError(f"approach {row.approach} of junction {model.junction_id!r}: the road's speed limit "

@@ -31,7 +31,7 @@ import numpy as np
 from cavsumo.control.analytic import Limits, Piece, Trajectory, _trajectory
 from cavsumo.errors import InfeasibleError
 
-CHECK_STEP_S = 0.1  # time grid on which a plan is checked against its leader
+CHECK_STEP_S = 0.2  # time grid on which a plan is checked against its leader (the 0.5 m standstill margin covers what falls between)
 JOIN_COARSE_S = 1.0  # candidate join times of the constrained arc: every second, then
 JOIN_STEP_S = 0.25  # every quarter second around the best one
 TOL_M = 0.01  # positions closer than this to the constraint still count as satisfying it (m)
@@ -96,24 +96,41 @@ def _grid(t0: float, t1: float) -> np.ndarray:
     return np.linspace(t0, t1, n + 1)
 
 
+class _Bound:
+    """The leader's limits on a follower's plan, on a time grid from `t0` to `t1`: the
+    furthest position (``x_p − l``) and the furthest braking point (module doc)."""
+
+    def __init__(self, leader: LeaderPath, spacing: float, brake: float, t0: float, t1: float) -> None:
+        self.brake = brake
+        self.ts = _grid(t0, max(t1, t0))
+        xl, _ = _eval(leader.path, self.ts)
+        self.pos_cap = xl + leader.offset - spacing
+        xl_lag, vl_lag = _eval(leader.path, np.maximum(self.ts - LAG_S, leader.path.t0))
+        self.stop_cap = xl_lag + leader.offset + vl_lag * vl_lag / (2 * brake) - spacing
+
+    def holds(self, plan: Trajectory, *, t_end: float | None = None) -> bool:
+        """Whether `plan` keeps both limits from the grid's start to `t_end` (its end).
+
+        A violation the plan starts with (a CAV that entered too close) only has to shrink
+        to nothing within GRACE_S."""
+        end = plan.end if t_end is None else t_end
+        n = max(int(np.searchsorted(self.ts, end + 1e-9, side="right")), 1)
+        ts = self.ts[:n]
+        xf, vf = _eval(plan, ts)
+        viol = np.maximum(xf - self.pos_cap[:n], xf + vf * vf / (2 * self.brake) - self.stop_cap[:n])
+        allow = TOL_M + max(float(viol[0]), 0.0) * np.clip(1.0 - (ts - ts[0]) / GRACE_S, 0.0, 1.0)
+        return bool(np.all(viol <= allow))
+
+
 def keeps_distance(plan: Trajectory, leader: LeaderPath, spacing: float, *, brake: float, t_end: float | None = None,
                    t_start: float | None = None) -> bool:
-    """Whether `plan` stays `spacing` behind the leader from its start to `t_end` (its end), and
-    could always stop `spacing` behind the point where the leader would stop braking at `brake`
-    (that point as it was LAG_S earlier, so a check one simulation step late still holds).
-
-    A violation the plan starts with (a CAV that entered too close) only has to shrink to
-    nothing within GRACE_S."""
+    """Whether `plan` stays `spacing` behind the leader from its start (or `t_start`) to `t_end`
+    (its end), and could always stop `spacing` behind the point where the leader would stop
+    braking at `brake` (that point as it was LAG_S earlier, so a check one simulation step
+    late still holds)."""
     start = plan.t0 if t_start is None else max(plan.t0, t_start)
-    ts = _grid(start, max(plan.end if t_end is None else t_end, start))
-    xf, vf = _eval(plan, ts)
-    xl, vl = _eval(leader.path, ts)
-    xl = xl + leader.offset
-    xl_lag, vl_lag = _eval(leader.path, np.maximum(ts - LAG_S, leader.path.t0))
-    stop_lag = xl_lag + leader.offset + vl_lag * vl_lag / (2 * brake)
-    viol = np.maximum(xf - (xl - spacing), xf + vf * vf / (2 * brake) - (stop_lag - spacing))
-    allow = TOL_M + max(float(viol[0]), 0.0) * np.clip(1.0 - (ts - start) / GRACE_S, 0.0, 1.0)
-    return bool(np.all(viol <= allow))
+    end = plan.end if t_end is None else t_end
+    return _Bound(leader, spacing, brake, start, max(end, start)).holds(plan, t_end=max(end, start))
 
 
 def _time_at(traj: Trajectory, x: float) -> float:
@@ -158,13 +175,14 @@ def follow_plan(plan: Callable[..., Trajectory], *, t0: float, distance: float, 
     free = plan(t0=t0, distance=distance, speed=speed, arrival_time=arrival_time, final_speed=final_speed, limits=limits)
     brake = -limits.a_min
     if leader is None or keeps_distance(free, leader, spacing, brake=brake):
-        return free
+        return free  # the common case: one check
     lead = leader.path
     s_star = _time_at(lead, distance + spacing - leader.offset)  # the shadow reaches the stop line then
     tau = arrival_time - s_star
     if not (math.isfinite(s_star) and tau >= LAG_S - 1e-9) or abs(lead.velocity(s_star) - final_speed) > 1e-3:
         raise RearEndInfeasible(f"arrival at {arrival_time:.3f} s is too close behind the leader", free)
     first = max(t0 + CHECK_STEP_S, lead.t0 + tau)
+    bound = _Bound(leader, spacing, brake, t0, arrival_time)
 
     def join(t1: float) -> tuple[float, Trajectory] | None:
         """Energy and plan of joining the shadow at t1 (None: no such arc keeps the distance)."""
@@ -177,7 +195,7 @@ def follow_plan(plan: Callable[..., Trajectory], *, t0: float, distance: float, 
                        final_speed=min(max(v1, limits.v_min), limits.v_max), limits=limits)
         except InfeasibleError:
             return None
-        if not keeps_distance(arc, leader, spacing, brake=brake):
+        if not bound.holds(arc):
             return None
         tail = _cut(lead, t1 - tau, s_star)
         pieces = [(h, u, j) for h, u, j in zip(np.diff(arc.times), arc.u, arc.jerk)]

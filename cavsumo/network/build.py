@@ -8,6 +8,12 @@ requested control zone: netconvert cuts every lane back by the junction size,
 so the node distances are corrected from a measured build and the result is
 verified.
 
+The junction's size is netconvert's default (corner radius 4 m) unless a
+``conflict_zone`` is requested: the length of the straight path through the
+junction (a straight movement's internal lane, e.g. ``N_in -> S_out``). It is
+set with the ``radius`` attribute of the centre node (straight path = 2 x
+(radius + lane width)), measured and corrected like the lane lengths.
+
 Identical arguments give a byte-identical ``net.xml``: netconvert runs in
 ``out_dir`` with relative file names (no absolute paths in its header) and the
 only time-dependent text, the date in the header comment, is removed.
@@ -27,6 +33,7 @@ from cavsumo.errors import NetworkError
 
 __all__ = [
     "APPROACHES",
+    "MAX_CONFLICT_ZONE",
     "MIN_LENGTH",
     "PAPER_GEOMETRIES",
     "NETCONVERT_OPTIONS",
@@ -40,6 +47,12 @@ APPROACHES: tuple[str, ...] = ("N", "E", "S", "W")
 
 MIN_LENGTH = 10.0
 """Shortest control zone / exit edge accepted (m)."""
+
+MAX_CONFLICT_ZONE = 100.0
+"""Longest straight path through the junction accepted (m)."""
+
+DEFAULT_RADIUS = 4.0
+"""netconvert's default corner radius (m): the smallest junction built here."""
 
 PAPER_GEOMETRIES: Mapping[str, tuple[float, float, float, float]] = MappingProxyType({
     "symmetric": (250.0, 250.0, 250.0, 250.0),
@@ -60,6 +73,8 @@ _NODES_FILE = "cross.nod.xml"
 _EDGES_FILE = "cross.edg.xml"
 _NET_FILE = "net.xml"
 _TOLERANCE = 0.01  # required accuracy of the lane lengths (m)
+_ZONE_TOLERANCE = 0.5  # required accuracy of the straight path through the junction (m)
+_ZONE_FIELD = "conflict zone (network.conflict_zone_m, --conflict-zone)"
 _HEADER_DATE = re.compile(r"<!-- generated on \S+ by ")
 
 
@@ -107,6 +122,21 @@ def _check_length(name: str, value: float) -> float:
     return v
 
 
+def _check_zone(conflict_zone, width: float) -> float:
+    """The requested straight path length (0: netconvert's default junction)."""
+    try:
+        z = float(conflict_zone)
+    except (TypeError, ValueError):
+        raise ValueError(f"{_ZONE_FIELD} must be a number, got {conflict_zone!r}") from None
+    if not math.isfinite(z) or z < 0 or z > MAX_CONFLICT_ZONE:
+        raise ValueError(f"{_ZONE_FIELD} must be 0 (netconvert's default) or at most {MAX_CONFLICT_ZONE:g} m, got {conflict_zone!r}")
+    smallest = 2 * (DEFAULT_RADIUS + width)
+    if 0 < z < smallest - _ZONE_TOLERANCE:
+        raise NetworkError(f"{_ZONE_FIELD} {z:g} m is smaller than netconvert's default junction for {width:g} m lanes "
+                           f"({smallest:.2f} m straight path); use 0 for that one or a value >= {smallest:g}")
+    return z
+
+
 def _validate(lengths, lane_width, speed, exit_length) -> tuple[tuple[float, ...], float, float, float]:
     if isinstance(lengths, (str, bytes)) or not isinstance(lengths, Sequence) or len(lengths) != 4:
         raise ValueError(f"lengths must be 4 control-zone lengths in order N, E, S, W, got {lengths!r}")
@@ -128,9 +158,10 @@ def _fmt(x: float) -> str:
 
 
 def _write_plain(out_dir: Path, entry: dict[str, float], exit_: dict[str, float],
-                 lane_width: float, speed: float) -> None:
-    """Write the plain node and edge files for the given node distances."""
-    nodes = ['<nodes>', '    <node id="C" x="0" y="0" type="right_before_left"/>']
+                 lane_width: float, speed: float, radius: float | None = None) -> None:
+    """Write the plain node and edge files for the given node distances (and centre radius)."""
+    radius_attr = "" if radius is None else f' radius="{_fmt(radius)}"'
+    nodes = ['<nodes>', f'    <node id="C" x="0" y="0" type="right_before_left"{radius_attr}/>']
     for a in APPROACHES:
         ux, uy = _UNIT[a]
         for suffix, dist in (("entry", entry[a]), ("exit", exit_[a])):
@@ -147,8 +178,8 @@ def _write_plain(out_dir: Path, entry: dict[str, float], exit_: dict[str, float]
     (out_dir / _EDGES_FILE).write_text("\n".join(edges), encoding="utf-8")
 
 
-def _netconvert_cross(out_dir: Path) -> dict[str, float]:
-    """Run netconvert on the plain files, strip the date, return lane lengths by edge id."""
+def _netconvert_cross(out_dir: Path) -> tuple[dict[str, float], list[float]]:
+    """Run netconvert on the plain files, strip the date; lane lengths by edge id, straight path lengths."""
     _run_netconvert(["--node-files", _NODES_FILE, "--edge-files", _EDGES_FILE,
                      "--output-file", _NET_FILE, *NETCONVERT_OPTIONS], cwd=out_dir)
     net_path = out_dir / _NET_FILE
@@ -160,7 +191,7 @@ def _netconvert_cross(out_dir: Path) -> dict[str, float]:
 
     import sumolib
 
-    net = sumolib.net.readNet(str(net_path))
+    net = sumolib.net.readNet(str(net_path), withInternal=True)
     lengths = {}
     for a in APPROACHES:
         for kind in ("in", "out"):
@@ -171,44 +202,64 @@ def _netconvert_cross(out_dir: Path) -> dict[str, float]:
     centre = net.getNode("C")
     if centre.getType() != "right_before_left":
         raise NetworkError(f"junction C in {net_path} has type {centre.getType()}, expected right_before_left")
-    dirs = sorted(c.getDirection() for c in centre.getConnections())
+    conns = [c for c in centre.getConnections() if c.getFrom().getFunction() != "internal"]
+    dirs = sorted(c.getDirection() for c in conns)
     if dirs != sorted("lrs" * 4):
         raise NetworkError(f"junction C in {net_path} has connections {dirs}, expected l/s/r from each approach")
-    return lengths
+    straight = [net.getLane(c.getViaLaneID()).getLength() for c in conns if c.getDirection() == "s" and c.getViaLaneID()]
+    if len(straight) != 4:
+        raise NetworkError(f"junction C in {net_path} has no internal lanes for its straight movements")
+    return lengths, straight
 
 
 def build_cross(*, lengths: tuple[float, float, float, float], out_dir: Path,
-                lane_width: float = 3.2, speed: float = 15.0, exit_length: float = 150.0) -> Path:
+                lane_width: float = 3.2, speed: float = 15.0, exit_length: float = 150.0,
+                conflict_zone: float = 0.0) -> Path:
     """Build the cross into ``out_dir/net.xml`` and return its path.
 
     ``lengths`` are the control-zone lengths (m) of approaches N, E, S, W: each
     incoming lane ends up that long within 0.01 m (verified). Outgoing lanes are
-    ``exit_length`` long. The plain input files (``cross.nod.xml``,
-    ``cross.edg.xml``) are left beside ``net.xml`` so the build can be rerun by hand.
-    Raises ValueError for bad arguments and NetworkError when netconvert fails or
-    the lengths cannot be met.
+    ``exit_length`` long. ``conflict_zone`` (m) is the length of the straight path
+    through the junction, met within 0.5 m (verified); 0 keeps netconvert's
+    default junction (14.40 m for 3.2 m lanes). The plain input files
+    (``cross.nod.xml``, ``cross.edg.xml``) are left beside ``net.xml`` so the build
+    can be rerun by hand. Raises ValueError for bad arguments and NetworkError when
+    netconvert fails, the conflict zone is smaller than the default junction or the
+    lengths cannot be met.
     """
     zone, width, v, exit_len = _validate(lengths, lane_width, speed, exit_length)
+    zone_want = _check_zone(conflict_zone, width)
     out_dir = Path(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise NetworkError(f"cannot create {out_dir}: {exc}") from exc
 
-    # netconvert's default corner radius (4 m) plus the crossing lane's width is the
-    # distance from the centre to the stop line; measured and corrected below anyway.
-    guess = 4.0 + width
+    # the corner radius (netconvert's default 4 m) plus the crossing lane's width is the
+    # distance from the centre to the stop line, half the straight path; measured and
+    # corrected below anyway.
+    radius = None if zone_want == 0 else max(DEFAULT_RADIUS, zone_want / 2 - width)
+    guess = (DEFAULT_RADIUS if radius is None else radius) + width
     want = {f"{a}_in": zone[i] for i, a in enumerate(APPROACHES)}
     want.update({f"{a}_out": exit_len for a in APPROACHES})
     dist = {e: length + guess for e, length in want.items()}
-    for _attempt in range(3):
+    for _attempt in range(4):
         _write_plain(out_dir, {a: dist[f"{a}_in"] for a in APPROACHES},
-                     {a: dist[f"{a}_out"] for a in APPROACHES}, width, v)
-        got = _netconvert_cross(out_dir)
+                     {a: dist[f"{a}_out"] for a in APPROACHES}, width, v, radius)
+        got, straight = _netconvert_cross(out_dir)
         errors = {e: want[e] - got[e] for e in want}
-        if all(abs(err) < _TOLERANCE - 1e-9 for err in errors.values()):
+        zone_error = 0.0 if radius is None else zone_want - sum(straight) / len(straight)
+        zone_ok = radius is None or all(abs(zone_want - s) <= _ZONE_TOLERANCE for s in straight)
+        if all(abs(err) < _TOLERANCE - 1e-9 for err in errors.values()) and zone_ok and abs(zone_error) < _TOLERANCE:
             return out_dir / _NET_FILE
         dist = {e: dist[e] + errors[e] for e in want}
+        if radius is not None:
+            radius = max(DEFAULT_RADIUS, radius + zone_error / 2)
+    if all(abs(err) < _TOLERANCE - 1e-9 for err in errors.values()) and zone_ok:
+        return out_dir / _NET_FILE  # the straight path is within 0.5 m, which is the promise
+    if not zone_ok:
+        raise NetworkError(f"cannot build a {_ZONE_FIELD} of {zone_want:g} m: netconvert gives straight paths of "
+                           f"{', '.join(f'{s:.2f}' for s in straight)} m in {out_dir}")
     worst = max(errors, key=lambda e: abs(errors[e]))
     raise NetworkError(
         f"cannot build lane {worst}_0 with length {want[worst]:.2f} m (got {got[worst]:.2f} m) in {out_dir}")

@@ -32,13 +32,17 @@ from cavsumo.network.model import VEHICLE_WIDTH, IntersectionModel, Movement
 SAMPLE_M = 0.1  # spacing of the points a path is checked at
 
 
-def _extended(shape: tuple[tuple[float, float], ...], extra: float) -> np.ndarray:
-    """The centre line with straight extensions of `extra` metres at both ends."""
-    pts = np.asarray(shape, dtype=float)
+def _extended(movement: Movement, extra: float) -> np.ndarray:
+    """The centre line with straight extensions of `extra` metres at both ends, along the
+    incoming and outgoing lanes (SUMO's first and last internal-lane segments of a turn
+    are not aligned with them)."""
+    pts = np.asarray(movement.shape, dtype=float)
     if len(pts) < 2:
         return pts
-    d0 = pts[1] - pts[0]
-    d1 = pts[-1] - pts[-2]
+    if movement.headings is not None:
+        d0, d1 = np.asarray(movement.headings[0], dtype=float), np.asarray(movement.headings[1], dtype=float)
+    else:
+        d0, d1 = pts[1] - pts[0], pts[-1] - pts[-2]
     n0, n1 = np.linalg.norm(d0), np.linalg.norm(d1)
     head = pts[0] - d0 / n0 * extra if n0 > 0 else pts[0]
     tail = pts[-1] + d1 / n1 * extra if n1 > 0 else pts[-1]
@@ -80,7 +84,7 @@ def _stretches(close: np.ndarray) -> list[tuple[int, int]]:
 
 def _conflicts(mi: Movement, mj: Movement, *, length: float, width: float) -> list[tuple[float, float, float, float]]:
     """(a_i, b_i, a_j, b_j) of every conflict stretch of the pair."""
-    pi, pj = _extended(mi.shape, length), _extended(mj.shape, length)
+    pi, pj = _extended(mi, length), _extended(mj, length)
     si, _ = _resample(pi)
     sj, _ = _resample(pj)
     di = _distance_to(si, pj)

@@ -85,6 +85,8 @@ def _step_upstream(net, edge, seen: set[str], limit: float):
     if not incoming:
         return None, 0.0, "the network ends"
     feeders = [e for e in incoming if any(_car_link(c) for c in e.getOutgoing().get(edge, []))]
+    if not feeders:  # e.g. only the opposite direction of the same road ends here
+        return None, 0.0, "the network ends"
     if len(feeders) != 1:
         return None, 0.0, f"another road enters at node {node.getID()}"
     pred = feeders[0]

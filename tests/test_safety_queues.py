@@ -88,3 +88,20 @@ def test_sweeps_keep_unsafe_runs_and_the_report_flags_them(tmp_path, monkeypatch
     text = (tmp_path / "report" / "report.md").read_text()
     assert "⚠ Unsafe runs" in text and "| FIFO ⚠ 1 unsafe |" in text
     assert json.loads((tmp_path / "report" / "conclusions.json").read_text())["unsafe_runs"] == {"fairness": 1}
+
+
+@pytest.mark.parametrize("controller", ["analytic", "cbf-qp"])
+@pytest.mark.parametrize("strategy", ["fifo", "dr"])
+def test_crossing_slower_than_v_max_keeps_every_headway(tmp_path, strategy, controller):
+    """CAVs brake from 15 to a 10 m/s crossing speed at the line: the rear headway grows by the
+    braking time, so the plans stay safe and no schedule is broken by the safety check."""
+    from cavsumo.config import VehicleConfig
+
+    sc = Scenario(run=RunConfig(duration_s=300.0, seed=1), demand=DemandConfig(rates_veh_h=(450.0,) * 4),
+                  vehicle=VehicleConfig(crossing_speed=10.0), strategy=PluginConfig(strategy), controller=PluginConfig(controller))
+    s = run_scenario(sc, out_dir=tmp_path / "run").summary
+    assert s["collisions"] == 0 and s["safety_interventions"] == 0
+    if controller == "analytic":
+        assert s["min_headway_margin_s"] > -0.001  # every lateral headway kept
+    else:  # the 1.8 s barrier holds CAVs back from some plans (docs/controllers.md): late, never unsafe
+        assert s["min_headway_margin_s"] > -0.2

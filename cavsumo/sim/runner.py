@@ -166,8 +166,11 @@ class Runner:
             self.rear_headway = max(self.rear_headway, phi + (veh.length_m + veh.min_gap_m) / slowest)
         # a follower crossing the stop line the rear headway after its leader must be able to follow
         # it at the planned spacing with some reaction time (cavsumo.control.following)
+        # (plus the time a CAV brakes at full rate from v_max to a lower crossing speed: while it
+        # does, the point where it could stop stands still, and the CAV behind must not close in)
         slowest = min(vc for _, vc in self.speeds.values())
-        self.rear_headway = max(self.rear_headway, self.spacing / slowest + FOLLOW_REACTION_S)
+        braking = max((lim.v_max - vc) / -lim.a_min for lim, vc in self.speeds.values())
+        self.rear_headway = max(self.rear_headway, self.spacing / slowest + FOLLOW_REACTION_S + braking)
         self.monitor_phi = phi if phi is not None else MONITOR_PHI_S
         self.min_rear_gap = math.inf
         self.min_barrier = math.inf
@@ -415,6 +418,7 @@ class Runner:
         leader = self._leader_path(r, t)
         plan = self.controller.plan
         kw = dict(t0=t, distance=dist, speed=r.speed, final_speed=r.vc, limits=r.limits, leader=leader, spacing=self.spacing)
+        same = r.trajectory is not None and abs(r.trajectory.end - a) <= 1e-9  # a re-plan to the time it has
         try:
             traj = plan(arrival_time=a, **kw)
             if traj.following:
@@ -422,9 +426,13 @@ class Runner:
             return traj
         except RearEndInfeasible as exc:
             # keep the schedule (the lateral headways rest on it); the safety check guards the gap
+            if same:
+                return r.trajectory  # already the unconstrained plan to this time
             self.rear_end_unresolved += 1
             return exc.free
         except InfeasibleError:
+            if same:  # millimetres of tracking error off a plan at its earliest: keep following it
+                return r.trajectory
             self.infeasible_plans += 1
             r.fallbacks += 1
         lo, hi = self._window(r, t)

@@ -5,7 +5,8 @@ None of the networks shipped with SUMO's games (bs3d, A10KW, fkk_in, grid6, squa
 has a junction where the routes are undrivable, so the test network is made here: a
 4-arm junction C whose arms each have an approach edge Xa (100 m) fed by an upstream edge
 Xu (200 m). On a `bus_only` arm the upstream edge reaches the approach only through a bus
-lane; on a `no_left` arm cars may not turn left (a connection closed to passenger cars).
+lane; on a `no_left` arm cars may not turn left (a connection closed to passenger cars); on a
+`closed` arm no connection is open to cars.
 """
 
 import subprocess
@@ -28,7 +29,7 @@ ARMS = {"N": (0, 1), "E": (1, 0), "S": (0, -1), "W": (-1, 0)}
 LEFT_OF = {"N": "Eo", "E": "So", "S": "Wo", "W": "No"}  # the outgoing edge a left turn from each arm takes
 
 
-def make_net(out: Path, *, bus_only: str = "", no_left: str = "") -> Path:
+def make_net(out: Path, *, bus_only: str = "", no_left: str = "", closed: str = "") -> Path:
     """The test junction C as plain XML, built with netconvert."""
     nodes = ['<node id="C" x="0" y="0" type="priority"/>']
     edges, conns = [], []
@@ -42,11 +43,11 @@ def make_net(out: Path, *, bus_only: str = "", no_left: str = "") -> Path:
             conns.append(f'<connection from="{a}u" to="{a}a" fromLane="0" toLane="0"/>')
         else:
             edges.append(f'<edge id="{a}a" from="{a}1" to="C" numLanes="1" speed="15"/>')
-        if a in no_left:
+        if a in no_left or a in closed:  # no left turn for cars, or (closed) no movement for cars at all
             lane = 1 if a in bus_only else 0
             for to in sorted({"No", "Eo", "So", "Wo"} - {f"{a}o"}):
-                closed = ' disallow="passenger"' if to == LEFT_OF[a] else ""
-                conns.append(f'<connection from="{a}a" to="{to}" fromLane="{lane}" toLane="0"{closed}/>')
+                shut = ' disallow="passenger"' if to == LEFT_OF[a] or a in closed else ""
+                conns.append(f'<connection from="{a}a" to="{to}" fromLane="{lane}" toLane="0"{shut}/>')
     out.mkdir(parents=True, exist_ok=True)
     for name, tag, items in (("nod", "nodes", nodes), ("edg", "edges", edges), ("con", "connections", conns)):
         (out / f"c.{name}.xml").write_text(f"<{tag}>\n" + "\n".join(items) + f"\n</{tag}>\n")
@@ -97,20 +98,23 @@ def test_undrivable_movements_are_skipped_and_their_share_moved(broken):
 
 
 def test_run_on_a_junction_with_undrivable_routes(broken, tmp_path):
-    """Used to stop with libsumo's FatalTraCIError "has no valid route" (exit 1)."""
+    """Used to stop with libsumo's FatalTraCIError "has no valid route" (exit 1). The west zone
+    now ends where cars cannot come from (the zone rule), so only N's left turn is skipped."""
     out = tmp_path / "run"
     proc = cli("run", "--net", str(broken), "--junction", "C", "--duration", "60", "--out", str(out), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr and "valid route" not in proc.stderr
     warned = [ln for ln in proc.stderr.splitlines() if ln.startswith("cavsumo: warning: approach ")]
-    assert sum("no drivable route to outgoing edge" in ln for ln in warned) == 4
+    assert [ln for ln in warned if "no drivable route to outgoing edge" in ln] == [
+        next(ln for ln in warned if ln.startswith("cavsumo: warning: approach N: no drivable route to outgoing edge Eo"))]
+    assert any(ln.startswith("cavsumo: warning: approach W: the zone ends") for ln in warned)
     vehicles = pd.read_csv(out / "vehicles.csv")
-    assert len(vehicles) > 10 and set(vehicles["approach"]) <= {"N", "E", "S"}
+    assert len(vehicles) > 10 and set(vehicles["approach"]) <= {"N", "E", "S", "W"}
     assert not ((vehicles["approach"] == "N") & (vehicles["turn"] == "left")).any()
 
 
 def test_junction_without_any_drivable_route_is_refused(tmp_path):
-    net = make_net(tmp_path / "dead", bus_only="NESW")
+    net = make_net(tmp_path / "dead", closed="NESW")
     out = tmp_path / "run"
     proc = cli("run", "--net", str(net), "--junction", "C", "--duration", "30", "--out", str(out), cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr

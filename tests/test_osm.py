@@ -124,3 +124,29 @@ def test_sweep_on_a_users_junction(town, tmp_path):
                     '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n')
     df = run_sweep(load_sweep(path), out_dir=tmp_path / "out", workers=2, progress=False)
     assert (df["status"] == "complete").all() and set(df["strategy"]) == {"fifo", "dr"}
+
+
+BS3D = Path(sumo_pkg.__file__).parent / "tools" / "game" / "bs3d" / "bs.net.xml"
+
+
+def test_road_speed_limits_set_the_planned_speeds(tmp_path, capsys):
+    """bs3d's 30 km/h approaches: planned at the road's 8.33 m/s, not the vehicle's 15 m/s; with
+    road speeds off the same junction needs a zone the network does not have."""
+    import pandas as pd
+
+    out = tmp_path / "run"
+    code = main(["run", "--net", str(BS3D), "--junction", "34814866", "--duration", "90", "--rate", "300", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    scenario = (out / "config.toml").read_text()
+    assert "road_speeds = true" in scenario
+    (out / "again.toml").write_text(scenario.replace("trajectories = false", "trajectories = true"))
+    assert main(["run", "--scenario", str(out / "again.toml"), "--out", str(tmp_path / "traj")]) == 0
+    traj = pd.read_csv(tmp_path / "traj" / "trajectories.csv.gz")
+    approach = traj[traj["distance_to_stop_m"] > 0]
+    assert len(approach) > 100 and approach["speed"].max() <= 8.34  # never above the road's limit in the zone
+    capsys.readouterr()
+    (tmp_path / "fast.toml").write_text(scenario.replace("road_speeds = true", "road_speeds = false"))
+    assert main(["run", "--scenario", str(tmp_path / "fast.toml"), "--out", str(tmp_path / "fast")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "m are needed to stop from v_max 15.00 m/s" in err and "at most" in err
+    assert not (tmp_path / "fast").exists()

@@ -73,3 +73,16 @@ def test_an_arrival_that_leaves_no_braking_margin_is_refused_with_the_free_plan(
                     leader=LeaderPath(offset=10.0, path=lead), spacing=SPACING)
     assert isinstance(info.value, InfeasibleError)
     assert abs(info.value.free.end - 100.0 / 15.0) < 1e-9
+
+
+def test_a_follower_queued_a_centimetre_too_close_still_gets_a_plan():
+    """Joins of the shadow leave a few centimetres (tracking noise): a queued follower 1 cm inside
+    the spacing of a standing leader that is re-planned must still get a plan behind it (this
+    case, from an MCTS run at 1800 veh/h/lane, used to end unresolved)."""
+    lead = energy_optimal(t0=76.0, distance=178.3185, speed=0.0, arrival_time=120.3799, final_speed=VC, limits=LIM)
+    leader = LeaderPath(offset=7.9898, path=lead)
+    plan = follow_plan(energy_optimal, t0=76.0, distance=186.3083, speed=0.0, arrival_time=123.9706, final_speed=VC,
+                       limits=LIM, leader=leader, spacing=SPACING)
+    assert abs(plan.end - 123.9706) < 1e-9
+    ts, x, _ = _sample(plan, 76.0, 123.9706)
+    assert (np.array([leader.offset + lead.position(t) for t in ts]) - x).min() >= SPACING - 0.02

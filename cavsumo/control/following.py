@@ -112,13 +112,15 @@ class _Bound:
         """Whether `plan` keeps both limits from the grid's start to `t_end` (its end).
 
         A violation the plan starts with (a CAV that entered too close) only has to shrink
-        to nothing within GRACE_S."""
+        within GRACE_S to the few centimetres a join of the shadow may leave (JOIN_TOL_M)."""
         end = plan.end if t_end is None else t_end
         n = max(int(np.searchsorted(self.ts, end + 1e-9, side="right")), 1)
         ts = self.ts[:n]
         xf, vf = _eval(plan, ts)
         viol = np.maximum(xf - self.pos_cap[:n], xf + vf * vf / (2 * self.brake) - self.stop_cap[:n])
-        allow = TOL_M + max(float(viol[0]), 0.0) * np.clip(1.0 - (ts - ts[0]) / GRACE_S, 0.0, 1.0)
+        v0 = max(float(viol[0]), 0.0)
+        kept = min(v0, JOIN_TOL_M)  # what a join of the shadow may leave stays allowed
+        allow = TOL_M + kept + (v0 - kept) * np.clip(1.0 - (ts - ts[0]) / GRACE_S, 0.0, 1.0)
         return bool(np.all(viol <= allow))
 
 

@@ -12,10 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from cavsumo import __version__
-from cavsumo.errors import CavsumoError, ConfigError
+from cavsumo.errors import EXIT_UNSAFE, EXIT_USAGE, CavsumoError, ConfigError
 
-EXIT_USAGE = 2
-EXIT_UNSAFE = 3  # the run finished but SUMO saw collisions: its results are not a clean run
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:

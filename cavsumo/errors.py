@@ -1,5 +1,8 @@
 """User-facing errors: the CLI prints them on one line and exits with code 2."""
 
+EXIT_USAGE = 2  # bad input or an impossible request (CavsumoError)
+EXIT_UNSAFE = 3  # the run finished but SUMO saw collisions: its results are not a clean run
+
 
 class CavsumoError(Exception):
     """Bad input or an impossible request, reported to the user without a traceback."""

@@ -41,7 +41,7 @@ from typing import Any, get_type_hints
 import pandas as pd
 
 from cavsumo.config import PluginConfig, Scenario, _coerce, dump_scenario, scenario_from_dict
-from cavsumo.errors import ConfigError
+from cavsumo.errors import EXIT_UNSAFE, ConfigError
 
 # summary fields that measure the machine, not the simulation (differ between reruns)
 TIMING_COLUMNS = ("wall_s", "loop_wall_s", "decision_ms_mean", "decision_ms_max")
@@ -152,7 +152,6 @@ def _label(value: Any) -> Any:
 
 
 FINISHED = ("complete", "unsafe")  # a run that simulated to the end; "unsafe" = SUMO saw collisions
-EXIT_UNSAFE = 3  # `cavsumo run`'s exit code for such a run
 
 
 def _complete(run_dir: Path) -> dict | None:

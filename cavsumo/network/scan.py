@@ -30,14 +30,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cavsumo.config import Scenario, load_scenario
-from cavsumo.errors import CavsumoError, ConfigError
+from cavsumo.errors import EXIT_UNSAFE, EXIT_USAGE as EXIT_REFUSED, CavsumoError, ConfigError
 from cavsumo.network.osm import Candidate
 from cavsumo.network.zones import ZoneRow
 
 SCAN_ARMS = (3, 5)  # the scan runs junctions with this many arms (inclusive)
 STATUSES = ("ok", "refused", "unsafe", "failed")
-EXIT_REFUSED = 2  # `cavsumo run`: bad input, junction not usable (cli.EXIT_USAGE)
-EXIT_UNSAFE = 3  # `cavsumo run`: collisions (cli.EXIT_UNSAFE)
 CSV_COLUMNS = ("junction", "arms", "lanes_per_arm", "zone_m", "status", "reason", "collisions", "safety_interventions",
                "vehicles_crossed", "mean_delay_s", "vehicles_lost", "wall_s")
 

@@ -35,6 +35,7 @@ SPACING_MARGIN_M = 0.5  # planned standstill gap beyond SUMO's min gap (which SU
 SAFETY_MARGIN_M = 0.05  # bumper gap the last line of defence keeps beyond SUMO's min gap (below which SUMO counts a collision)
 SAFETY_LOOKAHEAD_M = 200.0
 FOLLOW_REACTION_S = 0.5  # least delay of a follower's shadow path behind its leader's
+REAR_END_STEP_S, REAR_END_SEARCH_S = 0.5, 10.0  # later arrivals tried when none keeps the distance
 
 
 @dataclass
@@ -68,6 +69,7 @@ class Tracked:
     passed: int = 0  # resources already passed
     fallbacks: int = 0
     traj_x0: float = 0.0  # distance travelled when the current trajectory was planned
+    behind: float = -math.inf  # earliest arrival found to keep the distance behind its leader
 
 
 @dataclass
@@ -292,6 +294,8 @@ class Runner:
                 lo, hi = self._window(r, t)
                 if r.planned is not None:  # a CAV on its plan can keep it: rounding must not make it infeasible
                     lo, hi = min(lo, r.planned), max(hi, r.planned)
+                if not is_fixed and r.behind > lo:  # the last plan could not stay behind the leader sooner
+                    lo, hi = r.behind, max(hi, r.behind)
                 earliest.append(lo)
                 latest.append(hi)
             reference.append(r.sigma)
@@ -403,6 +407,19 @@ class Runner:
         hi = t + latest_arrival(distance=dist, speed=r.speed, crossing_speed=r.vc, v_min=lim.v_min, a_max=lim.a_max, a_min=lim.a_min)
         return lo, hi
 
+    def _earliest_behind(self, r: Tracked, a: float, kw: dict) -> float:
+        """The first arrival after `a` (every 0.5 s, up to 10 s later and the latest feasible) with
+        a plan that keeps the distance behind the leader; `a` itself when there is none."""
+        _, hi = self._window(r, kw["t0"])
+        target = a + REAR_END_STEP_S
+        while target <= min(hi, a + REAR_END_SEARCH_S):
+            try:
+                self.controller.plan(arrival_time=target, **kw)
+                return target
+            except InfeasibleError:
+                target += REAR_END_STEP_S
+        return a
+
     def _retarget(self, r: Tracked, t: float, a: float) -> None:
         """Plan CAV r's trajectory to arrive at `a` (or the closest feasible time)."""
         traj = self._trajectory(r, t, a)
@@ -425,10 +442,12 @@ class Runner:
                 self.rear_end_plans += 1
             return traj
         except RearEndInfeasible as exc:
-            # keep the schedule (the lateral headways rest on it); the safety check guards the gap
+            # keep the schedule (the lateral headways rest on it); the safety check guards the gap,
+            # and the next decision gets the earliest arrival that does keep the distance
             if same:
                 return r.trajectory  # already the unconstrained plan to this time
             self.rear_end_unresolved += 1
+            r.behind = self._earliest_behind(r, a, kw)
             return exc.free
         except InfeasibleError:
             if same:  # millimetres of tracking error off a plan at its earliest: keep following it

@@ -1,0 +1,58 @@
+"""The step loop's planning behind a leader, without SUMO: an arrival no plan can keep the
+distance for is flagged, and the next decision's earliest arrival is raised to one that can."""
+
+from __future__ import annotations
+
+import pytest
+
+from cavsumo.config import Scenario
+from cavsumo.control.analytic import AnalyticController
+from cavsumo.control.following import constant_speed
+from cavsumo.network.build import build_cross
+from cavsumo.network.model import load_intersection
+from cavsumo.network.zones import control_zones
+from cavsumo.sim.runner import Runner, Tracked
+from cavsumo.strategies.fifo import Fifo
+
+
+@pytest.fixture(scope="module")
+def runner(tmp_path_factory):
+    net = build_cross(lengths=(250.0,) * 4, out_dir=tmp_path_factory.mktemp("cross"))
+    model = load_intersection(net)
+    zones = control_zones(net, model, {a.name: 250.0 for a in model.approaches})
+    return Runner(scenario=Scenario(), model=model, zones=zones, routes={}, strategy=Fifo(), controller=AnalyticController())
+
+
+def _cav(runner, vid, *, travelled, speed):
+    m = runner.model.movements[0]
+    limits, vc = runner.speeds[m.approach]
+    return Tracked(vid=vid, movement=m.index, lane=0, zone_length=250.0, path_length=m.path_length, odo0=0.0, t_intended=0.0,
+                   t_enter=0.0, sigma=0.0, sigma_hat=0.0, uses=(), clearance=1.5, limits=limits, vc=vc, travelled=travelled,
+                   speed=speed)
+
+
+def test_an_arrival_too_close_behind_the_leader_raises_the_earliest(runner):
+    t = 10.0
+    lead = _cav(runner, "lead", travelled=150.0, speed=15.0)  # 100 m to go at full speed, planned so
+    lead.trajectory = runner.controller.plan(t0=t, distance=100.0, speed=15.0, arrival_time=t + 100.0 / 15.0, final_speed=15.0,
+                                             limits=lead.limits)
+    lead.traj_x0, lead.planned = lead.travelled, lead.trajectory.end
+    follower = _cav(runner, "f", travelled=140.0, speed=15.0)  # 10 m behind, at the same speed
+    runner.active = {"lead": lead, "f": follower}
+    runner.lane_queue = {0: ["lead", "f"]}
+    a = t + 110.0 / 15.0  # full speed to the line: leaves no braking reserve behind the leader
+    unresolved = runner.rear_end_unresolved
+    traj = runner._trajectory(follower, t, a)
+    assert runner.rear_end_unresolved == unresolved + 1  # the schedule is kept (free plan) ...
+    assert abs(traj.end - a) < 1e-9 and not traj.following
+    assert follower.behind > a  # ... and the next decision may not ask for less than this
+    later = runner._trajectory(follower, t, follower.behind)
+    assert abs(later.end - follower.behind) < 1e-9 and runner.rear_end_unresolved == unresolved + 1
+    runner.order = ["lead", "f"]
+    snap, _ = runner._snapshot(t, "period", [])
+    assert snap.problem.earliest[1] >= follower.behind - 1e-9
+
+
+def test_constant_speed_leader_path_is_the_junction_hold():
+    path = constant_speed(t0=3.0, speed=12.0)
+    assert path.position(5.0) == pytest.approx(24.0) and path.velocity(100.0) == 12.0

@@ -38,6 +38,7 @@ def test_small_reproduction_writes_tables_figures_and_conclusions(tmp_path):
     report = out / "report"
     text = (report / "report.md").read_text()
     assert "Table I" in text and "| 450 | FIFO |" in text and "6.3254" in text  # the paper's value beside ours
+    assert "delay to conflict-zone exit (s), ours |" in text and "the paper's written definition" in text  # both delays
     for fig in ["delay_energy_table1.png", "delay_energy_table2.png", "computation_time.png", "fairness_travel_times.png",
                 "dr_alpha.png", "trajectories.png"]:
         assert (report / fig).stat().st_size > 10_000, fig

@@ -51,6 +51,11 @@ def test_no_collisions_and_plans_are_followed(heavy_run):
     assert (crossed["arrival_error_s"].abs() <= 0.1).mean() >= 0.99
     # delay is measured against the earliest arrival: never negative beyond a step
     assert crossed["delay_s"].min() >= -0.05
+    # the delay to the conflict-zone exit adds the crossing of the junction (at v_c)
+    done = crossed[crossed["t_exit_s"].notna()]
+    assert ((done["delay_exit_s"] - done["delay_s"]) - (done["t_exit_s"] - done["t_arrive_s"])).abs().max() < 1e-9
+    assert 0.5 < (done["delay_exit_s"] - done["delay_s"]).mean() < 1.5  # 9-14 m at 15 m/s
+    assert abs(s["mean_delay_exit_s"] - done["delay_exit_s"].mean()) < 1e-9
     # every CAV that entered early enough has crossed
     assert v[v["t_enter_zone_s"] < 250]["crossed"].all()
     assert s["min_headway_s"] >= 1.5 - 0.1

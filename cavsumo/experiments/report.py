@@ -73,8 +73,10 @@ def _plt():
 # ---- tables -------------------------------------------------------------------------
 def rate_table(df: pd.DataFrame, ref: dict, key: str) -> tuple[str, dict]:
     """Markdown table (rate, strategy) with our mean ± CI and the paper's value; plus the means."""
-    lines = ["| arrival rates (veh/h/lane) | strategy | delay (s), ours | delay, paper | energy, ours | energy, paper | runs |",
-             "|---|---|---|---|---|---|---|"]
+    exit_col = "mean_delay_exit_s" in df.columns and df["mean_delay_exit_s"].notna().any()
+    lines = ["| arrival rates (veh/h/lane) | strategy | delay (s), ours | delay, paper | energy, ours | energy, paper | runs |"
+             + (" delay to conflict-zone exit (s), ours |" if exit_col else ""),
+             "|---|---|---|---|---|---|---|" + ("---|" if exit_col else "")]
     means: dict = {}
     for level in sorted(df[key].unique(), key=lambda v: [float(x) for x in str(v).split(",")]):
         sub = df[df[key] == level]
@@ -87,8 +89,10 @@ def rate_table(df: pd.DataFrame, ref: dict, key: str) -> tuple[str, dict]:
             means[(level, name)] = (d[0], e[0])
             p = ref.get((int(level) if key == "demand.rate" else str(level), name))
             flag = _flag(_unsafe(rows))
-            lines.append(f"| {level} | {STRATEGY_LABEL[name]} | {_fmt(*d)} | {p[0]:.4f} | {_fmt(*e, digits=4)} | {p[1]:.4f} | {len(rows)}{flag} |"
-                         if p else f"| {level} | {STRATEGY_LABEL[name]} | {_fmt(*d)} | – | {_fmt(*e, digits=4)} | – | {len(rows)}{flag} |")
+            extra = f" {_fmt(*ci95(rows['mean_delay_exit_s'].dropna().to_numpy()))} |" if exit_col and rows["mean_delay_exit_s"].notna().any() \
+                else (" – |" if exit_col else "")
+            lines.append(f"| {level} | {STRATEGY_LABEL[name]} | {_fmt(*d)} | {p[0]:.4f} | {_fmt(*e, digits=4)} | {p[1]:.4f} | {len(rows)}{flag} |{extra}"
+                         if p else f"| {level} | {STRATEGY_LABEL[name]} | {_fmt(*d)} | – | {_fmt(*e, digits=4)} | – | {len(rows)}{flag} |{extra}")
     return "\n".join(lines), means
 
 
@@ -249,7 +253,10 @@ def build_report(root: Path, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     md = ["# Reproduction of Xu et al., cooperative driving strategies at signal-free intersections", "",
           "Our values: mean ± 95 % confidence interval over seeds (Student t); the paper's values beside them. "
-          "Energy is ∫u² dt over the control zone, as in the paper.", ""]
+          "Energy is ∫u² dt over the control zone, as in the paper. The delay compared with the paper's is the arrival at "
+          "the conflict zone (the stop line) minus σ, the paper's written definition; where the runs have it, the delay to "
+          "the conflict-zone exit (t_exit − σ) stands in the last column (the paper's ≈ 2.2 s at low demand looks like the "
+          "time to cross a ≈ 30 m conflict zone: docs/reproduction.md).", ""]
     conclusions: dict = {}
     missing = []
     means_by: dict[str, dict] = {}

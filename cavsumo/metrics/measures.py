@@ -15,13 +15,15 @@ from cavsumo.sim.runner import RunRecord
 VEHICLE_COLUMNS = [
     "vehicle_id", "approach", "movement", "turn", "t_depart_intended_s", "t_enter_zone_s", "t_arrive_s",
     "t_exit_s", "sigma_s", "sigma_hat_s", "delay_s", "energy", "fuel_mg", "travel_time_s", "crossed",
-    "t_planned_s", "arrival_error_s", "plan_changes",
+    "t_planned_s", "arrival_error_s", "plan_changes", "delay_exit_s",
 ]
 DECISION_COLUMNS = ["t_s", "reason", "n_vehicles", "wall_ms", "sequences_evaluated", "objective_s"]
 
 
 def vehicles_table(record: RunRecord, model: IntersectionModel) -> pd.DataFrame:
-    """One row per CAV that entered the control zone, in order of entry."""
+    """One row per CAV that entered the control zone, in order of entry. Two delays against
+    σ (the earliest arrival at zone entry): `delay_s` to the stop line (the conflict-zone
+    entry, the paper's written definition) and `delay_exit_s` to the conflict-zone exit."""
     rows = []
     for r in sorted(record.tracked, key=lambda r: (r.t_enter, r.vid)):
         mv = model.movements[r.movement]
@@ -33,7 +35,7 @@ def vehicles_table(record: RunRecord, model: IntersectionModel) -> pd.DataFrame:
                 r.t_exit, r.sigma, r.sigma_hat, r.t_arrive - r.sigma if crossed else math.nan,
                 r.energy if crossed else math.nan, r.fuel_mg if crossed else math.nan,
                 r.t_arrive - r.t_intended if crossed else math.nan, crossed, planned,
-                r.t_arrive - planned if crossed else math.nan, r.plan_changes,
+                r.t_arrive - planned if crossed else math.nan, r.plan_changes, r.t_exit - r.sigma,
             )
         )
     return pd.DataFrame(rows, columns=VEHICLE_COLUMNS)
@@ -109,6 +111,7 @@ def summarise(*, vehicles: pd.DataFrame, decisions: pd.DataFrame, gaps: pd.DataF
         "vehicles_uncrossed": int(len(vehicles) - len(crossed)),
         "vehicles_not_inserted": int(record.not_inserted),
         "mean_delay_s": _f(crossed["delay_s"].mean()) if len(crossed) else None,
+        "mean_delay_exit_s": _f(crossed["delay_exit_s"].mean()) if crossed["delay_exit_s"].notna().any() else None,
         "mean_energy": _f(crossed["energy"].mean()) if len(crossed) else None,
         "mean_fuel_mg": _f(crossed["fuel_mg"].mean()) if len(crossed) else None,
         "travel_time_mean_s": _f(float(tt.mean())) if len(tt) else None,

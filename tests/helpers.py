@@ -70,3 +70,15 @@ def contract_snapshot(rng: random.Random, n: int, *, reason: str = "period", tig
         base, reason=reason, vehicles=vehicles, problem=problem,
         current_order=tuple(range(n_planned)), new=tuple(range(n_planned, n)),
     )
+
+
+def wait_for(event, *, timeout_s: float, what: str, poll_s: float = 0.05) -> None:
+    """Poll until `event()` is true (a file, a line, a count appeared); fail naming `what` after
+    `timeout_s`. Tests wait for what they need to see, never for a fixed time."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not event():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(poll_s)

@@ -4,7 +4,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -13,6 +12,7 @@ from cavsumo.errors import SimulationError
 from cavsumo.run import run_scenario
 from cavsumo.sim import runner as runner_mod
 from cavsumo.sim import sumo
+from tests.helpers import wait_for
 
 pytestmark = pytest.mark.sumo
 
@@ -56,7 +56,10 @@ def test_ctrl_c_writes_results_so_far_marked_partial(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "cavsumo", "run", "--strategy", "mcts", "--duration", "1200", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(6.0)
+    def crossing() -> bool:  # the step loop runs once SUMO has written a finished trip
+        return any("<tripinfo " in f.read_text(errors="replace") for f in tmp_path.glob(".run.partial-*/tripinfo.xml"))
+
+    wait_for(crossing, timeout_s=300, what="the first finished trip of the run")
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130

@@ -4,7 +4,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pandas as pd
@@ -13,6 +12,7 @@ import pytest
 from cavsumo.config import PluginConfig, Scenario
 from cavsumo.errors import ConfigError
 from cavsumo.experiments.sweep import TIMING_COLUMNS, SweepRun, load_sweep, run_id, run_sweep
+from tests.helpers import wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -110,9 +110,7 @@ def test_killed_sweep_resumes_to_the_same_results(tmp_path, sig):
     assert reference.returncode == 0, reference.stderr
     out = tmp_path / "cut"
     proc = subprocess.Popen(cmd + ["--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.time() + 60
-    while time.time() < deadline and len(list((out / "runs").glob("*/summary.json"))) < 2:
-        time.sleep(0.05)
+    wait_for(lambda: len(list((out / "runs").glob("*/summary.json"))) >= 2, timeout_s=600, what="two finished runs")
     os.killpg(proc.pid, sig)
     proc.wait(timeout=30)
     assert len(list((out / "runs").glob("*/summary.json"))) < 8  # really cut short

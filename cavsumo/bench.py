@@ -87,8 +87,10 @@ def machine_info() -> str:
         pass
     import numpy
 
+    from cavsumo.sim import sumo
+
     return (f"machine: {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {numpy.__version__}, "
-            f"SUMO {__import__('cavsumo.sim.sumo', fromlist=['version']).version()}")
+            f"SUMO {sumo.version()}")
 
 
 def _emit(fig: dict, out: Path | None) -> dict:

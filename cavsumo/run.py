@@ -123,8 +123,7 @@ def build_intersection(scenario: Scenario, out_dir: Path):
     if net_cfg.custom:
         # CAVs enter in SUMO's traffic at any speed: the zone must let one stopped at its
         # start reach the crossing speed, and one at full speed stop (at the approach's speeds)
-        rows = zone_rows(net, model, zone_lengths(scenario, model), scenario.vehicle, road_speeds=net_cfg.road_speeds,
-                         step_s=scenario.run.step_s)
+        rows = zone_rows(model, zones, scenario.vehicle, road_speeds=net_cfg.road_speeds, step_s=scenario.run.step_s)
         for row in rows:
             if row.v_max < scenario.vehicle.v_min + 0.5:
                 raise NetworkError(f"approach {row.approach} of junction {model.junction_id!r}: the road's speed limit "
@@ -165,15 +164,16 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
         decisions = decisions_table(record)
         gaps = headways(record)
         crashes = collision_records(staging / "collisions.xml")
+        collisions = count_collisions(staging / "collisions.xml")
         status = record.status
-        if status == "complete" and (crashes or count_collisions(staging / "collisions.xml")):
+        if status == "complete" and collisions:
             status = "unsafe"  # a run with a collision is not a clean run (docs/reliability.md)
         summary = {
             "strategy": scenario.strategy.name,
             "controller": scenario.controller.name,
             "seed": scenario.run.seed,
             "duration_s": scenario.run.duration_s,
-            **summarise(vehicles=vehicles, decisions=decisions, gaps=gaps, record=record, collisions=count_collisions(staging / "collisions.xml")),
+            **summarise(vehicles=vehicles, decisions=decisions, gaps=gaps, record=record, collisions=collisions),
             "emergency_brakes": count_emergency_brakes(staging / "sumo.log"),
             "wall_s": time.perf_counter() - wall0,
             "sumo_version": sumo.version(),

@@ -124,15 +124,13 @@ class _Bound:
         return bool(np.all(viol <= allow))
 
 
-def keeps_distance(plan: Trajectory, leader: LeaderPath, spacing: float, *, brake: float, t_end: float | None = None,
-                   t_start: float | None = None) -> bool:
-    """Whether `plan` stays `spacing` behind the leader from its start (or `t_start`) to `t_end`
-    (its end), and could always stop `spacing` behind the point where the leader would stop
-    braking at `brake` (that point as it was LAG_S earlier, so a check one simulation step
-    late still holds)."""
+def keeps_distance(plan: Trajectory, leader: LeaderPath, spacing: float, *, brake: float, t_start: float | None = None) -> bool:
+    """Whether `plan` stays `spacing` behind the leader from its start (or `t_start`) to its end,
+    and could always stop `spacing` behind the point where the leader would stop braking at
+    `brake` (that point as it was LAG_S earlier, so a check one simulation step late still holds)."""
     start = plan.t0 if t_start is None else max(plan.t0, t_start)
-    end = plan.end if t_end is None else t_end
-    return _Bound(leader, spacing, brake, start, max(end, start)).holds(plan, t_end=max(end, start))
+    end = max(plan.end, start)
+    return _Bound(leader, spacing, brake, start, end).holds(plan, t_end=end)
 
 
 def _time_at(traj: Trajectory, x: float) -> float:
@@ -165,10 +163,6 @@ def _cut(traj: Trajectory, ta: float, tb: float) -> list[Piece]:
     return pieces
 
 
-def _energy(pieces: list[Piece]) -> float:
-    return sum(h * (u * u + h * (u * j + h * j * j / 3)) for h, u, j in pieces)
-
-
 def follow_plan(plan: Callable[..., Trajectory], *, t0: float, distance: float, speed: float, arrival_time: float,
                 final_speed: float, limits: Limits, leader: LeaderPath | None, spacing: float) -> Trajectory:
     """`plan(...)` (an energy-optimal arrival) when it keeps `spacing` behind `leader`, else the
@@ -199,18 +193,18 @@ def follow_plan(plan: Callable[..., Trajectory], *, t0: float, distance: float, 
             return None
         if not bound.holds(arc):
             return None
-        tail = _cut(lead, t1 - tau, s_star)
-        pieces = [(h, u, j) for h, u, j in zip(np.diff(arc.times), arc.u, arc.jerk)]
-        return arc.energy() + _energy(tail), _trajectory(t0, speed, pieces + tail, arrival_time, following=True)
+        pieces = [(h, u, j) for h, u, j in zip(np.diff(arc.times), arc.u, arc.jerk)] + _cut(lead, t1 - tau, s_star)
+        joined = _trajectory(t0, speed, pieces, arrival_time, following=True)
+        return joined.energy(), joined
 
     # coarse candidates first, then finer ones around the best
     coarse = [float(t) for t in np.arange(first, arrival_time - 1e-6, JOIN_COARSE_S)]
     found = [(t1, j) for t1 in coarse if (j := join(t1)) is not None]
     if not found:  # a join may only exist between the coarse candidates
         found = [(float(t1), j) for t1 in np.arange(first, arrival_time - 1e-6, JOIN_STEP_S) if (j := join(float(t1))) is not None]
-    best = min(found, key=lambda tj: tj[1][0])[1] if found else None
-    if best is not None:
-        t_best = min(found, key=lambda tj: tj[1][0])[0]
+    best = None
+    if found:
+        t_best, best = min(found, key=lambda tj: tj[1][0])
         for t1 in np.arange(max(first, t_best - JOIN_COARSE_S), min(t_best + JOIN_COARSE_S, arrival_time - 1e-6), JOIN_STEP_S):
             j = join(float(t1))
             if j is not None and j[0] < best[0]:

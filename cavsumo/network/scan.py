@@ -104,13 +104,13 @@ def junction_zone(net_path: Path, candidate: Candidate, *, scenario: Scenario, r
         except CavsumoError as exc:
             return JunctionZones(candidate, error=one_line(exc), v_min=scenario.vehicle.v_min)
     from cavsumo.network.model import load_intersection
-    from cavsumo.network.zones import zone_rows
+    from cavsumo.network.zones import control_zones, zone_rows
 
     try:
         model = load_intersection(Path(net_path), candidate.junction_id)
         lengths = requested_lengths(scenario, [a.name for a in model.approaches])
-        rows = zone_rows(Path(net_path), model, lengths, scenario.vehicle, road_speeds=scenario.network.road_speeds,
-                         step_s=scenario.run.step_s)
+        zones = control_zones(Path(net_path), model, lengths, warn=False)
+        rows = zone_rows(model, zones, scenario.vehicle, road_speeds=scenario.network.road_speeds, step_s=scenario.run.step_s)
         conflicts = any(model.conflict_model(scenario.network.conflict_model_name()).uses)
     except CavsumoError as exc:
         return JunctionZones(candidate, error=one_line(exc), v_min=scenario.vehicle.v_min)

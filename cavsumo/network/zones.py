@@ -64,7 +64,7 @@ def _edge_speed(edge) -> float:
     return min(lane.getSpeed() for lane in edge.getLanes() if lane.allows("passenger"))
 
 
-def _links(node, pred, edge) -> list[int]:
+def _links(pred, edge) -> list[int]:
     return [c.getJunctionIndex() for c in pred.getOutgoing().get(edge, [])]
 
 
@@ -92,7 +92,7 @@ def _step_upstream(net, edge, seen: set[str], limit: float):
     pred = feeders[0]
     if pred.getID() in seen:
         return None, 0.0, f"the road loops back at node {node.getID()}"
-    if _crossed(node, _links(node, pred, edge)):
+    if _crossed(node, _links(pred, edge)):
         return None, 0.0, f"other traffic crosses at node {node.getID()}"
     via_len, via_speed = 0.0, float("inf")
     for conn in [c for c in pred.getOutgoing()[edge] if _car_link(c)]:
@@ -172,12 +172,11 @@ class ZoneRow:
         return self.zone_m >= self.needed_m - 1e-6
 
 
-def zone_rows(net_path: Path, model: IntersectionModel, lengths: dict[str, float], vehicle, *, road_speeds: bool,
+def zone_rows(model: IntersectionModel, zones: dict[str, ControlZone], vehicle, *, road_speeds: bool,
               step_s: float = 0.1) -> list[ZoneRow]:
-    """Zones of every approach with the speeds planned there and the length they need: a CAV
-    is inserted with its rear at the zone start where the network ends there, and is seen
-    inside the zone one step later, so a car length and one step at v_max come on top."""
-    zones = control_zones(net_path, model, lengths, warn=False)
+    """The `control_zones` of every approach with the speeds planned there and the length they
+    need: a CAV is inserted with its rear at the zone start where the network ends there, and
+    is seen inside the zone one step later, so a car length and one step at v_max come on top."""
     rows = []
     for a in model.approaches:
         z = zones[a.name]

@@ -127,7 +127,6 @@ class Runner:
         self.strategy = strategy
         self.controller = controller
         veh = scenario.vehicle
-        self.limits = Limits(v_min=veh.v_min, v_max=veh.v_max, a_min=veh.a_min, a_max=veh.a_max)
         # planned speeds per approach: the vehicle's, capped by the road's limit on a custom net
         road = scenario.network.custom and scenario.network.road_speeds
         self.speeds: dict[str, tuple[Limits, float]] = {}
@@ -146,8 +145,7 @@ class Runner:
         self.active: dict[str, Tracked] = {}
         # CAVs past the junction hold their crossing speed until their route ends there (the
         # outgoing edge): no SUMO car-following with other time gaps closes in on the junction
-        self.exiting: dict[str, float] = {}
-        self.exit_via: dict[str, tuple[str, ...]] = {}
+        self.exiting: dict[str, Tracked] = {}
         self.junction_lanes = {lane for m in model.movements for lane in m.via}
         self.order: list[str] = []  # current plan order (vehicle ids)
         self.done: list[Tracked] = []
@@ -162,15 +160,13 @@ class Runner:
         # a controller with a space barrier needs that gap at the stop line too
         phi = controller.time_gap_s
         self.rear_headway = scenario.headway.rear_s
+        slowest = min(vc for _, vc in self.speeds.values())
         if phi is not None:
-            veh = scenario.vehicle
-            slowest = min(vc for _, vc in self.speeds.values())
             self.rear_headway = max(self.rear_headway, phi + (veh.length_m + veh.min_gap_m) / slowest)
         # a follower crossing the stop line the rear headway after its leader must be able to follow
         # it at the planned spacing with some reaction time (cavsumo.control.following)
         # (plus the time a CAV brakes at full rate from v_max to a lower crossing speed: while it
         # does, the point where it could stop stands still, and the CAV behind must not close in)
-        slowest = min(vc for _, vc in self.speeds.values())
         braking = max((lim.v_max - vc) / -lim.a_min for lim, vc in self.speeds.values())
         self.rear_headway = max(self.rear_headway, self.spacing / slowest + FOLLOW_REACTION_S + braking)
         self.monitor_phi = phi if phi is not None else MONITOR_PHI_S
@@ -486,7 +482,7 @@ class Runner:
                 sumo.step()
                 steps += 1
                 t = k * dt  # the state just read is the FCD state of time k*dt (DESIGN §5.4)
-                self._drop_vanished(t)
+                self._drop_vanished()
                 new = self._arrivals(t)
                 finished: list[str] = []
                 rows = self.trajectory_rows
@@ -525,9 +521,7 @@ class Runner:
                     self._finish(vid)
                     self.lost += 1
                 for vid in finished:  # out of the junction: measured; it keeps its crossing speed to its route's end
-                    done = self._finish(vid)
-                    self.exiting[vid] = done.vc
-                    self.exit_via[vid] = self.model.movements[done.movement].via
+                    self.exiting[vid] = self._finish(vid)
                 if self.active and (new or t >= next_period - 1e-9):
                     reason = "arrival" if new and (period is None or t < next_period - 1e-9) else "period"
                     self._decide(t, reason, new)
@@ -567,7 +561,7 @@ class Runner:
         self.order = [v for v in self.order if v != vid]
         return r
 
-    def _drop_vanished(self, t: float) -> None:
+    def _drop_vanished(self) -> None:
         """CAVs that SUMO removed while controlled (route end, teleport, another client) end their
         tracking here and are counted, instead of failing the run at the next getter."""
         gone = set(sumo.simulation.getArrivedIDList()) | set(sumo.simulation.getStartingTeleportIDList())
@@ -578,7 +572,6 @@ class Runner:
                     self.lost += 1
             self.pending.pop(vid, None)
             self.exiting.pop(vid, None)
-            self.exit_via.pop(vid, None)
 
     def _release_reservations(self, r: Tracked) -> None:
         """Keep what a leaving CAV still blocks: each resource for the headway after its passage."""
@@ -592,9 +585,8 @@ class Runner:
         lane = sumo.vehicle.getLaneID(leader)
         if lane not in self.junction_lanes:
             return True
-        r = self.active.get(vid)
-        own = self.model.movements[r.movement].via if r is not None else self.exit_via.get(vid, ())
-        return lane in own
+        r = self.active.get(vid) or self.exiting.get(vid)
+        return r is not None and lane in self.model.movements[r.movement].via
 
     def _safe_speed(self, vid: str, speed: float, wanted: float, dt: float, t: float) -> float:
         """The last line of defence: `wanted`, or less so that the CAV can still stop behind
@@ -604,8 +596,6 @@ class Runner:
         if not found or not found[0]:
             return wanted
         leader, gap = found
-        if not self._on_my_path(vid, leader):
-            return wanted  # a foe still on another lane of the junction: the schedule's business
         gap -= SAFETY_MARGIN_M  # getLeader's gap is net of the min gap, below which SUMO counts a collision
         b = -self.sc.vehicle.a_min
         v_lead = sumo.vehicle.getSpeed(leader)
@@ -613,8 +603,8 @@ class Runner:
         c = gap - speed * dt / 2 + v_lead * v_lead / (2 * b)
         disc = (b * dt / 2) ** 2 + 2 * b * max(c, 0.0)
         v_safe = max(0.0, -b * dt / 2 + math.sqrt(disc))
-        if wanted <= v_safe + 1e-9:
-            return wanted
+        if wanted <= v_safe + 1e-9 or not self._on_my_path(vid, leader):
+            return wanted  # safe, or a foe still on another lane of the junction: the schedule's business
         self.safety_interventions += 1
         if len(self.safety_log) < 1000:
             self.safety_log.append((t, vid, leader, gap, wanted - v_safe))
@@ -630,9 +620,9 @@ class Runner:
         active = self.active
         get_speed = sumo.vehicle.getSpeed
         gone = []
-        for vid, vc in self.exiting.items():
+        for vid, r in self.exiting.items():
             try:
-                set_speed(vid, self._safe_speed(vid, get_speed(vid), vc, dt, t))
+                set_speed(vid, self._safe_speed(vid, get_speed(vid), r.vc, dt, t))
             except sumo.TraCIException:  # removed by someone else: nothing left to control
                 gone.append(vid)
         for vid in gone:

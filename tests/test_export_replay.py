@@ -3,6 +3,7 @@
 import json
 import os
 import re
+import signal
 import shutil
 import subprocess
 import sys
@@ -173,6 +174,21 @@ def _busy_time(meta: dict) -> float:
     return max(counts, key=lambda k: (counts[k], -k)) * 0.1
 
 
+def _gui_run(cmd: list[str], *, env: dict, timeout_s: float = 120.0, tries: int = 2) -> subprocess.CompletedProcess:
+    """Run a sumo-gui command in its own process group. sumo-gui 1.28 under Xvfb now and then
+    hangs at start-up or close (seen once in ~10 suite runs, never in the replay itself): such
+    a try is killed with its whole group and run again; a second hang fails the test."""
+    for attempt in range(tries):
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+        try:
+            out, err = proc.communicate(timeout=timeout_s)
+            return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    raise AssertionError(f"sumo-gui hung {tries} times (more than {timeout_s:g} s each)")
+
+
 def test_gui_screenshot_under_xvfb(runs, tmp_path):
     if shutil.which("xvfb-run") is None:
         pytest.skip("xvfb-run not installed (Debian: apt-get install xvfb xauth); CI installs it")
@@ -186,7 +202,7 @@ def test_gui_screenshot_under_xvfb(runs, tmp_path):
         print("deviation", res.max_deviation_m)
     """)
     env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
-    proc = subprocess.run(["xvfb-run", "-a", sys.executable, "-c", code], capture_output=True, text=True, timeout=180, env=env)
+    proc = _gui_run(["xvfb-run", "-a", sys.executable, "-c", code], env=env)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert png.is_file() and png.stat().st_size > 3_000  # a flat-colour view compresses to ~7 kB
     deviation = float(re.search(r"deviation (\S+)", proc.stdout).group(1))

@@ -7,10 +7,15 @@ CAV); the position with the lowest objective wins. The balancing factor `alpha`
 `J_new < J_best - alpha * J_new`, starting from the FIFO position (appended last),
 so alpha > 0 trades efficiency for fairness. Arrival times of everyone after the
 insertion point are recomputed, so earlier CAVs can be delayed.
+
+`kernel = "compiled"` evaluates the insertion positions in numba
+(cavsumo/scheduling/kernels.py:best_insertion), with the same arithmetic in the same
+order as the "python" reference, so both return the same plan.
 """
 
 from __future__ import annotations
 
+from cavsumo.scheduling.compiled import check_kernel
 from cavsumo.scheduling.schedule import ScheduleState, feasible, objective, place
 from cavsumo.strategies.base import STRATEGIES, CrossingPlan, Strategy, ZoneSnapshot, fixed_prefix
 
@@ -19,15 +24,24 @@ from cavsumo.strategies.base import STRATEGIES, CrossingPlan, Strategy, ZoneSnap
 class DynamicResequencing(Strategy):
     """Event-driven insertion of each new CAV at its best position."""
 
-    parameter_docs = {"alpha": "balancing factor: a position must beat the best by alpha*J_new (paper §V)"}
+    parameter_docs = {"alpha": "balancing factor: a position must beat the best by alpha*J_new (paper §V)",
+                      "kernel": "compiled (numba, default) or python (the reference implementation); same plans"}
 
-    def __init__(self, *, alpha: float = 0.0) -> None:
+    def __init__(self, *, alpha: float = 0.0, kernel: str = "compiled") -> None:
         if not alpha >= 0:
             raise ValueError(f"alpha must be >= 0, got {alpha}")
         self.alpha = float(alpha)
         self.period_s = None
+        self.kernel = check_kernel(kernel)
+        self.warmup_s = 0.0
+        if self.kernel == "compiled":
+            from cavsumo.scheduling import kernels
+
+            self.warmup_s = kernels.warm()
 
     def plan(self, snapshot: ZoneSnapshot) -> CrossingPlan:
+        if self.kernel == "compiled":
+            return self._plan_compiled(snapshot)
         problem = snapshot.problem
         # the kept order, committed CAVs first (their times are fixed, everyone else is
         # scheduled after them), re-timed from the current state
@@ -41,14 +55,41 @@ class DynamicResequencing(Strategy):
         arrivals = [place(problem, state, i) for i in order]
         return CrossingPlan(tuple(order), tuple(arrivals), objective(problem, order, arrivals), evaluated)
 
-    def _insert(self, snapshot: ZoneSnapshot, order: list[int], new: int) -> tuple[list[int], int]:
-        """Best insertion of `new` into `order`; returns the new order and sequences evaluated."""
+    def _plan_compiled(self, snapshot: ZoneSnapshot) -> CrossingPlan:
+        """`plan` with the positions evaluated by the compiled kernel."""
+        import numpy as np
+
+        from cavsumo.scheduling import kernels
+
         problem = snapshot.problem
+        pp = kernels.pack(problem)
+        order = list(fixed_prefix(snapshot)) + [i for i in snapshot.current_order if problem.fixed[i] is None]
+        evaluated = 0 if snapshot.new else 1
+        for new in snapshot.new:
+            first = self._first_position(problem, order, new)
+            arr = np.array(order, dtype=np.int64)
+            pos, n = kernels.best_insertion(arr, first, new, self.alpha, pp.free0, pp.lane_last0, pp.lane, pp.earliest,
+                                            pp.latest, pp.reference, pp.weight, pp.fixed, pp.res, pp.off, pp.clearance,
+                                            pp.rear)
+            evaluated += n
+            order.insert(pos if pos >= 0 else len(order), new)
+        arrivals, cost, _ = kernels.walk_packed(pp, order)
+        return CrossingPlan(tuple(order), tuple(arrivals.tolist()), cost, evaluated)
+
+    @staticmethod
+    def _first_position(problem, order: list[int], new: int) -> int:
+        """The first position `new` may take: after its same-lane predecessors and every committed CAV."""
         lane = problem.lane[new]
         first = 0
         for k, i in enumerate(order):
             if problem.lane[i] == lane or problem.fixed[i] is not None:
                 first = k + 1
+        return first
+
+    def _insert(self, snapshot: ZoneSnapshot, order: list[int], new: int) -> tuple[list[int], int]:
+        """Best insertion of `new` into `order`; returns the new order and sequences evaluated."""
+        problem = snapshot.problem
+        first = self._first_position(problem, order, new)
         # prefix states: state after order[:k] for k >= first
         state = ScheduleState.start(problem)
         prefix_arrivals: list[float] = []

@@ -18,6 +18,12 @@ and close same-lane followers (which only need the rear headway) tend to go toge
 Budget: `budget_ms` of wall time (the paper's 100 ms), or `iterations` when > 0
 (reproducible runs: then the result depends only on the seed). All randomness comes
 from a numpy Generator seeded with the run seed.
+
+Two kernels (`kernel`): "compiled" runs the whole search in numba
+(cavsumo/scheduling/mcts_kernel.py: the tree in arrays, rollouts one sequence at a
+time, the clock read between chunks of iterations); "python" is this module's numpy
+implementation, the reference. Both follow the same algorithm; their random streams
+differ, so a seed and an iteration count fix the plan within a kernel.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cavsumo.scheduling.compiled import check_kernel
 from cavsumo.scheduling.schedule import ScheduleState, place
 from cavsumo.strategies.base import (
     STRATEGIES,
@@ -108,6 +115,7 @@ class Mcts(Strategy):
         "c": "UCB1 exploration weight",
         "beta": "fairness penalty per position differing from the current plan (paper §V)",
         "temperature_s": "scale of the Gumbel noise on lane-head arrival times in rollouts (s)",
+        "kernel": "compiled (numba, default) or python (the numpy reference implementation)",
     }
 
     def __init__(
@@ -120,6 +128,7 @@ class Mcts(Strategy):
         c: float = 0.7,
         beta: float = 0.0,
         temperature_s: float = 0.5,
+        kernel: str = "compiled",
         seed: int = 0,
     ) -> None:
         if not period_s > 0:
@@ -138,6 +147,13 @@ class Mcts(Strategy):
         self.beta = float(beta)
         self.temperature_s = float(temperature_s)
         self.rng = np.random.default_rng(seed)
+        self.kernel = check_kernel(kernel)
+        self.warmup_s = 0.0
+        if self.kernel == "compiled":
+            from cavsumo.strategies import mcts_compiled
+
+            self._pool = self.rng.gumbel(size=mcts_compiled.POOL_SIZE)
+            self.warmup_s = mcts_compiled.warm()
 
     # ------------------------------------------------------------------------------
     def plan(self, snapshot: ZoneSnapshot) -> CrossingPlan:
@@ -148,6 +164,10 @@ class Mcts(Strategy):
         enabled = gc.isenabled()
         gc.disable()
         try:
+            if self.kernel == "compiled":
+                from cavsumo.strategies import mcts_compiled
+
+                return mcts_compiled.search(self, snapshot)
             return self._search(snapshot)
         finally:
             if enabled:

@@ -85,16 +85,18 @@ def machine_info() -> str:
             cpu = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), cpu)
     except OSError:
         pass
+    import numba
     import numpy
 
     from cavsumo.sim import sumo
 
     return (f"machine: {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {numpy.__version__}, "
-            f"SUMO {sumo.version()}")
+            f"numba {numba.__version__}, SUMO {sumo.version()}")
 
 
 def _emit(fig: dict, out: Path | None) -> dict:
     """Print a benchmark's figures, one per line, and write them as a one-row CSV."""
+    print(machine_info())
     width = max(len(k) for k in fig)
     for key, value in fig.items():
         print(f"{key:>{width}}: {value:.3f}")
@@ -115,28 +117,49 @@ def _natural(strategy) -> str:
     return "arrival" if strategy.period_s is None else "period"
 
 
-BENCH_STRATEGIES = ("fifo", "modified-fifo", "dr", "mcts", "exact")
+BENCH_STRATEGIES = ("fifo", "modified-fifo", "dr", "dr[python]", "mcts", "mcts[python]", "exact", "exact[python]")
+
+
+def parse_variant(label: str) -> tuple[str, dict]:
+    """`name` or `name[kernel]` -> (registered name, parameters): the benchmark's row labels."""
+    if label.endswith("]") and "[" in label:
+        name, kernel = label[:-1].split("[", 1)
+        return name, {"kernel": kernel}
+    return label, {}
 
 
 def strategies(*, sizes: tuple[int, ...] = (5, 10, 15, 20, 25, 30, 35, 40), samples: int = 10, seed: int = 1,
                names: tuple[str, ...] = BENCH_STRATEGIES, exact_budget_ms: float = 100.0, out: Path | None = None,
                plot: Path | None = None) -> list[dict]:
-    """Decision time and sequences evaluated per strategy vs number of CAVs (the paper's Fig. 6)."""
+    """Decision time and sequences evaluated per strategy vs number of CAVs (the paper's Fig. 6).
+
+    Both kernels of a strategy that has them are measured in this one run (`mcts` is the
+    compiled default, `mcts[python]` the reference), on the same snapshots, alternating."""
     import dataclasses
 
     import numpy as np
 
     from cavsumo.experiments.snapshots import draw_snapshot
+    from cavsumo.scheduling.compiled import warmup_seconds
     from cavsumo.strategies import STRATEGIES
 
+    print(machine_info(), flush=True)
     sc = Scenario()
     model = _bench_model(sc)
     rng = np.random.default_rng(seed)
+    variants = {label: parse_variant(label) for label in names}
+    for label, (name, params) in variants.items():  # compile (or load) every kernel before timing
+        STRATEGIES.create(name, params | ({"budget_ms": exact_budget_ms} if name == "exact" else {}), seed=seed)
+    warm = warmup_seconds()
+    if warm:
+        print("kernel warm-up (once per process, at strategy creation): "
+              + ", ".join(f"{k} {v:.2f} s" for k, v in sorted(warm.items())), flush=True)
     rows = []
     for n in sizes:
         snaps = [draw_snapshot(rng=rng, n=n, model=model, scenario=sc) for _ in range(samples)]
-        for name in names:
-            params = {"budget_ms": exact_budget_ms} if name == "exact" else {}
+        for label, (name, params) in variants.items():
+            if name == "exact":
+                params = params | {"budget_ms": exact_budget_ms}
             walls, seqs = [], []
             for k, snap in enumerate(snaps):
                 strat = STRATEGIES.create(name, params, seed=seed + k)
@@ -145,10 +168,20 @@ def strategies(*, sizes: tuple[int, ...] = (5, 10, 15, 20, 25, 30, 35, 40), samp
                 plan = strat.plan(snap)
                 walls.append((time.perf_counter() - t0) * 1000.0)
                 seqs.append(plan.sequences_evaluated)
-            rows.append({"strategy": name, "n_vehicles": n, "wall_ms_mean": float(np.mean(walls)),
+            rows.append({"strategy": label, "n_vehicles": n, "wall_ms_mean": float(np.mean(walls)),
                          "wall_ms_max": float(np.max(walls)), "sequences_mean": float(np.mean(seqs))})
-            print(f"{name:>14} n={n:>2}  wall_ms mean {rows[-1]['wall_ms_mean']:9.3f}  max {rows[-1]['wall_ms_max']:9.3f}  "
-                  f"sequences {rows[-1]['sequences_mean']:9.1f}", flush=True)
+            print(f"{label:>14} n={n:>2}  wall_ms mean {rows[-1]['wall_ms_mean']:9.3f}  max {rows[-1]['wall_ms_max']:9.3f}  "
+                  f"sequences {rows[-1]['sequences_mean']:10.1f}", flush=True)
+    for name in dict.fromkeys(name for name, _ in variants.values()):
+        fast = {r["n_vehicles"]: r for r in rows if r["strategy"] == name}
+        slow = {r["n_vehicles"]: r for r in rows if r["strategy"] == f"{name}[python]"}
+        for n in sorted(set(fast) & set(slow)):
+            if name == "mcts":
+                ratio = fast[n]["sequences_mean"] / max(slow[n]["sequences_mean"], 1.0)
+                print(f"mcts n={n:>2}: compiled / python sequences in the same budget = {ratio:.1f}")
+            else:
+                ratio = slow[n]["wall_ms_mean"] / max(fast[n]["wall_ms_mean"], 1e-9)
+                print(f"{name} n={n:>2}: python / compiled decision time = {ratio:.1f}")
     _write_rows(rows, out)
     if plot:
         _plot_strategies(rows, plot)
@@ -187,54 +220,108 @@ def _plot_strategies(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def optimality(*, count: int = 200, sizes: tuple[int, int] = (4, 12), seed: int = 1, milp_max_n: int = 8,
+def _gaps_on(snap, names: tuple[str, ...], seed: int, best: float, bound: float) -> dict[str, tuple[float, float, float]]:
+    """Each strategy's (objective, % gap to the best known sequence, % gap to the lower bound)."""
+    import dataclasses
+
+    from cavsumo.strategies import STRATEGIES
+
+    out = {}
+    for label in names:
+        name, params = parse_variant(label)
+        strat = STRATEGIES.create(name, params, seed=seed)
+        j = strat.plan(dataclasses.replace(snap, reason=_natural(strat))).objective_s
+        out[label] = (j, 100.0 * (j - best) / max(best, 1e-9), 100.0 * (j - bound) / max(bound, 1e-9))
+    return out
+
+
+def optimality(*, count: int = 200, size_range: tuple[int, int] = (4, 12), sizes: tuple[int, ...] = (), samples: int = 10,
+               exact_budget_s: float = 10.0, seed: int = 1, milp_max_n: int = 8,
                names: tuple[str, ...] = ("fifo", "modified-fifo", "dr", "mcts"), out: Path | None = None) -> dict:
-    """Gap of each strategy's objective to the exact optimum on random snapshots, and the
-    exact search checked against the HiGHS MILP of the paper's eq. (1) for small n."""
+    """Gap of each strategy's objective to the exact search on random snapshots (MCTS at its
+    default 100 ms), and how fast `exact` proves the optimum.
+
+    Without `sizes`: `count` snapshots with n drawn in `size_range`, and the exact search
+    checked against the HiGHS MILP of the paper's eq. (1) for n <= milp_max_n. With
+    `sizes`: `samples` snapshots per size; the reference is the best sequence `exact`
+    finds within `exact_budget_s` (its optimum when proven), the gap is also given to its
+    lower bound, and the share of snapshots proven optimal within 100 ms and within the
+    budget is reported (one search gives both: the search order does not depend on the
+    budget)."""
     import dataclasses
 
     import numpy as np
 
     from cavsumo.experiments.snapshots import draw_snapshot
     from cavsumo.scheduling.milp import solve_milp
-    from cavsumo.strategies import STRATEGIES
     from cavsumo.strategies.base import append_new, fixed_prefix, free_lanes
+    from cavsumo.strategies.exact import prove
 
+    print(machine_info(), flush=True)
     sc = Scenario()
     model = _bench_model(sc)
     rng = np.random.default_rng(seed)
-    gaps: dict[tuple[str, int], list[float]] = {}
-    milp_diff = 0.0
-    milp_checked = 0
-    dr_worse_than_fifo = 0
-    for k in range(count):
-        n = int(rng.integers(sizes[0], sizes[1] + 1))
+    plan_sizes = list(sizes) * samples if sizes else [int(rng.integers(size_range[0], size_range[1] + 1)) for _ in range(count)]
+    if sizes:
+        plan_sizes.sort(key=list(sizes).index)
+    gaps: dict[tuple[str, int], list[tuple[float, float]]] = {}
+    proofs: dict[int, list[tuple[bool, float]]] = {}
+    milp_diff, milp_checked, dr_worse_than_fifo = 0.0, 0, 0
+    for k, n in enumerate(plan_sizes):
         snap = dataclasses.replace(draw_snapshot(rng=rng, n=n, model=model, scenario=sc), reason="period")
-        best = STRATEGIES.create("exact", {}, seed=seed).plan(snap).objective_s
-        if n <= milp_max_n:
+        result = prove(snap, budget_s=exact_budget_s)
+        proofs.setdefault(n, []).append((result.optimal, result.elapsed_ms))
+        best = result.objective_s
+        if not sizes and n <= milp_max_n:
             j_milp, _ = solve_milp(snap.problem, prefix=fixed_prefix(snap), lanes=free_lanes(snap))
             milp_diff = max(milp_diff, abs(j_milp - best))
             milp_checked += 1
-        fifo_j = append_new(dataclasses.replace(snap, reason="arrival")).objective_s
-        for name in names:
-            strat = STRATEGIES.create(name, {}, seed=seed + k)
-            plan = strat.plan(dataclasses.replace(snap, reason=_natural(strat)))
-            if name == "dr" and plan.objective_s > fifo_j + 1e-9:
-                dr_worse_than_fifo += 1
-            gaps.setdefault((name, n), []).append(100.0 * (plan.objective_s - best) / max(best, 1e-9))
+        per = _gaps_on(snap, names, seed + k, best, result.bound_s)
+        if "dr" in per and per["dr"][0] > append_new(dataclasses.replace(snap, reason="arrival")).objective_s + 1e-9:
+            dr_worse_than_fifo += 1
+        for label, (_, gap, gap_bound) in per.items():
+            gaps.setdefault((label, n), []).append((gap, gap_bound))
     rows = []
-    for (name, n), g in sorted(gaps.items()):
-        rows.append({"strategy": name, "n_vehicles": n, "samples": len(g), "gap_mean_pct": float(np.mean(g)),
-                     "gap_max_pct": float(np.max(g))})
-    for name in names:
-        g = [x for (nm, _), xs in gaps.items() if nm == name for x in xs]
-        rows.append({"strategy": name, "n_vehicles": "all", "samples": len(g), "gap_mean_pct": float(np.mean(g)),
-                     "gap_max_pct": float(np.max(g))})
-        print(f"{name:>14}  gap mean {rows[-1]['gap_mean_pct']:7.3f} %  max {rows[-1]['gap_max_pct']:7.3f} %  ({len(g)} snapshots)")
-    print(f"exact vs HiGHS MILP: max |difference| {milp_diff:.2e} s over {milp_checked} snapshots with n <= {milp_max_n}")
-    print(f"DR worse than FIFO on the same insertion: {dr_worse_than_fifo} of {count}")
-    _write_rows(rows, out)
+    keys = sorted(gaps, key=lambda key: (names.index(key[0]), key[1]))
+    by_size = bool(sizes)
+    for label, n in keys:
+        g = np.array(gaps[(label, n)])
+        rows.append({"strategy": label, "n_vehicles": n, "samples": len(g), "gap_mean_pct": float(g[:, 0].mean()),
+                     "gap_max_pct": float(g[:, 0].max()), "gap_to_bound_mean_pct": float(g[:, 1].mean())})
+        if by_size:
+            print(f"{label:>14} n={n:>2}  gap mean {rows[-1]['gap_mean_pct']:7.3f} %  max {rows[-1]['gap_max_pct']:7.3f} %  "
+                  f"to the bound {rows[-1]['gap_to_bound_mean_pct']:7.3f} %  ({len(g)} snapshots)", flush=True)
+    for label in names:
+        g = np.array([x for (nm, _), xs in gaps.items() if nm == label for x in xs])
+        rows.append({"strategy": label, "n_vehicles": "all", "samples": len(g), "gap_mean_pct": float(g[:, 0].mean()),
+                     "gap_max_pct": float(g[:, 0].max()), "gap_to_bound_mean_pct": float(g[:, 1].mean())})
+        print(f"{label:>14}  all  gap mean {rows[-1]['gap_mean_pct']:7.3f} %  max {rows[-1]['gap_max_pct']:7.3f} %  "
+              f"({len(g)} snapshots)")
+    for n in sorted(proofs):
+        p = proofs[n]
+        proven = [ms for ok, ms in p if ok]
+        row = {"strategy": "exact (proof)", "n_vehicles": n, "samples": len(p),
+               "proven_100ms_share": sum(ms <= 100.0 for ms in proven) / len(p), "proven_share": len(proven) / len(p),
+               "prove_ms_median": float(np.median(proven)) if proven else float("nan"),
+               "prove_ms_max": float(np.max(proven)) if proven else float("nan")}
+        rows.append(row)
+        print(f"         exact n={n:>2}  proven within 100 ms {100 * row['proven_100ms_share']:5.1f} %  within "
+              f"{exact_budget_s:g} s {100 * row['proven_share']:5.1f} %  time to prove median {row['prove_ms_median']:.1f} ms "
+              f"max {row['prove_ms_max']:.1f} ms", flush=True)
+    if milp_checked:
+        print(f"exact vs HiGHS MILP: max |difference| {milp_diff:.2e} s over {milp_checked} snapshots with n <= {milp_max_n}")
+    if "dr" in names:
+        print(f"DR worse than FIFO on the same insertion: {dr_worse_than_fifo} of {len(plan_sizes)}")
+    _write_rows_union(rows, out)
     return {"rows": rows, "milp_max_diff_s": milp_diff, "milp_checked": milp_checked, "dr_worse_than_fifo": dr_worse_than_fifo}
+
+
+def _write_rows_union(rows: list[dict], out: Path | None) -> None:
+    """Rows with different fields in one CSV (missing cells empty)."""
+    if not out or not rows:
+        return
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    _write_rows([{k: r.get(k, "") for k in fields} for r in rows], out)
 
 
 def controllers(*, calls: int = 20000, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3, out: Path | None = None) -> dict:

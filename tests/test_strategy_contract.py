@@ -16,10 +16,12 @@ from cavsumo.strategies.base import reference_order
 from tests.helpers import contract_snapshot
 
 NAMES = STRATEGIES.names()
+# every strategy, and the python reference kernel of those that have a compiled one
+VARIANTS = [(n, None) for n in NAMES] + [(n, "python") for n in NAMES if "kernel" in [p.name for p in STRATEGIES.parameters(n)]]
 
 
-def make(name: str, seed: int = 7):
-    params = {}
+def make(name: str, seed: int = 7, kernel: str | None = None):
+    params = {} if kernel is None else {"kernel": kernel}
     names = [p.name for p in STRATEGIES.parameters(name)]
     if "iterations" in names:
         params["iterations"] = 40  # a fixed count: reproducible
@@ -36,13 +38,13 @@ def same_lane_order_kept(snap, order):
     )
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name, kernel", VARIANTS)
 @pytest.mark.parametrize("case", range(25))
-def test_contract(name, case):
+def test_contract(name, kernel, case):
     rng = random.Random(1000 + case)
     reason = "period" if case % 3 else "arrival"
     snap = contract_snapshot(rng, rng.randrange(1, 16), reason=reason, tight=case % 2 == 1)
-    plan = make(name).plan(snap)
+    plan = make(name, kernel=kernel).plan(snap)
     p = snap.problem
     assert sorted(plan.order) == list(range(p.size)), "not a permutation"
     assert same_lane_order_kept(snap, plan.order)
@@ -57,7 +59,7 @@ def test_contract(name, case):
     if feasible(p, ref, arrival_times(p, ref)):
         assert feasible(p, plan.order, plan.arrivals), "a feasible plan existed (the current one) but was not returned"
     assert plan.sequences_evaluated >= 1
-    again = make(name).plan(snap)
+    again = make(name, kernel=kernel).plan(snap)
     assert again == plan, "not deterministic for a fixed seed"
 
 

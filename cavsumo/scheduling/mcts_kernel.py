@@ -242,10 +242,8 @@ def rollouts(node, count, temperature, pool, rng, best_seq, fstate, n_free, lane
             key_best = np.inf
             a_pick = 0.0
             for lane in range(n_lanes):
-                k = ptr[lane]
-                if k >= lane_len[lane]:
-                    continue
-                i = lane_mat[lane, k]
+                # a finished lane's head is the dummy CAV (earliest +inf): never taken
+                i = lane_mat[lane, ptr[lane]]
                 a = max(earliest[i], ll[lane] + rear)
                 for j in range(n_slots):
                     a = max(a, free[res[i, j]] - off[i, j])

@@ -1,0 +1,67 @@
+"""`cavsumo bench strategies` and `cavsumo bench optimality` on tiny sizes: the machine line,
+both kernels in one run, the CSV rows, the proof shares. Figures are not asserted (they are
+benchmarks, docs/measurements.md); their consistency is."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from cavsumo.cli import main
+
+
+def read(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_bench_strategies_measures_both_kernels_and_names_the_machine(tmp_path, capsys):
+    out = tmp_path / "s.csv"
+    assert main(["bench", "strategies", "--sizes", "4,8", "--samples", "2", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("machine: ") and "numba " in text.splitlines()[0] and "cores" in text.splitlines()[0]
+    rows = read(out)
+    labels = {r["strategy"] for r in rows}
+    assert {"fifo", "modified-fifo", "dr", "dr[python]", "mcts", "mcts[python]", "exact", "exact[python]"} <= labels
+    assert {r["n_vehicles"] for r in rows} == {"4", "8"}
+    for r in rows:
+        assert float(r["wall_ms_max"]) >= float(r["wall_ms_mean"]) > 0
+        assert float(r["sequences_mean"]) >= 1
+    assert "compiled / python sequences in the same budget" in text
+
+
+def test_bench_optimality_by_size_reports_gaps_and_proof_shares(tmp_path, capsys):
+    out = tmp_path / "o.csv"
+    argv = ["bench", "optimality", "--sizes", "5,7", "--samples", "3", "--exact-budget-s", "5", "--out", str(out)]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("machine: ")
+    rows = read(out)
+    proofs = [r for r in rows if r["strategy"] == "exact (proof)"]
+    assert [r["n_vehicles"] for r in proofs] == ["5", "7"]
+    for r in proofs:
+        assert r["samples"] == "3"
+        assert float(r["proven_share"]) == 1.0  # 7 CAVs are proven in far less than 5 s
+        assert 0.0 <= float(r["proven_100ms_share"]) <= 1.0
+    gaps = [r for r in rows if r["strategy"] != "exact (proof)"]
+    assert {r["strategy"] for r in gaps} == {"fifo", "modified-fifo", "dr", "mcts"}
+    for r in gaps:  # against a proven optimum no strategy can be better
+        assert float(r["gap_mean_pct"]) >= -1e-6 and float(r["gap_max_pct"]) >= float(r["gap_mean_pct"]) - 1e-9
+
+
+def exit_code(argv) -> int:
+    try:
+        return main(argv)
+    except SystemExit as exc:  # argparse refuses a malformed option value
+        return int(exc.code)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--sizes", "0,5"], "sizes must be >= 1"),
+    (["--sizes", "five"], "expected comma-separated integers"),
+    (["--exact-budget-s", "0"], "--exact-budget-s must be > 0"),
+])
+def test_bench_rejects_impossible_options(argv, message, capsys):
+    assert exit_code(["bench", "optimality", *argv]) == 2
+    assert message in capsys.readouterr().err

@@ -85,23 +85,27 @@ def pack(problem: SchedulingProblem) -> PackedProblem:
 
 
 @numba.njit(cache=True, nogil=True)
-def _place(i, free, lane_last, lane, earliest, fixed, res, off, clearance, rear):
-    """schedule.place for CAV i: its arrival, with `free` and `lane_last` updated."""
+def earliest_after(i, lane_i, free, lane_last, earliest, res, off, rear):
+    """schedule.earliest_after for CAV i on compact lane `lane_i` after the state (free, lane_last)."""
     z_dummy = free.shape[0] - 1
-    a = fixed[i]
-    lane_i = lane[i]
-    if np.isnan(a):
-        a = earliest[i]
-        t = lane_last[lane_i] + rear
+    a = earliest[i]
+    t = lane_last[lane_i] + rear
+    if t > a:
+        a = t
+    for k in range(res.shape[1]):
+        z = res[i, k]
+        if z == z_dummy:
+            break
+        t = free[z] - off[i, k]
         if t > a:
             a = t
-        for k in range(res.shape[1]):
-            z = res[i, k]
-            if z == z_dummy:
-                break
-            t = free[z] - off[i, k]
-            if t > a:
-                a = t
+    return a
+
+
+@numba.njit(cache=True, nogil=True)
+def reserve(i, lane_i, a, free, lane_last, res, off, clearance):
+    """schedule.reserve: CAV i arriving at a makes its resources and lane busy after it."""
+    z_dummy = free.shape[0] - 1
     c = clearance[i]
     for k in range(res.shape[1]):
         z = res[i, k]
@@ -112,6 +116,15 @@ def _place(i, free, lane_last, lane, earliest, fixed, res, off, clearance, rear)
             free[z] = t
     if a > lane_last[lane_i]:
         lane_last[lane_i] = a
+
+
+@numba.njit(cache=True, nogil=True)
+def _place(i, free, lane_last, lane, earliest, fixed, res, off, clearance, rear):
+    """schedule.place for CAV i: its arrival, with `free` and `lane_last` updated."""
+    a = fixed[i]
+    if np.isnan(a):
+        a = earliest_after(i, lane[i], free, lane_last, earliest, res, off, rear)
+    reserve(i, lane[i], a, free, lane_last, res, off, clearance)
     return a
 
 

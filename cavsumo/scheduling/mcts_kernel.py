@@ -21,6 +21,8 @@ import math
 import numba
 import numpy as np
 
+from cavsumo.scheduling.kernels import earliest_after, reserve
+
 INFEASIBLE_PENALTY = 1e6  # added per late CAV so any feasible sequence wins (as in the python kernel)
 LATE_TOL = 1e-9
 # slots of the scalar state arrays shared between chunks
@@ -80,35 +82,13 @@ def _head_time(lane, free, lane_last, ptr, lane_mat, lane_len, earliest, res, of
     k = ptr[lane]
     if k >= lane_len[lane]:
         return np.inf
-    i = lane_mat[lane, k]
-    z_dummy = free.shape[0] - 1
-    a = earliest[i]
-    t = lane_last[lane] + rear
-    if t > a:
-        a = t
-    for j in range(res.shape[1]):
-        z = res[i, j]
-        if z == z_dummy:
-            break
-        t = free[z] - off[i, j]
-        if t > a:
-            a = t
-    return a
+    return earliest_after(lane_mat[lane, k], lane, free, lane_last, earliest, res, off, rear)
 
 
 @numba.njit(cache=True, nogil=True)
 def _commit(i, lane, a, free, lane_last, ptr, res, off, clearance):
-    """Record CAV i of `lane` arriving at a: its resources and lane are busy after it."""
-    z_dummy = free.shape[0] - 1
-    c = clearance[i]
-    for j in range(res.shape[1]):
-        z = res[i, j]
-        if z == z_dummy:
-            break
-        t = a + off[i, j] + c
-        if t > free[z]:
-            free[z] = t
-    lane_last[lane] = a
+    """Record CAV i of `lane` arriving at a and move the lane's pointer past it."""
+    reserve(i, lane, a, free, lane_last, res, off, clearance)
     ptr[lane] += 1
 
 

@@ -21,7 +21,7 @@ from cavsumo.scheduling.schedule import SchedulingProblem
 from cavsumo.strategies.base import CrossingPlan, ZoneSnapshot, fixed_prefix, free_lanes, plan_of, reference_order
 
 POOL_SIZE = 1 << 12  # Gumbel draws per strategy instance (a power of two, indexed by a mask; 32 KiB stays in L1)
-CHUNK_S = 0.002  # planned wall time of one chunk of iterations
+CHUNK_S = 0.001  # planned wall time of one chunk of iterations (the longest a late chunk can overrun)
 FIRST_CHUNK = 4  # iterations of the first chunk, before the iteration time is known
 INITIAL_CAPACITY = 4096  # tree nodes allocated per decision before growing
 
@@ -95,23 +95,25 @@ def _run(strategy, pp: PackedProblem, lanes: _Lanes, prefix, reference, t_start:
             chunk = strategy.iterations - int(istate[mk.I_ITERATIONS])
             if chunk <= 0:
                 break
-        else:
+        elif per_iter > 0.0:
+            chunk = max(1, int(CHUNK_S / per_iter))
+        while int(istate[mk.I_NODES]) + chunk + 1 > tree.capacity:
+            tree.grow(int(istate[mk.I_NODES]))
+        if strategy.iterations <= 0:  # what is left after growing decides the last chunk's size
             left = deadline - time.perf_counter()
             if per_iter > 0.0:
                 if left < 1.5 * per_iter:
                     break
-                chunk = max(1, min(int(CHUNK_S / per_iter), int(0.8 * left / per_iter)))
+                chunk = max(1, min(chunk, int(0.8 * left / per_iter)))
             elif left <= 0.0:
                 break
-        while int(istate[mk.I_NODES]) + chunk + 1 > tree.capacity:
-            tree.grow(int(istate[mk.I_NODES]))
         t = tree.arrays()
         t0 = time.perf_counter()
         done = mk.search_chunk(chunk, strategy.rollouts, strategy.c, strategy.beta, strategy.temperature_s, strategy._pool,
                                seed, best_seq, fstate, istate, ref_pos, lanes.n_free, *common, *t)
         if done == 0:  # the tree is exhausted: every sequence was seen
             break
-        per_iter = (time.perf_counter() - t0) / done
+        per_iter = max(per_iter * 0.5, (time.perf_counter() - t0) / done)  # a slow chunk raises the estimate at once
         if done < chunk:
             break
     return best_seq, int(istate[mk.I_EVALUATED])

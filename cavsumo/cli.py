@@ -218,8 +218,13 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--rate", type=float, default=450.0, metavar="VEH_H", help="overhead: arrival rate per lane (default 450)")
     bench.add_argument("--duration", type=float, default=1200.0, metavar="S", help="overhead: simulated time (default 1200)")
     bench.add_argument("--repeat", type=int, default=3, help="overhead: repetitions, the median is reported (default 3)")
-    bench.add_argument("--samples", type=int, default=10, help="strategies: snapshots per size (default 10)")
-    bench.add_argument("--count", type=int, default=200, help="optimality: number of snapshots (default 200)")
+    bench.add_argument("--samples", type=int, default=10, help="strategies, optimality --sizes: snapshots per size (default 10)")
+    bench.add_argument("--sizes", type=_sizes, metavar="N,N,..",
+                       help="strategies: CAVs per snapshot (default 5,10,..,40); optimality: measure at these sizes "
+                            "(default: --count snapshots with 4..12 CAVs)")
+    bench.add_argument("--exact-budget-s", type=float, default=10.0, metavar="S",
+                       help="optimality: time the exact search gets per snapshot to prove the optimum (default 10)")
+    bench.add_argument("--count", type=int, default=200, help="optimality: number of snapshots without --sizes (default 200)")
     bench.add_argument("--seed", type=int, default=1, help="seed of the random snapshots (default 1)")
     bench.add_argument("--plot", type=Path, metavar="FILE.png", help="strategies: also draw the figure")
     bench.add_argument("--out", type=Path, metavar="FILE.csv", help="also write the figures as CSV")
@@ -494,15 +499,30 @@ def cmd_controllers(args: argparse.Namespace) -> int:
     return _list_plugins(CONTROLLERS)
 
 
+def _sizes(text: str) -> tuple[int, ...]:
+    """`--sizes 20,25,30`: positive CAV counts."""
+    try:
+        sizes = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"sizes must be >= 1, got {text!r}")
+    return sizes
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
+    if args.exact_budget_s <= 0 or args.samples < 1 or args.count < 1:
+        raise ConfigError("bench: --exact-budget-s must be > 0, --samples and --count >= 1")
     from cavsumo import bench
 
     if args.which == "overhead":
         bench.overhead(rate=args.rate, duration_s=args.duration, repeat=args.repeat, out=args.out)
     elif args.which == "strategies":
-        bench.strategies(samples=args.samples, seed=args.seed, out=args.out, plot=args.plot)
+        bench.strategies(samples=args.samples, seed=args.seed, out=args.out, plot=args.plot,
+                         **({"sizes": args.sizes} if args.sizes else {}))
     elif args.which == "optimality":
-        bench.optimality(count=args.count, seed=args.seed, out=args.out)
+        bench.optimality(count=args.count, seed=args.seed, out=args.out, sizes=args.sizes or (), samples=args.samples,
+                         exact_budget_s=args.exact_budget_s)
     elif args.which == "controllers":
         bench.controllers(rate=args.rate, duration_s=args.duration, repeat=args.repeat, out=args.out)
     else:
@@ -532,20 +552,28 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 
 def main(argv: list[str] | None = None) -> int:
+    import signal
+    import threading
     import warnings
 
     warnings.showwarning = _show_warning
-    parser = _parser()
-    args = parser.parse_args(argv)
-    if not args.command:
-        parser.print_help()
-        return EXIT_USAGE
+    # Ctrl-C always interrupts (exit 130), also when SIGINT came in ignored: a background job of a
+    # shell script (`cavsumo run ... &`) starts so, and its SIGINT was lost (docs/reliability.md)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler) if in_main_thread else None
     try:
+        parser = _parser()
+        args = parser.parse_args(argv)
+        if not args.command:
+            parser.print_help()
+            return EXIT_USAGE
         return COMMANDS[args.command](args)
     except CavsumoError as exc:
         print(f"cavsumo: error: {exc}", file=sys.stderr)
         return getattr(exc, "exit_code", EXIT_USAGE)
     except KeyboardInterrupt:
+        if in_main_thread:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C does not cut this short
         print("cavsumo: interrupted (a run directory written so far is marked partial in its summary.json)", file=sys.stderr)
         return 130
     except Exception as exc:  # noqa: BLE001 - SUMO's own errors outside a run's step loop: one line, never a traceback
@@ -554,6 +582,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cavsumo: error: SUMO failed: {str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__}",
               file=sys.stderr)
         return 1
+    finally:
+        if in_main_thread:
+            # as the program (argv None), a Ctrl-C from here to the process's end kills it by SIGINT
+            # (the shell's 130) instead of going unseen while Python shuts down (exit 0); called
+            # in-process (argv given), the caller's handler is put back
+            if argv is None:
+                for stream in (sys.stdout, sys.stderr):
+                    try:
+                        stream.flush()  # what was printed is out before a SIGINT could end the process
+                    except (OSError, ValueError):
+                        pass
+            signal.signal(signal.SIGINT, signal.SIG_DFL if argv is None else
+                          previous if previous is not None else signal.default_int_handler)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -17,7 +17,11 @@ from pathlib import Path
 
 import pandas as pd
 
-import cavsumo
+from cavsumo.checkpoints import checkpoint
+
+checkpoint("imports")  # test hook (cavsumo.checkpoints): a Ctrl-C in the middle of the imports
+
+import cavsumo  # noqa: E402
 from cavsumo import control as _control  # noqa: F401  (registers controllers)
 from cavsumo import strategies as _strategies  # noqa: F401  (registers strategies)
 from cavsumo.config import APPROACHES, PluginConfig, Scenario, dump_scenario
@@ -40,7 +44,7 @@ from cavsumo.network import osm
 from cavsumo.network.model import IntersectionModel, check_approach_names, load_intersection
 from cavsumo.network.zones import control_zones, refusal, zone_rows
 from cavsumo.sim import sumo
-from cavsumo.sim.runner import Runner
+from cavsumo.sim.runner import INTERRUPTED, Interrupts, Runner
 from cavsumo.strategies.base import STRATEGIES
 
 
@@ -145,14 +149,40 @@ def build_intersection(scenario: Scenario, out_dir: Path):
     return model, zones, flows, net
 
 
+def _netconvert_interrupted(exc: NetworkError) -> bool:
+    """netconvert died of a SIGINT: Ctrl-C in a terminal reaches it (same process group) too."""
+    import signal
+    import subprocess
+
+    cause = exc.__cause__
+    return isinstance(cause, subprocess.CalledProcessError) and cause.returncode == -signal.SIGINT
+
+
+def _mark_interrupted(summary: dict) -> dict:
+    """The summary of a run that a Ctrl-C cut short after its loop (or after a SUMO error)."""
+    error = summary.get("error") or ""
+    if INTERRUPTED not in error:
+        error = f"{error}; then {INTERRUPTED}" if error else INTERRUPTED
+    return {**summary, "status": "partial", "error": error}
+
+
 def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) -> RunResult:
-    """Build the network and demand, simulate, measure and write `out_dir`."""
+    """Build the network and demand, simulate, measure and write `out_dir`.
+
+    Ctrl-C (docs/reliability.md): before the first simulation step nothing is written (no
+    `out_dir`, no staging folder left); from then on the run directory is written with what was
+    measured so far and `"status": "partial"`; either way KeyboardInterrupt is raised."""
     wall0 = time.perf_counter()
     scenario = resolve(scenario)
     out_dir = Path(out_dir)
     staging = prepare_out_dir(out_dir, overwrite=overwrite)
     try:
-        model, zones, flows, net = build_intersection(scenario, staging)
+        try:
+            model, zones, flows, net = build_intersection(scenario, staging)
+        except NetworkError as exc:
+            if _netconvert_interrupted(exc):
+                raise KeyboardInterrupt from None
+            raise
         strategy = STRATEGIES.create(scenario.strategy.name, scenario.strategy.param_dict(), seed=scenario.run.seed)
         controller = CONTROLLERS.create(scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed, vehicle=scenario.vehicle)
         route_file = staging / "routes.rou.xml"
@@ -162,43 +192,54 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
         arrivals = poisson_arrivals(flows, duration_s=scenario.run.duration_s, seed=scenario.run.seed) if feasible else None
         runner = Runner(scenario=scenario, model=model, zones=zones, routes=routes, strategy=strategy, controller=controller,
                         arrivals=arrivals)
-        record = runner.run(staging, net=net, route_file=route_file)
-        vehicles = vehicles_table(record, model)
-        decisions = decisions_table(record)
-        gaps = headways(record)
-        crashes = collision_records(staging / "collisions.xml")
-        collisions = count_collisions(staging / "collisions.xml")
-        status = record.status
-        if status == "complete" and collisions:
-            status = "unsafe"  # a run with a collision is not a clean run (docs/reliability.md)
-        summary = {
-            "strategy": scenario.strategy.name,
-            "controller": scenario.controller.name,
-            "seed": scenario.run.seed,
-            "duration_s": scenario.run.duration_s,
-            **summarise(vehicles=vehicles, decisions=decisions, gaps=gaps, record=record, collisions=collisions),
-            "emergency_brakes": count_emergency_brakes(staging / "sumo.log"),
-            "wall_s": time.perf_counter() - wall0,
-            "sumo_version": sumo.version(),
-            "cavsumo_version": cavsumo.__version__,
-            "status": status,
-            "error": record.error,
-            "collisions_where": collision_places(crashes) if crashes else "",
-        }
-        vehicles.to_csv(staging / "vehicles.csv", index=False)
-        decisions.to_csv(staging / "decisions.csv", index=False)
-        gaps.to_csv(staging / "headways.csv", index=False)
-        traj = trajectories_table(record)
-        if traj is not None:
-            traj.to_csv(staging / "trajectories.csv.gz", index=False, float_format="%.3f")
-        (staging / "config.toml").write_text(dump_scenario(scenario), encoding="utf-8")
-        (staging / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-        commit_out_dir(staging, out_dir)
+        # from SUMO's start to the commit a Ctrl-C only marks the run (the step loop stops at once)
+        with Interrupts() as interrupts:
+            record = runner.run(staging, net=net, route_file=route_file, interrupts=interrupts)
+            vehicles = vehicles_table(record, model)
+            decisions = decisions_table(record)
+            gaps = headways(record)
+            crashes = collision_records(staging / "collisions.xml")
+            collisions = count_collisions(staging / "collisions.xml")
+            status = record.status
+            if status == "complete" and collisions:
+                status = "unsafe"  # a run with a collision is not a clean run (docs/reliability.md)
+            summary = {
+                "strategy": scenario.strategy.name,
+                "controller": scenario.controller.name,
+                "seed": scenario.run.seed,
+                "duration_s": scenario.run.duration_s,
+                **summarise(vehicles=vehicles, decisions=decisions, gaps=gaps, record=record, collisions=collisions),
+                "emergency_brakes": count_emergency_brakes(staging / "sumo.log"),
+                "wall_s": time.perf_counter() - wall0,
+                "sumo_version": sumo.version(),
+                "cavsumo_version": cavsumo.__version__,
+                "status": status,
+                "error": record.error,
+                "collisions_where": collision_places(crashes) if crashes else "",
+            }
+            vehicles.to_csv(staging / "vehicles.csv", index=False)
+            decisions.to_csv(staging / "decisions.csv", index=False)
+            gaps.to_csv(staging / "headways.csv", index=False)
+            traj = trajectories_table(record)
+            if traj is not None:
+                traj.to_csv(staging / "trajectories.csv.gz", index=False, float_format="%.3f")
+            (staging / "config.toml").write_text(dump_scenario(scenario), encoding="utf-8")
+            checkpoint("writing")  # test hook (cavsumo.checkpoints)
+            if interrupts.hit and summary["status"] != "partial":  # Ctrl-C after the loop: still marked
+                summary = _mark_interrupted(summary)
+            (staging / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+            commit_out_dir(staging, out_dir)
+            if interrupts.hit and summary["status"] != "partial":  # ... even during the last write or the rename
+                summary = _mark_interrupted(summary)
+                tmp = out_dir / ".summary.json.tmp"
+                tmp.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+                os.replace(tmp, out_dir / "summary.json")
+        checkpoint("committed")  # test hook (cavsumo.checkpoints): the run is over (a Ctrl-C now: exit 130, run kept)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
     # an interrupted or failed simulation still leaves its run directory, marked as such
-    if record.status == "partial":
+    if summary["status"] == "partial":
         raise KeyboardInterrupt
     if record.status == "failed":
         raise SimulationError(f"{record.error} (results so far in {out_dir}, marked failed)")

@@ -40,20 +40,38 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("name, text, extra, fragment", CASES, ids=[c[0] for c in CASES])
-def test_bad_input(tmp_path, name, text, extra, fragment):
-    scenario = tmp_path / "s.toml"
+def _run_case(workdir: Path, text, extra) -> tuple[subprocess.CompletedProcess, Path]:
+    workdir.mkdir()
+    scenario = workdir / "s.toml"
     if text is not None:
         scenario.write_text(text)
-    out = tmp_path / "out"
+    out = workdir / "out"
     proc = subprocess.run([sys.executable, "-m", "cavsumo", "run", "--scenario", str(scenario), "--out", str(out), *extra],
-                          capture_output=True, text=True, cwd=tmp_path)
+                          capture_output=True, text=True, cwd=workdir)
+    return proc, out
+
+
+@pytest.fixture(scope="module")
+def outcomes(tmp_path_factory):
+    """Every case's command, each in its own directory, two processes at a time (they are
+    independent; the suite's time is mostly process start-up here)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    root = tmp_path_factory.mktemp("bad-input")
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = {name: pool.submit(_run_case, root / f"case{i}", text, extra) for i, (name, text, extra, _) in enumerate(CASES)}
+        return {name: f.result() for name, f in futures.items()}
+
+
+@pytest.mark.parametrize("name, text, extra, fragment", CASES, ids=[c[0] for c in CASES])
+def test_bad_input(outcomes, name, text, extra, fragment):
+    proc, out = outcomes[name]
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("cavsumo: error:"), proc.stderr
     assert fragment in lines[0]
     assert "Traceback" not in proc.stderr
-    assert not out.exists() and not any(p.name.startswith(".out") for p in Path(tmp_path).iterdir())
+    assert not out.exists() and not any(p.name.startswith(".out") for p in out.parent.iterdir())
 
 
 def test_at_least_twenty_bad_inputs():

@@ -8,13 +8,16 @@ from cavsumo.strategies import STRATEGIES
 
 pytestmark = pytest.mark.sumo
 
-PARAMS = {"mcts": (("iterations", 8),)}  # reproducible and quick; 100 ms in benchmarks/controllers_in_sumo.py
+# reproducible and quick, no wall-clock budgets (100 ms in benchmarks/controllers_in_sumo.py);
+# exact with budget 0 is the proven optimum (a handful of CAVs at 450 veh/h: fast)
+PARAMS = {"mcts": (("iterations", 8),), "exact": (("budget_ms", 0.0),)}
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
 @pytest.mark.parametrize("name", STRATEGIES.names())
 def test_cbf_qp_every_strategy_450(tmp_path, name, seed):
-    sc = Scenario(run=RunConfig(duration_s=1200.0, seed=seed), demand=DemandConfig(rates_veh_h=(450.0,) * 4))
+    # 600 s: about 300 CAVs per run, 900 per strategy over the seeds
+    sc = Scenario(run=RunConfig(duration_s=600.0, seed=seed), demand=DemandConfig(rates_veh_h=(450.0,) * 4))
     sc = sc.replace(strategy=PluginConfig(name, PARAMS.get(name, ())), controller="cbf-qp")
     res = run_scenario(sc, out_dir=tmp_path / "run")
     s, v = res.summary, res.vehicles

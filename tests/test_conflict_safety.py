@@ -105,8 +105,11 @@ def min_distance(mi, ai: float, mj, aj: float, v: float) -> float:
         return math.inf
     pi = centre_points(mi, si[near, None] + BODY[None, :])
     pj = centre_points(mj, sj[near, None] + BODY[None, :])
-    d = np.sqrt(((pi[:, :, None, :] - pj[:, None, :, :]) ** 2).sum(axis=-1))
-    return float(d.min())
+    # every pair of points at every step; x and y apart and the root of the smallest square
+    # only: the same numbers as sqrt(((pi - pj) ** 2).sum(-1)).min(), without a 4-d array
+    dx = pi[:, :, None, 0] - pj[:, None, :, 0]
+    dy = pi[:, :, None, 1] - pj[:, None, :, 1]
+    return float(np.sqrt((dx * dx + dy * dy).min()))
 
 
 def schedule(model, cm: ConflictModel, movements: list[int], earliest: list[float], v: float,

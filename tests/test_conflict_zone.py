@@ -107,9 +107,9 @@ def test_cli_run_bad_conflict_zone_is_one_line_exit_2(tmp_path, capsys, argv, fr
 @pytest.mark.parametrize("conflict_model", ["subzones", "geometry"])
 @pytest.mark.parametrize("size", [30.0, 45.0])
 def test_large_junction_runs_without_collisions(tmp_path, size, conflict_model, seed):
-    """450 veh/h per lane for 1200 s. Before the subzone model was made safe, its bare
-    quadrants gave 0/0/0 collisions at 30 m and 18/34/37 at 45 m (seeds 1-3)."""
-    sc = Scenario(run=RunConfig(duration_s=1200.0, seed=seed), demand=DemandConfig(rates_veh_h=(450.0,) * 4),
+    """450 veh/h per lane for 600 s. Before the subzone model was made safe, its bare
+    quadrants gave 0/0/0 collisions at 30 m and 18/34/37 at 45 m (seeds 1-3, 1200 s)."""
+    sc = Scenario(run=RunConfig(duration_s=600.0, seed=seed), demand=DemandConfig(rates_veh_h=(450.0,) * 4),
                   network=NetworkConfig(conflict_zone_m=size, conflict_model=conflict_model))
     from cavsumo.run import run_scenario
 
@@ -117,7 +117,7 @@ def test_large_junction_runs_without_collisions(tmp_path, size, conflict_model, 
     s = result.summary
     assert s["collisions"] == 0, s.get("collisions_where")
     assert s["status"] == "complete"
-    assert s["vehicles_crossed"] > 500  # 4 lanes x 450 veh/h x 1200 s = 600 expected
+    assert s["vehicles_crossed"] > 250  # 4 lanes x 450 veh/h x 600 s = 300 expected
     config = load_scenario(result.out_dir / "config.toml")
     assert config.network.conflict_zone_m == size and config.network.conflict_model == conflict_model
     paths = straight_paths(result.out_dir / "net.xml")

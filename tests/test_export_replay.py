@@ -22,7 +22,7 @@ from cavsumo.strategies import STRATEGIES
 
 pytestmark = pytest.mark.sumo
 
-PARAMS = {"mcts": (("iterations", 8),)}
+PARAMS = {"mcts": (("iterations", 8),), "exact": (("budget_ms", 0.0),)}  # no wall-clock budgets
 TEXT_SUFFIXES = {".xml", ".json", ".sumocfg"}
 
 

@@ -1,9 +1,6 @@
 """Faults: a SUMO error mid-run and Ctrl-C leave a run directory marked failed / partial."""
 
 import json
-import signal
-import subprocess
-import sys
 
 import pytest
 
@@ -12,7 +9,7 @@ from cavsumo.errors import SimulationError
 from cavsumo.run import run_scenario
 from cavsumo.sim import runner as runner_mod
 from cavsumo.sim import sumo
-from tests.helpers import wait_for
+from tests.helpers import interrupt_at
 
 pytestmark = pytest.mark.sumo
 
@@ -53,18 +50,12 @@ def test_a_sumo_error_mid_run_marks_the_run_failed(tmp_path, monkeypatch):
 
 
 def test_ctrl_c_writes_results_so_far_marked_partial(tmp_path):
-    out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "cavsumo", "run", "--strategy", "mcts", "--duration", "1200", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    def crossing() -> bool:  # the step loop runs once SUMO has written a finished trip
-        return any("<tripinfo " in f.read_text(errors="replace") for f in tmp_path.glob(".run.partial-*/tripinfo.xml"))
-
-    wait_for(crossing, timeout_s=300, what="the first finished trip of the run")
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130
+    """Ctrl-C in the step loop of an MCTS run (at its first crossing, held there by the test hook
+    until the signal comes: tests/test_interrupt.py has every other moment)."""
+    code, err, out = interrupt_at(tmp_path, "loop", args=("--strategy", "mcts", "--param", "iterations=20"))
+    assert code == 130
     assert "interrupted" in err
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "partial"
+    assert summary["status"] == "partial" and summary["strategy"] == "mcts"
     assert (out / "vehicles.csv").exists() and (out / "config.toml").exists()
     assert not list(tmp_path.glob(".*partial*"))

@@ -40,7 +40,7 @@ def test_cli_lists_junctions(town, capsys):
 @pytest.mark.parametrize("junction", ["1", "5", "9"])
 @pytest.mark.parametrize("strategy", ["fifo", "modified-fifo", "dr", "mcts", "exact"])
 def test_every_strategy_on_the_hand_made_junctions(town, tmp_path, junction, strategy):
-    params = (("iterations", 8),) if strategy == "mcts" else ()
+    params = {"mcts": (("iterations", 8),), "exact": (("budget_ms", 0.0),)}.get(strategy, ())  # no wall-clock budgets
     sc = Scenario(run=RunConfig(duration_s=600.0, seed=1), network=NetworkConfig(net=str(town), junction=junction),
                   demand=DemandConfig(rates_veh_h=(250.0,) * 4)).replace(strategy=PluginConfig(strategy, params))
     res = run_scenario(sc, out_dir=tmp_path / "run")

@@ -185,12 +185,22 @@ def test_run_dir_names_are_unique_paths():
     assert len(set(names.values())) == len(names)
 
 
+@pytest.fixture(scope="module")
+def urban_dr(urban):
+    """The urban scenario with DR in its Python reference kernel: the same plans bit for bit as
+    the compiled default (tests/test_kernels.py), without loading numba in each of the ~45 run
+    processes of the scans (a quarter of their time)."""
+    path = urban.parent / "urban-dr.toml"
+    path.write_text(URBAN + '[strategy]\nname = "dr"\nkernel = "python"\n')
+    return path
+
+
 @pytest.fixture(scope="module", params=sorted(NETS))
-def scanned(request, tmp_path_factory, urban):
+def scanned(request, tmp_path_factory, urban, urban_dr):
     """One scan per network (every junction with 3-5 arms, urban speeds, dr, 120 s at 300 veh/h, 2 workers)."""
     name = request.param
     tmp = tmp_path_factory.mktemp(f"scan-{name}")
-    code = main(["osm", "scan", str(NETS[name]), "--scenario", str(urban), "--strategy", "dr", "--duration", "120",
+    code = main(["osm", "scan", str(NETS[name]), "--scenario", str(urban_dr), "--duration", "120",
                  "--rate", "300", "--seed", "1", "--workers", "2", "--out", str(tmp / "scan.csv"), "--keep", str(tmp / "runs"),
                  "--no-progress"])
     rows = list(csv.DictReader((tmp / "scan.csv").open()))
@@ -214,6 +224,9 @@ def test_scan_every_junction_of_the_sumo_networks(scanned):
         if r["status"] == "ok":
             assert int(r["vehicles_crossed"]) > 0 and r["collisions"] == "0", r
     assert sum(r["status"] == "ok" for r in rows) >= 1, f"{name}: no junction ran"
+    from cavsumo.config import load_scenario
+
+    assert {load_scenario(c).strategy.name for c in runs.glob("*/config.toml")} == {"dr"}
 
 
 @pytest.mark.slow

@@ -11,7 +11,9 @@ from cavsumo.experiments.report import ci95
 pytestmark = pytest.mark.sumo
 
 SMALL = {
-    "table1": '[sweep]\nseeds = [1, 2]\n[sweep.grid]\nstrategy = ["fifo", "modified-fifo", "dr", "mcts"]\n"demand.rate" = [270, 450]\n',
+    # MCTS with a fixed iteration count (reproducible; its 100 ms wall budget made every run ~3x slower)
+    "table1": '[sweep]\nseeds = [1, 2]\n[sweep.grid]\nstrategy = ["fifo", "modified-fifo", "dr", "mcts"]\n"demand.rate" = [270, 450]\n'
+              '[strategy]\nname = "mcts"\niterations = 30\n',
     "table2": '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "modified-fifo"]\n"demand.rate" = [450]\n[network]\nlengths_m = [150.0, 250.0, 250.0, 250.0]\n',
     "computation_time": '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n[demand]\nrates_veh_h = [450.0, 450.0, 450.0, 450.0]\n',
     "fairness": '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n[demand]\nrates_veh_h = [1800.0, 1800.0, 1800.0, 1800.0]\n[headway]\nleft_s = 2.5\n',
@@ -29,11 +31,12 @@ def test_ci95():
 def test_small_reproduction_writes_tables_figures_and_conclusions(tmp_path):
     scen = tmp_path / "scen"
     scen.mkdir()
-    for name, text in SMALL.items():
-        (scen / f"{name}.toml").write_text(text.replace("[sweep]\n", "[run]\nduration_s = 150.0\n[sweep]\n", 1) if "[run]" not in text else text.replace("[run]\n", "[run]\nduration_s = 150.0\n"))
+    for name, text in SMALL.items():  # 100 s runs: the report's structure and conclusions, not their values
+        run = "[run]\nduration_s = 100.0\n"
+        (scen / f"{name}.toml").write_text(text.replace("[run]\n", run) if "[run]" in text else text.replace("[sweep]\n", run + "[sweep]\n", 1))
     out = tmp_path / "study"
     code = main(["reproduce", "--out", str(out), "--workers", "2", "--scenarios", str(scen), "--no-progress",
-                 "--only", ",".join(SMALL), "--seeds", "1,2"])
+                 "--only", ",".join(SMALL), "--seeds", "1"])  # one seed: intervals over seeds are test_report_sweeps
     assert code == 0
     report = out / "report"
     text = (report / "report.md").read_text()

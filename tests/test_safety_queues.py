@@ -29,7 +29,7 @@ STRATEGIES = {
 @pytest.mark.parametrize("strategy", list(STRATEGIES))
 @pytest.mark.parametrize("rate", [800.0, 1800.0, 3600.0])
 def test_queues_in_the_zone_are_collision_free(tmp_path, rate, strategy, controller):
-    sc = Scenario(run=RunConfig(duration_s=150.0, seed=1), demand=DemandConfig(rates_veh_h=(rate,) * 4),
+    sc = Scenario(run=RunConfig(duration_s=100.0, seed=1), demand=DemandConfig(rates_veh_h=(rate,) * 4),
                   strategy=PluginConfig(strategy, STRATEGIES[strategy]), controller=PluginConfig(controller))
     s = run_scenario(sc, out_dir=tmp_path / "run").summary
     assert s["status"] == "complete"

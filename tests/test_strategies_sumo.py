@@ -9,8 +9,9 @@ from cavsumo.strategies import STRATEGIES
 pytestmark = pytest.mark.sumo
 
 # MCTS with a fixed iteration count: reproducible and quick; its 100 ms default is
-# exercised by benchmarks/strategies_in_sumo.py
-PARAMS = {"mcts": (("iterations", 8),)}
+# exercised by benchmarks/strategies_in_sumo.py. exact with no wall budget: the proven optimum
+# whatever the machine's load (under 1 ms per decision here)
+PARAMS = {"mcts": (("iterations", 8),), "exact": (("budget_ms", 0.0),)}
 
 
 @pytest.mark.parametrize("rate", [90.0, 270.0, 450.0])
@@ -41,5 +42,6 @@ def test_resequencing_beats_fifo_at_saturation(tmp_path):
     base = Scenario(run=RunConfig(duration_s=600.0, seed=1), demand=DemandConfig(rates_veh_h=(450.0,) * 4))
     delay = {}
     for name in ("fifo", "dr", "exact"):
-        delay[name] = run_scenario(base.replace(strategy=name), out_dir=tmp_path / name).summary["mean_delay_s"]
+        strategy = PluginConfig(name, PARAMS.get(name, ()))
+        delay[name] = run_scenario(base.replace(strategy=strategy), out_dir=tmp_path / name).summary["mean_delay_s"]
     assert delay["exact"] <= delay["dr"] <= delay["fifo"]

@@ -1,6 +1,8 @@
 """Sweeps: expansion, local and Dask execution, failures, resuming after SIGINT and SIGKILL."""
 
+import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -9,6 +11,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from cavsumo.checkpoints import ENV as CHECKPOINT_ENV
 from cavsumo.cli import main
 from cavsumo.config import PluginConfig, Scenario
 from cavsumo.errors import ConfigError
@@ -45,7 +48,10 @@ def test_expansion_is_grid_times_seeds(tmp_path):
     assert (("demand.rate", 450), ("seed", 2), ("strategy", "dr")) in values
     dr450 = next(r for r in runs if dict(r.values) == {"demand.rate": 450, "seed": 2, "strategy": "dr"})
     assert dr450.scenario.demand.rates_veh_h == (450.0,) * 4
-    assert dr450.scenario.strategy.param_dict() == {"alpha": 0.0}  # resolved: defaults spelled out
+    from cavsumo.strategies.base import STRATEGIES
+
+    params = dr450.scenario.strategy.param_dict()
+    assert params == STRATEGIES.defaults("dr") and params["alpha"] == 0.0  # resolved: defaults spelled out
     assert len({r.run_id for r in runs}) == 8
     assert load_sweep(write(tmp_path, SWEEP), seeds=[7])[0].scenario.run.seed == 7
 
@@ -104,24 +110,64 @@ def test_dask_local_cluster_gives_the_local_results(tmp_path):
     pd.testing.assert_frame_equal(deterministic(local), deterministic(dask))
 
 
+KILLED = SWEEP.replace("[270, 450]", "[270]")  # 4 runs: one done, one under way and two pending at the kill
+
+
+def _sweep_cmd(spec: Path) -> list[str]:
+    return [sys.executable, "-m", "cavsumo", "sweep", str(spec), "--workers", "1", "--no-progress"]
+
+
+def _without_hook() -> dict:
+    return {k: v for k, v in os.environ.items() if k != CHECKPOINT_ENV}
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """(results.csv of the KILLED sweep run without interruption, a sweep directory in which only
+    its first run is done, by a sweep of that run alone: the same run id), shared by both signals."""
+    tmp = tmp_path_factory.mktemp("uninterrupted")
+    path = write(tmp, KILLED)
+    done = subprocess.run(_sweep_cmd(path) + ["--out", str(tmp / "ref")], capture_output=True, text=True, env=_without_hook())
+    assert done.returncode == 0, done.stderr
+    first = write(tmp, KILLED.replace('strategy = ["fifo", "dr"]', 'strategy = ["fifo"]').replace("seeds = [1, 2]", "seeds = [1]"),
+                  "first.toml")
+    assert [r.run_id for r in load_sweep(first)] == [load_sweep(path)[0].run_id]
+    done = subprocess.run(_sweep_cmd(first) + ["--out", str(tmp / "first")], capture_output=True, text=True, env=_without_hook())
+    assert done.returncode == 0, done.stderr
+    return pd.read_csv(tmp / "ref" / "results.csv"), tmp / "first"
+
+
 @pytest.mark.sumo
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
-def test_killed_sweep_resumes_to_the_same_results(tmp_path, sig):
-    path = write(tmp_path, SWEEP.replace("duration_s = 60.0", "duration_s = 200.0"))
-    cmd = [sys.executable, "-m", "cavsumo", "sweep", str(path), "--workers", "1", "--no-progress"]
-    reference = subprocess.run(cmd + ["--out", str(tmp_path / "ref")], capture_output=True, text=True)
-    assert reference.returncode == 0, reference.stderr
+def test_killed_sweep_resumes_to_the_same_results(tmp_path, sig, uninterrupted):
+    """Killed while its first run is done and its next one under way: the rerun skips the done
+    run, reruns the rest and ends with an uninterrupted sweep's results. The runs of the killed
+    sweep are held at their first crossing by the test hook (cavsumo.checkpoints) until signalled,
+    so none can finish before the kill, however slow or fast the machine."""
+    path = write(tmp_path, KILLED)
+    cmd = _sweep_cmd(path)
+    env = _without_hook()
+    reference, first_done = uninterrupted
     out = tmp_path / "cut"
-    proc = subprocess.Popen(cmd + ["--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    wait_for(lambda: len(list((out / "runs").glob("*/summary.json"))) >= 2, timeout_s=600, what="two finished runs")
-    os.killpg(proc.pid, sig)
-    proc.wait(timeout=30)
-    assert len(list((out / "runs").glob("*/summary.json"))) < 8  # really cut short
-    resumed = subprocess.run(cmd + ["--out", str(out)], capture_output=True, text=True)
+    shutil.copytree(first_done, out)  # the first run was finished by an earlier sweep
+    proc = subprocess.Popen(cmd + ["--out", str(out)], env={**env, CHECKPOINT_ENV: "loop"}, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        wait_for(lambda: any((out / "runs").glob(".*.partial-*")), timeout_s=300, what="the second run under way")
+        os.killpg(proc.pid, sig)
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    statuses = [json.loads(p.read_text())["status"] for p in (out / "runs").glob("*/summary.json")]
+    assert statuses.count("complete") == 1  # the first run only: really cut short
+    if sig == signal.SIGINT:
+        assert proc.returncode == 130
+    resumed = subprocess.run(cmd + ["--out", str(out)], capture_output=True, text=True, env=env)
     assert resumed.returncode == 0, resumed.stderr
     assert not list((out / "runs").glob(".*partial*"))
-    pd.testing.assert_frame_equal(deterministic(pd.read_csv(tmp_path / "ref" / "results.csv")),
-                                  deterministic(pd.read_csv(out / "results.csv")))
+    pd.testing.assert_frame_equal(deterministic(reference), deterministic(pd.read_csv(out / "results.csv")))
 
 
 def test_one_sweep_at_a_time_per_directory(tmp_path, capsys):

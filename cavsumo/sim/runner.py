@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from cavsumo.checkpoints import checkpoint
 from cavsumo.config import Scenario
 from cavsumo.control.analytic import Limits, Trajectory
 from cavsumo.control.base import Controller
@@ -108,6 +109,49 @@ class RunRecord:
     plans_rejected: int = 0  # strategy plans with a CAV past its latest arrival (the current plan was kept)
     status: str = "complete"  # or "partial" (interrupted) / "failed" (SUMO error): what was measured until then
     error: str = ""
+
+
+class Interrupts:
+    """SIGINT (Ctrl-C) from SUMO's start until the run directory is committed (docs/reliability.md).
+
+    While installed, a SIGINT sets `hit`. Inside the step loop (`immediate`) it also raises
+    KeyboardInterrupt at once, which the loop turns into a "partial" record (results so far);
+    anywhere else the code checks `hit` where stopping is safe, so a Ctrl-C never lands between
+    the loop and the commit, where it would lose or half-write what was measured.
+    Not installed outside the main thread (Python runs signal handlers there only) nor where the
+    process ignores SIGINT on purpose (the CLI always handles it: cavsumo.cli.main).
+    """
+
+    def __init__(self) -> None:
+        self.hit = False
+        self.immediate = False
+        self._previous = None
+        self._installed = False
+
+    def __enter__(self) -> "Interrupts":
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+            self._previous = signal.signal(signal.SIGINT, self._on_sigint)
+            self._installed = True
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        if self._installed:
+            self._installed = False
+            signal.signal(signal.SIGINT, self._previous if self._previous is not None else signal.default_int_handler)
+
+    def _on_sigint(self, signum, frame) -> None:
+        self.hit = True
+        if self.immediate:
+            self.immediate = False  # once: a second Ctrl-C cannot cut short the saving of the first
+            raise KeyboardInterrupt
+
+
+INTERRUPTED = "interrupted (Ctrl-C)"
 
 
 def _interp(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: float, target: float) -> float:
@@ -581,7 +625,13 @@ class Runner:
         raise SimulationError(f"no feasible trajectory for {r.vid} at t={t:.1f} s ({dist:.2f} m left at {r.speed:.2f} m/s)")
 
     # ---- the loop -----------------------------------------------------------------
-    def run(self, out_dir: Path, *, net: Path, route_file: Path) -> RunRecord:
+    def run(self, out_dir: Path, *, net: Path, route_file: Path, interrupts: Interrupts | None = None) -> RunRecord:
+        """Simulate; a Ctrl-C in the loop gives a "partial" record of what was measured so far, one
+        before the first step a KeyboardInterrupt (nothing to keep). `interrupts`: the caller's
+        SIGINT handling if it spans more than the simulation (cavsumo.run.run_scenario)."""
+        if interrupts is None:
+            with Interrupts() as own:
+                return self.run(out_dir, net=net, route_file=route_file, interrupts=own)
         sc = self.sc
         dt = sc.run.step_s
         n_steps = int(round(sc.run.duration_s / dt))
@@ -589,67 +639,80 @@ class Runner:
         period = self.strategy.period_s
         next_period = period if period else math.inf
         sumo.start(net=net, routes=route_file, out_dir=out_dir, step_s=dt, seed=sc.run.seed, duration_s=sc.run.duration_s, fcd=sc.run.fcd)
+        if interrupts.hit:  # Ctrl-C while SUMO started: nothing measured, nothing to keep
+            sumo.close()
+            raise KeyboardInterrupt
         V = sumo.vehicle
         get_distance, get_speed, get_fuel = V.getDistance, V.getSpeed, V.getFuelConsumption
         wall0 = time.perf_counter()
         steps = 0
         not_inserted = 0
+        crossed = False
         try:
-            for k in range(n_steps):
-                sumo.step()
-                steps += 1
-                t = k * dt  # the state just read is the FCD state of time k*dt (DESIGN §5.4)
-                self._drop_vanished()
-                new = self._arrivals(t)
-                finished: list[str] = []
-                rows = self.trajectory_rows
-                vanished: list[str] = []
-                for vid, r in self.active.items():
-                    x_prev, v_prev = r.travelled, r.speed
-                    try:
-                        x = get_distance(vid) - r.odo0
-                        v = get_speed(vid)
-                    except sumo.TraCIException:  # removed by someone else since the last step
-                        vanished.append(vid)
-                        continue
-                    r.travelled, r.speed = x, v
-                    if rows is not None:
-                        rows.append((t, vid, r.lane, r.zone_length - x, v))
-                    if r.phase == APPROACH:
-                        if vid not in new:
-                            u = (v - v_prev) / dt
-                            r.energy += u * u * dt
-                            r.fuel_mg += get_fuel(vid) * dt
-                        if x >= r.zone_length:
-                            r.t_arrive = _interp(t - dt, x_prev, v_prev, v, dt, r.zone_length)
-                            r.phase = JUNCTION
-                    if r.phase == JUNCTION:
-                        while r.passed < len(r.uses) and x >= r.zone_length + r.uses[r.passed][1]:
-                            z, s = r.uses[r.passed]
-                            tz = r.t_arrive if s <= 0 else _interp(t - dt, x_prev, v_prev, v, dt, r.zone_length + s)
-                            self.passages.append((z, tz, vid, r.clearance))
-                            r.passed += 1
-                        end = r.zone_length + r.path_length
-                        if math.isnan(r.t_exit) and x >= end:
-                            r.t_exit = _interp(t - dt, x_prev, v_prev, v, dt, end)
-                        if x >= end + vlen:
-                            finished.append(vid)
-                for vid in vanished:
-                    self._finish(vid)
-                    self.lost += 1
-                for vid in finished:  # out of the junction: measured; it keeps its crossing speed to its route's end
-                    self.exiting[vid] = self._finish(vid)
-                if self.active and (new or t >= next_period - 1e-9):
-                    reason = "arrival" if new and (period is None or t < next_period - 1e-9) else "period"
-                    self._decide(t, reason, new)
-                while t >= next_period - 1e-9:
-                    next_period += period  # type: ignore[operator]
-                if self.point_queue is not None:
-                    self._admit(t, dt)
-                self._control(t, dt)
+            try:
+                interrupts.immediate = True  # from here a Ctrl-C stops the loop at once
+                if interrupts.hit:
+                    raise KeyboardInterrupt
+                for k in range(n_steps):
+                    sumo.step()
+                    steps += 1
+                    t = k * dt  # the state just read is the FCD state of time k*dt (DESIGN §5.4)
+                    self._drop_vanished()
+                    new = self._arrivals(t)
+                    finished: list[str] = []
+                    rows = self.trajectory_rows
+                    vanished: list[str] = []
+                    for vid, r in self.active.items():
+                        x_prev, v_prev = r.travelled, r.speed
+                        try:
+                            x = get_distance(vid) - r.odo0
+                            v = get_speed(vid)
+                        except sumo.TraCIException:  # removed by someone else since the last step
+                            vanished.append(vid)
+                            continue
+                        r.travelled, r.speed = x, v
+                        if rows is not None:
+                            rows.append((t, vid, r.lane, r.zone_length - x, v))
+                        if r.phase == APPROACH:
+                            if vid not in new:
+                                u = (v - v_prev) / dt
+                                r.energy += u * u * dt
+                                r.fuel_mg += get_fuel(vid) * dt
+                            if x >= r.zone_length:
+                                r.t_arrive = _interp(t - dt, x_prev, v_prev, v, dt, r.zone_length)
+                                r.phase = JUNCTION
+                        if r.phase == JUNCTION:
+                            while r.passed < len(r.uses) and x >= r.zone_length + r.uses[r.passed][1]:
+                                z, s = r.uses[r.passed]
+                                tz = r.t_arrive if s <= 0 else _interp(t - dt, x_prev, v_prev, v, dt, r.zone_length + s)
+                                self.passages.append((z, tz, vid, r.clearance))
+                                r.passed += 1
+                            end = r.zone_length + r.path_length
+                            if math.isnan(r.t_exit) and x >= end:
+                                r.t_exit = _interp(t - dt, x_prev, v_prev, v, dt, end)
+                            if x >= end + vlen:
+                                finished.append(vid)
+                    for vid in vanished:
+                        self._finish(vid)
+                        self.lost += 1
+                    for vid in finished:  # out of the junction: measured; it keeps its crossing speed to its route's end
+                        self.exiting[vid] = self._finish(vid)
+                    if finished and not crossed:
+                        crossed = True
+                        checkpoint("loop")
+                    if self.active and (new or t >= next_period - 1e-9):
+                        reason = "arrival" if new and (period is None or t < next_period - 1e-9) else "period"
+                        self._decide(t, reason, new)
+                    while t >= next_period - 1e-9:
+                        next_period += period  # type: ignore[operator]
+                    if self.point_queue is not None:
+                        self._admit(t, dt)
+                    self._control(t, dt)
+            finally:  # the loop is over: a Ctrl-C from here only sets interrupts.hit
+                interrupts.immediate = False
             not_inserted = len(sumo.simulation.getPendingVehicles()) + self.waiting(sc.run.duration_s)
         except KeyboardInterrupt:
-            status, error = "partial", "interrupted (Ctrl-C)"
+            status, error = "partial", INTERRUPTED
         except sumo.TraCIException as exc:
             status, error = "failed", f"SUMO failed at t={steps * dt - dt:.1f} s: {exc}"
         except sumo.FatalTraCIError as exc:
@@ -659,6 +722,10 @@ class Runner:
         finally:
             wall = time.perf_counter() - wall0
             sumo.close()
+        if status == "partial" and steps == 0:
+            raise KeyboardInterrupt  # interrupted before the first step: nothing to keep
+        if interrupts.hit and status == "complete":  # Ctrl-C after the last step
+            status, error = "partial", INTERRUPTED
         tracked = self.done + list(self.active.values())
         return RunRecord(
             tracked, self.decisions, self.passages, not_inserted, steps, wall, self.infeasible_plans,

@@ -13,6 +13,8 @@ import sumo  # noqa: F401  (sets SUMO_HOME for the wheel's binaries)
 import sumolib
 import libsumo
 
+from cavsumo.checkpoints import checkpoint
+
 vehicle = libsumo.vehicle
 simulation = libsumo.simulation
 lane = libsumo.lane
@@ -65,7 +67,12 @@ def start(*, net: Path, routes: Path, out_dir: Path, step_s: float, seed: int, d
         *(("--fcd-output", str(out_dir / "fcd.xml")) if fcd else ()),
         *extra,
     ]
-    libsumo.start(args)
+    try:
+        libsumo.start(args)
+        checkpoint("sumo-start")  # test hook (cavsumo.checkpoints): a SIGINT during the start is seen here
+    except BaseException:  # a failed or interrupted start leaves no simulation loaded
+        close()
+        raise
 
 
 def close() -> None:
@@ -81,8 +88,8 @@ def has_display() -> bool:
 
 def _with_net(net: Path, fn):
     """Load only a network into libsumo (no simulation running) and call fn()."""
-    libsumo.start([binary("sumo"), "--net-file", str(net), "--no-step-log", "true", "--no-warnings", "true"])
     try:
+        libsumo.start([binary("sumo"), "--net-file", str(net), "--no-step-log", "true", "--no-warnings", "true"])
         return fn()
     finally:
         close()

@@ -289,7 +289,8 @@ def _print_summary(s: dict, out_dir: Path) -> None:
         ("min headway at a resource (s)", fmt(s["min_headway_s"])),
         ("arrivals within 0.1 s of plan", fmt(s["arrival_within_0_1s_share"], ".2%") if s["arrival_within_0_1s_share"] is not None else "-"),
         ("decision time mean / max (ms)", f"{fmt(s['decision_ms_mean'])} / {fmt(s['decision_ms_max'])}"),
-        ("wall time (s)", fmt(s["wall_s"], ".1f")),
+        ("wall time (s)", fmt(s["wall_s"], ".1f") + (f" (of which compiled-kernel warm-up {s['kernel_warmup_s']:.1f})"
+                                                     if s.get("kernel_warmup_s", 0) >= 0.05 else "")),
     ]
     width = max(len(k) for k, _ in rows)
     for k, v in rows:

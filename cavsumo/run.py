@@ -43,6 +43,7 @@ from cavsumo.network.build import build_cross
 from cavsumo.network import osm
 from cavsumo.network.model import IntersectionModel, check_approach_names, load_intersection
 from cavsumo.network.zones import control_zones, refusal, zone_rows
+from cavsumo.scheduling.compiled import warmup_seconds
 from cavsumo.sim import sumo
 from cavsumo.sim.runner import INTERRUPTED, Interrupts, Runner
 from cavsumo.strategies.base import STRATEGIES
@@ -173,7 +174,8 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
     `out_dir`, no staging folder left); from then on the run directory is written with what was
     measured so far and `"status": "partial"`; either way KeyboardInterrupt is raised."""
     wall0 = time.perf_counter()
-    scenario = resolve(scenario)
+    warm0 = sum(warmup_seconds().values())
+    scenario = resolve(scenario)  # creates the strategy once: compiled kernels warm up here
     out_dir = Path(out_dir)
     staging = prepare_out_dir(out_dir, overwrite=overwrite)
     try:
@@ -211,6 +213,8 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
                 **summarise(vehicles=vehicles, decisions=decisions, gaps=gaps, record=record, collisions=collisions),
                 "emergency_brakes": count_emergency_brakes(staging / "sumo.log"),
                 "wall_s": time.perf_counter() - wall0,
+                # compiling / loading numba kernels in this run (0 when the process had them warm)
+                "kernel_warmup_s": sum(warmup_seconds().values()) - warm0,
                 "sumo_version": sumo.version(),
                 "cavsumo_version": cavsumo.__version__,
                 "status": status,

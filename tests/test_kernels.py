@@ -149,3 +149,15 @@ def test_reference_order_is_the_compiled_seed():
     ref = reference_order(snap)
     assert plan.objective_s <= objective(snap.problem, ref, arrival_times(snap.problem, ref)) + 1e-9 or not feasible(
         snap.problem, ref, arrival_times(snap.problem, ref))
+
+
+@pytest.mark.sumo
+def test_a_run_reports_the_warm_up_it_paid_and_a_warm_process_pays_none(tmp_path):
+    from cavsumo.config import PluginConfig, RunConfig, Scenario
+    from cavsumo.run import run_scenario
+
+    sc = Scenario(run=RunConfig(duration_s=30.0), strategy=PluginConfig("mcts", (("iterations", 5),)))
+    first = run_scenario(sc, out_dir=tmp_path / "a").summary
+    second = run_scenario(sc, out_dir=tmp_path / "b").summary
+    assert first["kernel_warmup_s"] >= 0.0 and first["status"] == "complete"
+    assert second["kernel_warmup_s"] == 0.0  # the kernels were warm: nothing compiled or loaded again

@@ -47,7 +47,7 @@ from cavsumo.config import PluginConfig, Scenario, _coerce, dump_scenario, scena
 from cavsumo.errors import EXIT_UNSAFE, ConfigError
 
 # summary fields that measure the machine, not the simulation (differ between reruns)
-TIMING_COLUMNS = ("wall_s", "loop_wall_s", "decision_ms_mean", "decision_ms_max")
+TIMING_COLUMNS = ("wall_s", "loop_wall_s", "decision_ms_mean", "decision_ms_max", "kernel_warmup_s")
 _SECTIONS = ("run", "network", "demand", "vehicle", "headway")
 
 

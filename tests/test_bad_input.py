@@ -26,6 +26,7 @@ CASES = [
     ("unknown parameter", "[strategy]\nname = \"dr\"\nbeta = 1\n", [], "has no parameter 'beta'"),
     ("parameter type", "[strategy]\nname = \"dr\"\nalpha = \"x\"\n", [], "must be float"),
     ("impossible parameter", "[strategy]\nname = \"dr\"\nalpha = -1.0\n", [], "alpha must be >= 0"),
+    ("unknown kernel", "[strategy]\nname = \"mcts\"\nkernel = \"gpu\"\n", [], "kernel must be one of compiled, python"),
     ("controller parameter", "[controller]\nname = \"cbf-qp\"\nphi = -1.0\n", [], "phi must be a positive number"),
     ("positive a_min", "[vehicle]\na_min = 3.0\n", [], "vehicle.a_min"),
     ("crossing speed", "[vehicle]\ncrossing_speed = 40.0\n", [], "vehicle.crossing_speed"),

@@ -101,6 +101,16 @@ def _eligible(ptr, lane_len):
     return mask
 
 
+def dense_offsets(res: np.ndarray, off: np.ndarray, n_slots: int) -> np.ndarray:
+    """(n + 1, Z + 1) offsets: CAV i's least offset at resource z, +inf where i does not use z
+    (`n_slots` = Z + 1; the dummy column Z stays +inf)."""
+    dense = np.full((res.shape[0], n_slots), np.inf)
+    rows = np.repeat(np.arange(res.shape[0]), res.shape[1])
+    np.minimum.at(dense, (rows, res.ravel()), off.ravel())
+    dense[:, n_slots - 1] = np.inf
+    return dense
+
+
 @numba.njit(cache=True, nogil=True)
 def init_root(free0, lane_last0, lane_len, t_free, t_ll, t_ptr, t_cost, t_bad, t_diff, t_depth, t_parent, t_vehicle,
               t_child, t_untried, t_visits, t_vsum, t_exh):
@@ -179,8 +189,8 @@ def _child(node, lane, n_nodes, ref_pos, lane_mat, lane_len, earliest, latest, r
 
 
 @numba.njit(cache=True, nogil=True)
-def rollouts(node, count, temperature, pool, rng, best_seq, fstate, n_free, lane_mat, lane_len, earliest, latest, reference,
-             weight, res, off, clearance, rear, t_free, t_ll, t_ptr, t_cost, t_bad, t_depth, t_parent, t_vehicle):
+def rollouts(node, count, temperature, pool, rng, best_seq, fstate, n_free, dense, lane_mat, lane_len, earliest, latest,
+             reference, weight, res, off, clearance, rear, t_free, t_ll, t_ptr, t_cost, t_bad, t_depth, t_parent, t_vehicle):
     """Complete `count` sequences from `node` (each position takes the lane head that can arrive
     first, after Gumbel noise of scale `temperature`; 0 = greedy); the batch's best total is
     returned and, when it beats fstate[F_BEST], written to best_seq.
@@ -214,20 +224,22 @@ def rollouts(node, count, temperature, pool, rng, best_seq, fstate, n_free, lane
             ptr[lane] = t_ptr[node, lane]
         cost = t_cost[node]
         bad = t_bad[node]
+        # every lane head's earliest arrival (a finished lane's head is the dummy CAV,
+        # earliest +inf: never taken); kept up to date incrementally below
+        for lane in range(n_lanes):
+            i = lane_mat[lane, ptr[lane]]
+            a = max(earliest[i], ll[lane] + rear)
+            for j in range(n_slots):
+                a = max(a, free[res[i, j]] - off[i, j])
+            cand[lane] = a
         for s in range(remaining):
-            # every lane head's earliest arrival; the (noisy) first one is placed. Written
-            # without data-dependent branches (padded use lists read the dummy resource,
-            # whose free time stays -inf; max and selects): random picks would mispredict
+            # the (noisy) first head is placed. Written without data-dependent branches
+            # (padded use lists read the dummy resource, whose free time stays -inf; max
+            # and selects): random picks would mispredict
             pick = 0
             key_best = np.inf
-            a_pick = 0.0
             for lane in range(n_lanes):
-                # a finished lane's head is the dummy CAV (earliest +inf): never taken
-                i = lane_mat[lane, ptr[lane]]
-                a = max(earliest[i], ll[lane] + rear)
-                for j in range(n_slots):
-                    a = max(a, free[res[i, j]] - off[i, j])
-                key = a
+                key = cand[lane]
                 if noisy:  # one 64-bit draw gives pool indices for several lanes
                     if bits < pool_bits:
                         x ^= x >> np.uint64(12)
@@ -240,10 +252,9 @@ def rollouts(node, count, temperature, pool, rng, best_seq, fstate, n_free, lane
                     bits -= pool_bits
                 better = key < key_best
                 pick = lane if better else pick
-                a_pick = a if better else a_pick
                 key_best = key if better else key_best
             i = lane_mat[pick, ptr[pick]]
-            a = a_pick
+            a = cand[pick]
             busy = a + clearance[i]
             for j in range(n_slots):
                 z = res[i, j]
@@ -254,6 +265,21 @@ def rollouts(node, count, temperature, pool, rng, best_seq, fstate, n_free, lane
             cost += weight[i] * (a - reference[i])
             bad += 1 if a > latest[i] + LATE_TOL else 0
             seq[s] = i
+            # heads' times only grow: the picked lane has a new head; the others can only be
+            # held up by the resources CAV i just used (`dense[h, z]`: h's least offset at z,
+            # +inf if h does not use z), so the same maximum as a full recomputation
+            for lane in range(n_lanes):
+                h = lane_mat[lane, ptr[lane]]
+                if lane == pick:
+                    c = max(earliest[h], a + rear)
+                    for j in range(n_slots):
+                        c = max(c, free[res[h, j]] - off[h, j])
+                else:
+                    c = cand[lane]
+                    for j in range(n_slots):
+                        z = res[i, j]
+                        c = max(c, free[z] - dense[h, z])
+                cand[lane] = c
         total = cost + INFEASIBLE_PENALTY * bad
         if total < batch_best:
             batch_best = total
@@ -267,7 +293,7 @@ def rollouts(node, count, temperature, pool, rng, best_seq, fstate, n_free, lane
 
 
 @numba.njit(cache=True, nogil=True)
-def search_chunk(max_iters, n_rollouts, c, beta, temperature, pool, rng, best_seq, fstate, istate, ref_pos, n_free, lane_mat,
+def search_chunk(max_iters, n_rollouts, c, beta, temperature, pool, rng, best_seq, fstate, istate, ref_pos, n_free, dense, lane_mat,
                  lane_len, earliest, latest, reference, weight, res, off, clearance, rear, t_free, t_ll, t_ptr, t_cost,
                  t_bad, t_diff, t_depth, t_parent, t_vehicle, t_child, t_untried, t_visits, t_vsum, t_exh):
     """Up to `max_iters` MCTS iterations (fewer when the tree is exhausted); returns how many ran.
@@ -339,7 +365,7 @@ def search_chunk(max_iters, n_rollouts, c, beta, temperature, pool, rng, best_se
                 fstate[F_BEST] = value
                 _prefix_into(leaf, best_seq, t_depth, t_parent, t_vehicle)
         else:
-            value = rollouts(leaf, n_rollouts, temperature, pool, rng, best_seq, fstate, n_free, lane_mat, lane_len,
+            value = rollouts(leaf, n_rollouts, temperature, pool, rng, best_seq, fstate, n_free, dense, lane_mat, lane_len,
                              earliest, latest, reference, weight, res, off, clearance, rear, t_free, t_ll, t_ptr, t_cost,
                              t_bad, t_depth, t_parent, t_vehicle)
             istate[I_EVALUATED] += n_rollouts

@@ -477,7 +477,8 @@ def _list_plugins(registry) -> int:
     for name in registry.names():
         cls = registry.get(name)
         doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
-        print(f"{name}: {doc}")
+        origin = registry.origin(name)
+        print(f"{name}: {doc}" + ("" if origin == "built-in" else f"  [{origin}]"))
         params = registry.parameters(name)
         if not params:
             print("    (no parameters)")

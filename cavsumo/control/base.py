@@ -58,4 +58,5 @@ class Controller:
         return getattr(self, "infeasible", 0)
 
 
-CONTROLLERS: Registry[Controller] = Registry("controller", context=("seed", "vehicle"))
+CONTROLLERS: Registry[Controller] = Registry("controller", context=("seed", "vehicle"), group="cavsumo.controllers",
+                                              base=Controller)

@@ -66,7 +66,7 @@ class Strategy:
         raise NotImplementedError
 
 
-STRATEGIES: Registry[Strategy] = Registry("strategy", context=("seed",))
+STRATEGIES: Registry[Strategy] = Registry("strategy", context=("seed",), group="cavsumo.strategies", base=Strategy)
 
 
 def append_new(snapshot: ZoneSnapshot) -> CrossingPlan:

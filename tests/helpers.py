@@ -2,74 +2,7 @@
 
 from __future__ import annotations
 
-import random
-
-from cavsumo.scheduling.schedule import SchedulingProblem
-from cavsumo.strategies.base import ZoneSnapshot, ZoneVehicle
-
-# the paper's quadrants for a right-hand 4-arm cross: approach -> entry quadrant;
-# straight uses 2 quadrants, left 3, right 1, proceeding counter-clockwise
-ENTRY = {0: 0, 1: 1, 2: 2, 3: 3}
-TURN_QUADRANTS = {"right": 1, "straight": 2, "left": 3}
-
-
-def quadrant_uses(lane: int, turn: str, crossing_speed: float = 15.0, width: float = 6.4):
-    q0 = ENTRY[lane]
-    return tuple(((q0 + k) % 4, k * (width / 2) / crossing_speed) for k in range(TURN_QUADRANTS[turn]))
-
-
-def random_snapshot(rng: random.Random, n: int, *, t: float = 100.0, n_planned: int = 0) -> ZoneSnapshot:
-    """n CAVs on 4 lanes at random distances; the first n_planned already have plans."""
-    lanes = [rng.randrange(4) for _ in range(n)]
-    turns = [rng.choice(["left", "straight", "straight", "right"]) for _ in range(n)]
-    dists = sorted(rng.uniform(5, 250) for _ in range(n))
-    vehicles, earliest, reference, uses, clearance = [], [], [], [], []
-    for i in range(n):
-        e = t + dists[i] / 15.0
-        vehicles.append(ZoneVehicle(f"v{i}", lanes[i], 0, dists[i], 15.0, t - 1.0, False, False, None))
-        earliest.append(e)
-        reference.append(e - rng.uniform(0, 2))
-        uses.append(quadrant_uses(lanes[i], turns[i]))
-        clearance.append(2.5 if turns[i] == "left" else 1.5)
-    problem = SchedulingProblem(
-        lane=tuple(lanes), earliest=tuple(earliest), latest=tuple([float("inf")] * n), reference=tuple(reference),
-        uses=tuple(uses), clearance=tuple(clearance), rear_headway=1.5, fixed=tuple([None] * n),
-        counted=tuple([True] * n), n_resources=4,
-    )
-    return ZoneSnapshot(t, "arrival", tuple(vehicles), problem, (), tuple(range(n)))
-
-
-def contract_snapshot(rng: random.Random, n: int, *, reason: str = "period", tight: bool = False) -> ZoneSnapshot:
-    """A coherent snapshot: the nearest CAVs already planned (FIFO), some of them committed,
-    the farthest new; optional finite latest times and reservations left by departed CAVs."""
-    import dataclasses
-
-    from cavsumo.strategies.base import append_new
-
-    base = random_snapshot(rng, n)
-    resource_free = tuple(base.t + rng.uniform(-2.0, 1.0) for _ in range(base.problem.n_resources))
-    base = dataclasses.replace(base, problem=dataclasses.replace(base.problem, resource_free=resource_free))
-    first = append_new(base)
-    planned_at = dict(zip(first.order, first.arrivals))
-    n_planned = rng.randrange(0, n + 1)
-    p = base.problem
-    # commit a prefix of the plan (as the simulation does)
-    n_fixed = rng.randrange(0, n_planned + 1) if rng.random() < 0.5 else 0
-    fixed: list[float | None] = [planned_at[i] if i < n_fixed else None for i in range(n)]
-    latest = list(p.latest)
-    if tight:
-        for i in range(n):
-            if fixed[i] is None and rng.random() < 0.5:
-                latest[i] = max(p.earliest[i] + rng.uniform(1.0, 15.0), planned_at[i] if i < n_planned else 0.0)
-    vehicles = tuple(
-        dataclasses.replace(v, planned=planned_at[i] if i < n_planned else None, committed=fixed[i] is not None)
-        for i, v in enumerate(base.vehicles)
-    )
-    problem = dataclasses.replace(p, fixed=tuple(fixed), latest=tuple(latest))
-    return dataclasses.replace(
-        base, reason=reason, vehicles=vehicles, problem=problem,
-        current_order=tuple(range(n_planned)), new=tuple(range(n_planned, n)),
-    )
+from cavsumo.testing import ENTRY, TURN_QUADRANTS, contract_snapshot, quadrant_uses, random_snapshot  # noqa: F401  (the tests' builders)
 
 
 def wait_for(event, *, timeout_s: float, what: str, poll_s: float = 0.05) -> None:

@@ -118,3 +118,10 @@ def test_an_installed_entry_point_is_found_listed_and_run(tmp_path, monkeypatch,
 def test_an_unknown_name_says_how_to_name_an_external_class():
     with pytest.raises(ConfigError, match=r"or name a class as package.module:ClassName"):
         STRATEGIES.get("nope")
+
+
+def test_the_external_example_meets_the_contract():
+    from cavsumo.testing import check_strategy
+
+    check_strategy(PLUGIN)
+    check_strategy(PLUGIN, params={"period_s": 0.5}, cases=10)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from cavsumo.config import DemandConfig, RunConfig, Scenario
-from cavsumo.run import run_scenario
+from cavsumo.pipeline import run_scenario
 from cavsumo.strategies import STRATEGIES
 
 

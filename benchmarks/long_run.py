@@ -24,7 +24,7 @@ CHILD = """
 import resource, sys, json
 from pathlib import Path
 from cavsumo.config import DemandConfig, RunConfig, Scenario
-from cavsumo.run import run_scenario
+from cavsumo.pipeline import run_scenario
 name, duration, out = sys.argv[1], float(sys.argv[2]), Path(sys.argv[3])
 sc = Scenario(run=RunConfig(duration_s=duration, seed=1), demand=DemandConfig(rates_veh_h=(450.0,) * 4)).replace(strategy=name)
 res = run_scenario(sc, out_dir=out)

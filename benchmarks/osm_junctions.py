@@ -23,7 +23,7 @@ import sumolib  # noqa: E402
 from cavsumo.config import DemandConfig, NetworkConfig, PluginConfig, RunConfig, Scenario  # noqa: E402
 from cavsumo.network import osm  # noqa: E402
 from cavsumo.network.model import load_intersection  # noqa: E402
-from cavsumo.run import run_scenario  # noqa: E402
+from cavsumo.pipeline import run_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 INGOLSTADT = Path(sumo_pkg.__file__).parent / "tools" / "game" / "fkk_in" / "ingolstadt.net.xml.gz"

@@ -26,7 +26,7 @@ FIELDS = ("status", "collisions", "safety_interventions", "rear_end_plans", "rea
 
 def one(job: tuple[float, str, str, int, float, str]) -> str:
     from cavsumo.config import DemandConfig, PluginConfig, RunConfig, Scenario
-    from cavsumo.run import run_scenario
+    from cavsumo.pipeline import run_scenario
 
     rate, ctrl, strat, seed, duration, tmp = job
     sc = Scenario(run=RunConfig(duration_s=duration, seed=seed), demand=DemandConfig(rates_veh_h=(rate,) * 4),

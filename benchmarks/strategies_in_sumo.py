@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 
 from cavsumo.config import DemandConfig, RunConfig, Scenario
-from cavsumo.run import run_scenario
+from cavsumo.pipeline import run_scenario
 from cavsumo.strategies import STRATEGIES
 
 

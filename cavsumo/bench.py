@@ -44,7 +44,7 @@ def _bare_sumo(net: Path, routes: Path, out_dir: Path, scenario: Scenario) -> fl
 
 def overhead(*, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3, out: Path | None = None) -> dict:
     """Wall time of bare SUMO vs cavsumo FIFO + analytic on identical demand."""
-    from cavsumo.run import run_scenario
+    from cavsumo.pipeline import run_scenario
 
     sc = Scenario(run=RunConfig(duration_s=duration_s, seed=1), demand=DemandConfig(rates_veh_h=(rate,) * 4))
     bare, free, full, loop = [], [], [], []
@@ -332,7 +332,7 @@ def controllers(*, calls: int = 20000, rate: float = 450.0, duration_s: float = 
     from cavsumo.config import VehicleConfig
     from cavsumo.control.analytic import Limits, energy_optimal
     from cavsumo.control.base import CONTROLLERS
-    from cavsumo.run import run_scenario
+    from cavsumo.pipeline import run_scenario
 
     limits = Limits()
     rng = np.random.default_rng(1)

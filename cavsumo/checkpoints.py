@@ -8,7 +8,7 @@ at that point, exactly as if Ctrl-C had been pressed at that moment. A test wait
 
 Unset (always, outside tests) `checkpoint` is one string comparison. The names, in run order:
 
-- ``imports``     in the middle of `cavsumo.run`'s imports (pandas done, libsumo not yet)
+- ``imports``     in the middle of `cavsumo.pipeline`'s imports (pandas done, libsumo not yet)
 - ``sumo-start``  right after `libsumo.start` returned (a SIGINT that comes while SUMO starts
                   and loads the network is seen by Python there: it only runs handlers
                   between bytecodes)

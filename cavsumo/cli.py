@@ -301,7 +301,7 @@ def _print_summary(s: dict, out_dir: Path) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from cavsumo.run import run_scenario
+    from cavsumo.pipeline import run_scenario
 
     sc = _scenario_from_args(args)
     if args.export is not None:

@@ -257,11 +257,22 @@ class Scenario:
         return "feasible" if self.vehicle.v_min > 0 and not self.network.custom else "insertion"
 
     def replace(self, **sections: Any) -> "Scenario":
-        """A copy with some sections replaced; `strategy='dr'` style names are accepted."""
+        """A copy with some sections replaced; `strategy='dr'` style names are accepted, and
+        single fields as `section__field=value` (`demand__rate=450`, `strategy__alpha=0.01`,
+        `run__duration_s=300`), validated as in a sweep file."""
+        fields = {k: sections.pop(k) for k in [k for k in sections if "__" in k]}
         for key in ("strategy", "controller"):
             if isinstance(sections.get(key), str):
                 sections[key] = PluginConfig(sections[key])
-        return dataclasses.replace(self, **sections)
+        out = dataclasses.replace(self, **sections)
+        for key, value in fields.items():
+            out = override(out, key.replace("__", "."), value, where="Scenario.replace")
+        return out
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> "Scenario":
+        """Read and validate a scenario TOML file (as `cavsumo run --scenario`)."""
+        return load_scenario(path)
 
 
 _SECTIONS = {
@@ -382,3 +393,33 @@ def _plain(value: Any) -> Any:
 
 def dump_scenario(scenario: Scenario) -> str:
     return tomli_w.dumps(scenario_to_dict(scenario))
+
+
+def override(scenario: Scenario, key: str, value: Any, *, where: str = "override") -> Scenario:
+    """The scenario with one key set, validated by the dataclasses: `strategy`, `controller`
+    (names), `strategy.<param>`, `controller.<param>`, `<section>.<field>`, `demand.rate`
+    (all four approaches). Shared by sweeps and the Python API; `where` prefixes errors."""
+    if key in ("strategy", "controller"):
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}.{key}: values must be names, got {value!r}")
+        current: PluginConfig = getattr(scenario, key)
+        params = current.params if current.name == value else ()
+        return scenario.replace(**{key: PluginConfig(value, params)})
+    section, _, name = key.partition(".")
+    if section in ("strategy", "controller") and name:
+        current = getattr(scenario, section)
+        params = dict(current.params)
+        params[name] = value
+        return scenario.replace(**{section: PluginConfig(current.name, tuple(sorted(params.items())))})
+    if key == "demand.rate":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}.demand.rate: values must be numbers, got {value!r}")
+        return scenario.replace(demand=dataclasses.replace(scenario.demand, rates_veh_h=(float(value),) * 4))
+    if section in _SECTIONS and name:
+        part = getattr(scenario, section)
+        hints = get_type_hints(type(part))
+        if name not in hints:
+            raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(sorted(hints))})")
+        coerced = _coerce(value, hints[name], f"{where}.{key}")
+        return scenario.replace(**{section: dataclasses.replace(part, **{name: coerced})})
+    raise ConfigError(f"{where}: unknown key {key!r} (use strategy, controller, strategy.<param>, <section>.<field>, demand.rate)")

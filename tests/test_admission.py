@@ -10,7 +10,7 @@ import pytest
 from cavsumo.config import DemandConfig, HeadwayConfig, NetworkConfig, RunConfig, Scenario, VehicleConfig
 from cavsumo.demand.poisson import Flow, poisson_arrivals
 from cavsumo.errors import ConfigError
-from cavsumo.run import run_scenario
+from cavsumo.pipeline import run_scenario
 from cavsumo.scheduling.admission import Candidate, Reservation, admission_time, planned_state, room_to_enter
 from cavsumo.scheduling.bounds import latest_arrival
 

@@ -111,7 +111,7 @@ def test_large_junction_runs_without_collisions(tmp_path, size, conflict_model, 
     quadrants gave 0/0/0 collisions at 30 m and 18/34/37 at 45 m (seeds 1-3, 1200 s)."""
     sc = Scenario(run=RunConfig(duration_s=600.0, seed=seed), demand=DemandConfig(rates_veh_h=(450.0,) * 4),
                   network=NetworkConfig(conflict_zone_m=size, conflict_model=conflict_model))
-    from cavsumo.run import run_scenario
+    from cavsumo.pipeline import run_scenario
 
     result = run_scenario(sc, out_dir=tmp_path / "run")
     s = result.summary

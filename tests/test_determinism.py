@@ -3,7 +3,7 @@
 import pytest
 
 from cavsumo.config import DemandConfig, PluginConfig, RunConfig, Scenario
-from cavsumo.run import run_scenario
+from cavsumo.pipeline import run_scenario
 from cavsumo.strategies import STRATEGIES
 
 pytestmark = pytest.mark.sumo

@@ -17,7 +17,7 @@ from cavsumo.config import DemandConfig, PluginConfig, RunConfig, Scenario
 from cavsumo.errors import CavsumoError
 from cavsumo.export import CHECK_TOLERANCE_M, export_run, replay
 from cavsumo.export.bundle import STATE_COLORS
-from cavsumo.run import run_scenario
+from cavsumo.pipeline import run_scenario
 from cavsumo.strategies import STRATEGIES
 
 pytestmark = pytest.mark.sumo

@@ -6,7 +6,7 @@ import pytest
 
 from cavsumo.config import RunConfig, Scenario
 from cavsumo.errors import SimulationError
-from cavsumo.run import run_scenario
+from cavsumo.pipeline import run_scenario
 from cavsumo.sim import runner as runner_mod
 from cavsumo.sim import sumo
 from tests.helpers import interrupt_at

@@ -154,7 +154,7 @@ def test_reference_order_is_the_compiled_seed():
 @pytest.mark.sumo
 def test_a_run_reports_the_warm_up_it_paid_and_a_warm_process_pays_none(tmp_path):
     from cavsumo.config import PluginConfig, RunConfig, Scenario
-    from cavsumo.run import run_scenario
+    from cavsumo.pipeline import run_scenario
 
     sc = Scenario(run=RunConfig(duration_s=30.0), strategy=PluginConfig("mcts", (("iterations", 5),)))
     first = run_scenario(sc, out_dir=tmp_path / "a").summary

@@ -9,7 +9,7 @@ import sumo as sumo_pkg
 from cavsumo.cli import main
 from cavsumo.config import DemandConfig, NetworkConfig, PluginConfig, RunConfig, Scenario
 from cavsumo.network import osm
-from cavsumo.run import run_scenario
+from cavsumo.pipeline import run_scenario
 
 pytestmark = pytest.mark.sumo
 

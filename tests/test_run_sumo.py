@@ -8,7 +8,7 @@ import pytest
 
 from cavsumo.cli import main
 from cavsumo.config import DemandConfig, RunConfig, Scenario, load_scenario
-from cavsumo.run import run_scenario
+from cavsumo.pipeline import run_scenario
 
 pytestmark = pytest.mark.sumo
 

@@ -11,7 +11,7 @@ from cavsumo.cli import EXIT_UNSAFE, main
 from cavsumo.config import DemandConfig, PluginConfig, RunConfig, Scenario
 from cavsumo.control import analytic
 from cavsumo.control.analytic import energy_optimal
-from cavsumo.run import run_scenario
+from cavsumo.pipeline import run_scenario
 from cavsumo.sim import runner as runner_mod
 
 pytestmark = pytest.mark.sumo

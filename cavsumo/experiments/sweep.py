@@ -43,7 +43,7 @@ from typing import Any, get_type_hints
 
 import pandas as pd
 
-from cavsumo.config import PluginConfig, Scenario, _coerce, dump_scenario, scenario_from_dict
+from cavsumo.config import PluginConfig, Scenario, _coerce, dump_scenario, override, scenario_from_dict
 from cavsumo.errors import EXIT_UNSAFE, ConfigError
 
 # summary fields that measure the machine, not the simulation (differ between reruns)
@@ -58,34 +58,6 @@ class SweepRun:
     run_id: str
     scenario: Scenario
     values: tuple[tuple[str, Any], ...]
-
-
-def _apply(scenario: Scenario, key: str, value: Any) -> Scenario:
-    """The scenario with one swept key set (validated by the dataclasses)."""
-    if key in ("strategy", "controller"):
-        if not isinstance(value, str):
-            raise ConfigError(f"sweep.{key}: values must be names, got {value!r}")
-        current: PluginConfig = getattr(scenario, key)
-        params = current.params if current.name == value else ()
-        return scenario.replace(**{key: PluginConfig(value, params)})
-    section, _, name = key.partition(".")
-    if section in ("strategy", "controller") and name:
-        current = getattr(scenario, section)
-        params = dict(current.params)
-        params[name] = value
-        return scenario.replace(**{section: PluginConfig(current.name, tuple(sorted(params.items())))})
-    if key == "demand.rate":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"sweep.demand.rate: values must be numbers, got {value!r}")
-        return scenario.replace(demand=dataclasses.replace(scenario.demand, rates_veh_h=(float(value),) * 4))
-    if section in _SECTIONS and name:
-        part = getattr(scenario, section)
-        hints = get_type_hints(type(part))
-        if name not in hints:
-            raise ConfigError(f"sweep.{key}: unknown key (known: {', '.join(sorted(hints))})")
-        coerced = _coerce(value, hints[name], f"sweep.{key}")
-        return scenario.replace(**{section: dataclasses.replace(part, **{name: coerced})})
-    raise ConfigError(f"sweep: unknown key {key!r} (use strategy, controller, strategy.<param>, <section>.<field>, demand.rate)")
 
 
 def run_id(scenario: Scenario) -> str:
@@ -149,7 +121,7 @@ def load_sweep(path: Path, *, seeds: Iterable[int] | None = None, duration_s: fl
                profile: Profile | None = None) -> list[SweepRun]:
     """Expand a sweep file into its runs (every combination × every seed), validated;
     `profile` settings lie under the file's own."""
-    from cavsumo.run import resolve
+    from cavsumo.pipeline import resolve
 
     path = Path(path)
     data = _read_toml(path, "sweep")
@@ -189,7 +161,7 @@ def load_sweep(path: Path, *, seeds: Iterable[int] | None = None, duration_s: fl
                 sc = base
                 for key, value in combo.items():
                     for part in key.split(","):  # "a,b" = [..]: both keys take each value (tied)
-                        sc = _apply(sc, part.strip(), value)
+                        sc = override(sc, part.strip(), value, where="sweep")
                 run = dataclasses.replace(sc.run, seed=seed, duration_s=duration_s if duration_s is not None else sc.run.duration_s)
                 sc = resolve(Scenario(**{**{f.name: getattr(sc, f.name) for f in dataclasses.fields(sc)}, "run": run}))
                 values = tuple(sorted({**{k: _label(v) for k, v in combo.items()}, "seed": seed}.items()))

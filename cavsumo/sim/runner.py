@@ -628,7 +628,7 @@ class Runner:
     def run(self, out_dir: Path, *, net: Path, route_file: Path, interrupts: Interrupts | None = None) -> RunRecord:
         """Simulate; a Ctrl-C in the loop gives a "partial" record of what was measured so far, one
         before the first step a KeyboardInterrupt (nothing to keep). `interrupts`: the caller's
-        SIGINT handling if it spans more than the simulation (cavsumo.run.run_scenario)."""
+        SIGINT handling if it spans more than the simulation (cavsumo.pipeline.run_scenario)."""
         if interrupts is None:
             with Interrupts() as own:
                 return self.run(out_dir, net=net, route_file=route_file, interrupts=own)

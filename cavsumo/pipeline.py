@@ -57,6 +57,13 @@ class RunResult:
     vehicles: pd.DataFrame
     decisions: pd.DataFrame
     summary: dict
+    headways: pd.DataFrame | None = None
+
+    def plot(self, out: Path | None = None) -> list[Path]:
+        """The run's figures (as `cavsumo plot`), written beside the run or into `out`."""
+        from cavsumo.experiments.report import plot_dir
+
+        return plot_dir(self.out_dir, out)
 
 
 def resolve(scenario: Scenario) -> Scenario:
@@ -247,4 +254,4 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
         raise KeyboardInterrupt
     if record.status == "failed":
         raise SimulationError(f"{record.error} (results so far in {out_dir}, marked failed)")
-    return RunResult(out_dir, vehicles, decisions, summary)
+    return RunResult(out_dir, vehicles, decisions, summary, gaps)

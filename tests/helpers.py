@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from cavsumo.testing import ENTRY, TURN_QUADRANTS, contract_snapshot, quadrant_uses, random_snapshot  # noqa: F401  (the tests' builders)
+from cavsumo.testing import contract_snapshot, quadrant_uses, random_snapshot  # noqa: F401  (the tests' builders)
 
 
 def wait_for(event, *, timeout_s: float, what: str, poll_s: float = 0.05) -> None:

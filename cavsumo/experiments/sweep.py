@@ -39,16 +39,15 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, get_type_hints
+from typing import Any
 
 import pandas as pd
 
-from cavsumo.config import PluginConfig, Scenario, _coerce, dump_scenario, override, scenario_from_dict
+from cavsumo.config import Scenario, dump_scenario, override, scenario_from_dict
 from cavsumo.errors import EXIT_UNSAFE, ConfigError
 
 # summary fields that measure the machine, not the simulation (differ between reruns)
 TIMING_COLUMNS = ("wall_s", "loop_wall_s", "decision_ms_mean", "decision_ms_max", "kernel_warmup_s")
-_SECTIONS = ("run", "network", "demand", "vehicle", "headway")
 
 
 @dataclass(frozen=True)

@@ -64,6 +64,10 @@ class Tree:
     def arrays(self) -> tuple:
         return tuple(getattr(self, name) for name in self.FIELDS)
 
+    def rollout_arrays(self) -> tuple:
+        """The node arrays `rollouts` reads (in its argument order)."""
+        return self.free, self.lane_last, self.ptr, self.cost, self.bad, self.depth, self.parent, self.vehicle
+
 
 @numba.njit(cache=True, nogil=True)
 def _next(rng):

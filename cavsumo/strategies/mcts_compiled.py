@@ -80,12 +80,11 @@ def _run(strategy, pp: PackedProblem, lanes: _Lanes, prefix, reference, t_start:
     fstate = np.array([ref_cost, ref_cost, ref_cost])
     capacity = strategy.iterations + 2 if strategy.iterations > 0 else INITIAL_CAPACITY
     tree = Tree(capacity, free0.shape[0], len(pp.lane_ids))
-    t = tree.arrays()
-    mk.init_root(free0, ll0, lanes.len, *t)
+    mk.init_root(free0, ll0, lanes.len, *tree.arrays())
     # the greedy rollout (no noise) from the root
     dense = mk.dense_offsets(pp.res, pp.off, free0.shape[0])
-    greedy = mk.rollouts(0, 1, 0.0, strategy._pool, seed, best_seq, fstate, lanes.n_free, dense, *common, t[0], t[1], t[2],
-                         t[3], t[4], t[6], t[7], t[8])
+    greedy = mk.rollouts(0, 1, 0.0, strategy._pool, seed, best_seq, fstate, lanes.n_free, dense, *common,
+                         *tree.rollout_arrays())
     fstate[mk.F_LO] = fstate[mk.F_HI] = min(ref_cost, greedy)
     istate = np.array([1, 2, 0], dtype=np.int64)  # nodes, sequences evaluated, iterations
     deadline = t_start + strategy.budget_ms / 1000.0
@@ -108,10 +107,9 @@ def _run(strategy, pp: PackedProblem, lanes: _Lanes, prefix, reference, t_start:
                 chunk = max(1, min(chunk, int(0.8 * left / per_iter)))
             elif left <= 0.0:
                 break
-        t = tree.arrays()
         t0 = time.perf_counter()
         done = mk.search_chunk(chunk, strategy.rollouts, strategy.c, strategy.beta, strategy.temperature_s, strategy._pool,
-                               seed, best_seq, fstate, istate, ref_pos, lanes.n_free, dense, *common, *t)
+                               seed, best_seq, fstate, istate, ref_pos, lanes.n_free, dense, *common, *tree.arrays())
         if done == 0:  # the tree is exhausted: every sequence was seen
             break
         per_iter = max(per_iter * 0.5, (time.perf_counter() - t0) / done)  # a slow chunk raises the estimate at once

@@ -30,20 +30,30 @@ def main() -> None:
     ap.add_argument("--controllers", default="analytic,cbf-qp")
     ap.add_argument("--strategies", default=",".join(STRATEGIES.names()))
     args = ap.parse_args()
-    print("controller,strategy,seed,collisions,crossed,err_p50_s,err_p99_s,err_max_s,within_0.1s,min_rear_gap_m,"
-          "min_barrier_m,barrier_violation_steps,cbf_infeasible,tracking_replans,emergency_brakes,mean_delay_s,mean_energy,mean_fuel_mg,wall_s")
+    print(
+        "controller,strategy,seed,collisions,crossed,err_p50_s,err_p99_s,err_max_s,within_0.1s,min_rear_gap_m,"
+        "min_barrier_m,barrier_violation_steps,cbf_infeasible,tracking_replans,emergency_brakes,mean_delay_s,mean_energy,mean_fuel_mg,wall_s"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for ctrl in args.controllers.split(","):
             for name in args.strategies.split(","):
                 for seed in (int(s) for s in args.seeds.split(",")):
-                    sc = Scenario(run=RunConfig(duration_s=args.duration, seed=seed), demand=DemandConfig(rates_veh_h=(args.rate,) * 4))
-                    res = run_scenario(sc.replace(strategy=name, controller=ctrl), out_dir=Path(tmp) / f"{ctrl}-{name}-{seed}")
+                    sc = Scenario(
+                        run=RunConfig(duration_s=args.duration, seed=seed),
+                        demand=DemandConfig(rates_veh_h=(args.rate,) * 4),
+                    )
+                    res = run_scenario(
+                        sc.replace(strategy=name, controller=ctrl), out_dir=Path(tmp) / f"{ctrl}-{name}-{seed}"
+                    )
                     s, v = res.summary, res.vehicles
                     err = v[v["crossed"]]["arrival_error_s"].abs().to_numpy()
-                    print(f"{ctrl},{name},{seed},{s['collisions']},{s['vehicles_crossed']},{np.percentile(err, 50):.1e},"
-                          f"{np.percentile(err, 99):.1e},{err.max():.1e},{(err <= 0.1).mean():.4f},{s['min_rear_gap_m']:.2f},"
-                          f"{s['min_rear_barrier_m']:.3f},{s['rear_barrier_violations']},{s['cbf_infeasible']},{s['tracking_replans']},"
-                          f"{s['emergency_brakes']},{s['mean_delay_s']:.3f},{s['mean_energy']:.4f},{s['mean_fuel_mg']:.0f},{s['wall_s']:.1f}", flush=True)
+                    print(
+                        f"{ctrl},{name},{seed},{s['collisions']},{s['vehicles_crossed']},{np.percentile(err, 50):.1e},"
+                        f"{np.percentile(err, 99):.1e},{err.max():.1e},{(err <= 0.1).mean():.4f},{s['min_rear_gap_m']:.2f},"
+                        f"{s['min_rear_barrier_m']:.3f},{s['rear_barrier_violations']},{s['cbf_infeasible']},{s['tracking_replans']},"
+                        f"{s['emergency_brakes']},{s['mean_delay_s']:.3f},{s['mean_energy']:.4f},{s['mean_fuel_mg']:.0f},{s['wall_s']:.1f}",
+                        flush=True,
+                    )
 
 
 if __name__ == "__main__":

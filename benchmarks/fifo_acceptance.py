@@ -26,20 +26,26 @@ def main() -> None:
     ap.add_argument("--seeds", default="1,2,3")
     ap.add_argument("--strategy", default="fifo")
     args = ap.parse_args()
-    print("seed,crossed,collisions,entered_before_end-100_uncrossed,err_p50_s,err_p99_s,err_max_s,share_within_0.1s,"
-          "min_headway_s,min_margin_s,mean_delay_s,mean_energy,wall_s")
+    print(
+        "seed,crossed,collisions,entered_before_end-100_uncrossed,err_p50_s,err_p99_s,err_max_s,share_within_0.1s,"
+        "min_headway_s,min_margin_s,mean_delay_s,mean_energy,wall_s"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for seed in (int(s) for s in args.seeds.split(",")):
-            sc = Scenario(run=RunConfig(duration_s=args.duration, seed=seed), demand=DemandConfig(rates_veh_h=(args.rate,) * 4))
+            sc = Scenario(
+                run=RunConfig(duration_s=args.duration, seed=seed), demand=DemandConfig(rates_veh_h=(args.rate,) * 4)
+            )
             sc = sc.replace(strategy=args.strategy)
             res = run_scenario(sc, out_dir=Path(tmp) / f"s{seed}")
             v, s = res.vehicles, res.summary
             crossed = v[v["crossed"]]
             err = crossed["arrival_error_s"].abs().to_numpy()
             late = int((~v[v["t_enter_zone_s"] < args.duration - 100]["crossed"]).sum())
-            print(f"{seed},{len(crossed)},{s['collisions']},{late},{np.percentile(err, 50):.2e},{np.percentile(err, 99):.2e},"
-                  f"{err.max():.2e},{(err <= 0.1).mean():.4f},{s['min_headway_s']:.4f},{s['min_headway_margin_s']:.2e},"
-                  f"{s['mean_delay_s']:.3f},{s['mean_energy']:.4f},{s['wall_s']:.2f}")
+            print(
+                f"{seed},{len(crossed)},{s['collisions']},{late},{np.percentile(err, 50):.2e},{np.percentile(err, 99):.2e},"
+                f"{err.max():.2e},{(err <= 0.1).mean():.4f},{s['min_headway_s']:.4f},{s['min_headway_margin_s']:.2e},"
+                f"{s['mean_delay_s']:.3f},{s['mean_energy']:.4f},{s['wall_s']:.2f}"
+            )
 
 
 if __name__ == "__main__":

@@ -37,12 +37,16 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=7200.0)
     ap.add_argument("--strategies", default="fifo,modified-fifo,dr,exact,mcts")
     args = ap.parse_args()
-    print("strategy,peak_rss_mib,crossed,collisions,decision_ms_first_10min,decision_ms_last_10min,"
-          "same_n_first_ms,same_n_last_ms,cavs_in_zone_first,cavs_in_zone_last,wall_s")
+    print(
+        "strategy,peak_rss_mib,crossed,collisions,decision_ms_first_10min,decision_ms_last_10min,"
+        "same_n_first_ms,same_n_last_ms,cavs_in_zone_first,cavs_in_zone_last,wall_s"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.strategies.split(","):
             out = Path(tmp) / name
-            proc = subprocess.run([sys.executable, "-c", CHILD, name, str(args.duration), str(out)], capture_output=True, text=True)
+            proc = subprocess.run(
+                [sys.executable, "-c", CHILD, name, str(args.duration), str(out)], capture_output=True, text=True
+            )
             if proc.returncode != 0:
                 print(f"{name},failed: {proc.stderr.strip().splitlines()[-1]}")
                 continue
@@ -57,8 +61,11 @@ def main() -> None:
             common = sorted(set(a["n_vehicles"]) & set(b["n_vehicles"]))
             fa = a[a["n_vehicles"].isin(common)].groupby("n_vehicles")["wall_ms"].median().mean()
             fb = b[b["n_vehicles"].isin(common)].groupby("n_vehicles")["wall_ms"].median().mean()
-            print(f"{name},{rss:.0f},{s['vehicles_crossed']},{s['collisions']},{first:.3f},{last:.3f},{fa:.3f},{fb:.3f},"
-                  f"{a['n_vehicles'].mean():.1f},{b['n_vehicles'].mean():.1f},{s['wall_s']:.0f}", flush=True)
+            print(
+                f"{name},{rss:.0f},{s['vehicles_crossed']},{s['collisions']},{first:.3f},{last:.3f},{fa:.3f},{fb:.3f},"
+                f"{a['n_vehicles'].mean():.1f},{b['n_vehicles'].mean():.1f},{s['wall_s']:.0f}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -43,7 +43,9 @@ def draw(net_path: Path, junction: str, path: Path, title: str) -> None:
             ax.plot(xs, ys, color="0.6", lw=1)
     for m in model.movements:
         xs, ys = zip(*m.shape)
-        ax.plot(xs, ys, lw=1.2, color={"left": "tab:red", "straight": "tab:blue", "right": "tab:green"}.get(m.turn, "k"))
+        ax.plot(
+            xs, ys, lw=1.2, color={"left": "tab:red", "straight": "tab:blue", "right": "tab:green"}.get(m.turn, "k")
+        )
     r = 120
     ax.set(xlim=(cx - r, cx + r), ylim=(cy - r, cy + r), aspect="equal", title=title)
     ax.set_xticks([])
@@ -61,17 +63,27 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         town = osm.import_osm(ROOT / "tests" / "data" / "small_town.osm", Path(tmp) / "town")
-        cases = [(town, "1", "town junction 1 (4 arms, 2-lane N/S)", 250.0), (town, "5", "town junction 5 (5 arms)", 250.0),
-                 (town, "9", "town junction 9 (3 arms)", 250.0), (INGOLSTADT, "gneJ21", "Ingolstadt gneJ21 (4 arms, 3-5 lanes)", 200.0)]
+        cases = [
+            (town, "1", "town junction 1 (4 arms, 2-lane N/S)", 250.0),
+            (town, "5", "town junction 5 (5 arms)", 250.0),
+            (town, "9", "town junction 9 (3 arms)", 250.0),
+            (INGOLSTADT, "gneJ21", "Ingolstadt gneJ21 (4 arms, 3-5 lanes)", 200.0),
+        ]
         print("junction,strategy,crossed,collisions,within_0.1s,mean_delay_s,mean_energy,decision_ms_mean")
         for net, junction, title, rate in cases:
             draw(net, junction, args.out / f"junction_{Path(net).stem.split('.')[0]}_{junction}.png", title)
             for name in ("fifo", "modified-fifo", "dr", "mcts", "exact"):
-                sc = Scenario(run=RunConfig(duration_s=args.duration, seed=1), network=NetworkConfig(net=str(net), junction=junction),
-                              demand=DemandConfig(rates_veh_h=(rate,) * 4)).replace(strategy=PluginConfig(name))
+                sc = Scenario(
+                    run=RunConfig(duration_s=args.duration, seed=1),
+                    network=NetworkConfig(net=str(net), junction=junction),
+                    demand=DemandConfig(rates_veh_h=(rate,) * 4),
+                ).replace(strategy=PluginConfig(name))
                 s = run_scenario(sc, out_dir=Path(tmp) / f"{junction}-{name}").summary
-                print(f"{title.split(' (')[0]},{name},{s['vehicles_crossed']},{s['collisions']},{s['arrival_within_0_1s_share']:.4f},"
-                      f"{s['mean_delay_s']:.3f},{s['mean_energy']:.4f},{s['decision_ms_mean']:.3f}", flush=True)
+                print(
+                    f"{title.split(' (')[0]},{name},{s['vehicles_crossed']},{s['collisions']},{s['arrival_within_0_1s_share']:.4f},"
+                    f"{s['mean_delay_s']:.3f},{s['mean_energy']:.4f},{s['decision_ms_mean']:.3f}",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

@@ -20,8 +20,19 @@ from pathlib import Path
 from cavsumo.bench import machine_info
 
 PARAMS = {"mcts": (("budget_ms", 100),), "exact": (("budget_ms", 100),)}
-FIELDS = ("status", "collisions", "safety_interventions", "rear_end_plans", "rear_end_unresolved", "min_rear_gap_m",
-          "min_headway_s", "vehicles_crossed", "vehicles_not_inserted", "mean_delay_s", "wall_s")
+FIELDS = (
+    "status",
+    "collisions",
+    "safety_interventions",
+    "rear_end_plans",
+    "rear_end_unresolved",
+    "min_rear_gap_m",
+    "min_headway_s",
+    "vehicles_crossed",
+    "vehicles_not_inserted",
+    "mean_delay_s",
+    "wall_s",
+)
 
 
 def one(job: tuple[float, str, str, int, float, str]) -> str:
@@ -29,8 +40,12 @@ def one(job: tuple[float, str, str, int, float, str]) -> str:
     from cavsumo.pipeline import run_scenario
 
     rate, ctrl, strat, seed, duration, tmp = job
-    sc = Scenario(run=RunConfig(duration_s=duration, seed=seed), demand=DemandConfig(rates_veh_h=(rate,) * 4),
-                  strategy=PluginConfig(strat, PARAMS.get(strat, ())), controller=PluginConfig(ctrl))
+    sc = Scenario(
+        run=RunConfig(duration_s=duration, seed=seed),
+        demand=DemandConfig(rates_veh_h=(rate,) * 4),
+        strategy=PluginConfig(strat, PARAMS.get(strat, ())),
+        controller=PluginConfig(ctrl),
+    )
     s = run_scenario(sc, out_dir=Path(tmp) / f"{rate:g}-{ctrl}-{strat}-{seed}").summary
     vals = [f"{s[k]:.4g}" if isinstance(s[k], float) else str(s[k]) for k in FIELDS]
     return ",".join([f"{rate:g}", ctrl, strat, str(seed), *vals])
@@ -48,8 +63,12 @@ def main() -> None:
     print(f"# {machine_info()}")
     print("rate,controller,strategy,seed," + ",".join(FIELDS), flush=True)
     with tempfile.TemporaryDirectory() as tmp:
-        jobs = [(float(r), c, s, int(seed), args.duration, tmp) for r, c, s, seed in itertools.product(
-            args.rates.split(","), args.controllers.split(","), args.strategies.split(","), args.seeds.split(","))]
+        jobs = [
+            (float(r), c, s, int(seed), args.duration, tmp)
+            for r, c, s, seed in itertools.product(
+                args.rates.split(","), args.controllers.split(","), args.strategies.split(","), args.seeds.split(",")
+            )
+        ]
         with ProcessPoolExecutor(args.workers) as pool:
             for line in pool.map(one, jobs):
                 print(line, flush=True)

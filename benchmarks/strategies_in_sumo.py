@@ -26,19 +26,27 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--strategies", default=",".join(STRATEGIES.names()))
     args = ap.parse_args()
-    print("strategy,rate_veh_h,collisions,crossed,within_0.1s,replanned_cavs,min_headway_s,mean_delay_s,"
-          "mean_energy,sequences_mean,decision_ms_mean,decision_ms_max,infeasible_plans,wall_s")
+    print(
+        "strategy,rate_veh_h,collisions,crossed,within_0.1s,replanned_cavs,min_headway_s,mean_delay_s,"
+        "mean_energy,sequences_mean,decision_ms_mean,decision_ms_max,infeasible_plans,wall_s"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.strategies.split(","):
             for rate in (float(r) for r in args.rates.split(",")):
-                sc = Scenario(run=RunConfig(duration_s=args.duration, seed=args.seed), demand=DemandConfig(rates_veh_h=(rate,) * 4))
+                sc = Scenario(
+                    run=RunConfig(duration_s=args.duration, seed=args.seed),
+                    demand=DemandConfig(rates_veh_h=(rate,) * 4),
+                )
                 res = run_scenario(sc.replace(strategy=name), out_dir=Path(tmp) / f"{name}-{rate:g}")
                 s, v = res.summary, res.vehicles
                 crossed = v[v["crossed"]]
-                print(f"{name},{rate:g},{s['collisions']},{len(crossed)},{s['arrival_within_0_1s_share']:.4f},"
-                      f"{int((crossed['plan_changes'] > 0).sum())},{s['min_headway_s']:.3f},{s['mean_delay_s']:.3f},"
-                      f"{s['mean_energy']:.4f},{s['sequences_mean']:.2f},{s['decision_ms_mean']:.3f},{s['decision_ms_max']:.2f},"
-                      f"{s['infeasible_plans']},{s['wall_s']:.1f}", flush=True)
+                print(
+                    f"{name},{rate:g},{s['collisions']},{len(crossed)},{s['arrival_within_0_1s_share']:.4f},"
+                    f"{int((crossed['plan_changes'] > 0).sum())},{s['min_headway_s']:.3f},{s['mean_delay_s']:.3f},"
+                    f"{s['mean_energy']:.4f},{s['sequences_mean']:.2f},{s['decision_ms_mean']:.3f},{s['decision_ms_max']:.2f},"
+                    f"{s['infeasible_plans']},{s['wall_s']:.1f}",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

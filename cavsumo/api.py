@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -26,11 +26,16 @@ from cavsumo.errors import CavsumoError, ConfigError
 
 
 def _default_dir(kind: str) -> Path:
-    return Path("results") / (f"{kind}-" + datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S-%f"))
+    return Path("results") / (f"{kind}-" + datetime.now(UTC).strftime("%Y%m%d-%H%M%S-%f"))
 
 
-def run(scenario: Scenario | str | Path | None = None, *, out_dir: str | Path | None = None, overwrite: bool = False,
-        **overrides: Any):
+def run(
+    scenario: Scenario | str | Path | None = None,
+    *,
+    out_dir: str | Path | None = None,
+    overwrite: bool = False,
+    **overrides: Any,
+):
     """Simulate one scenario (default: the built-in one) and return its `RunResult`.
 
     `scenario` is a Scenario or a TOML path; `overrides` set single fields as
@@ -45,8 +50,15 @@ def run(scenario: Scenario | str | Path | None = None, *, out_dir: str | Path | 
     return run_scenario(sc, out_dir=Path(out_dir) if out_dir else _default_dir("run"), overwrite=overwrite)
 
 
-def sweep(spec: str | Path | Mapping[str, Any], *, out_dir: str | Path | None = None, workers: int = 2,
-          executor: str = "local", address: str | None = None, progress: bool = False) -> pd.DataFrame:
+def sweep(
+    spec: str | Path | Mapping[str, Any],
+    *,
+    out_dir: str | Path | None = None,
+    workers: int = 2,
+    executor: str = "local",
+    address: str | None = None,
+    progress: bool = False,
+) -> pd.DataFrame:
     """Run a sweep (a sweep file, or the same content as a dict) and return results.csv as a
     DataFrame; runs already complete in `out_dir` are kept (a sweep resumes)."""
     import tomli_w
@@ -63,8 +75,9 @@ def sweep(spec: str | Path | Mapping[str, Any], *, out_dir: str | Path | None = 
             raise ConfigError(f"sweep spec: {exc}") from None
     else:
         path = Path(spec)
-    return run_sweep(load_sweep(path), out_dir=out, workers=workers, executor=executor, address=address,
-                     progress=progress)
+    return run_sweep(
+        load_sweep(path), out_dir=out, workers=workers, executor=executor, address=address, progress=progress
+    )
 
 
 def load(run_dir: str | Path):
@@ -75,6 +88,10 @@ def load(run_dir: str | Path):
     if not (path / "summary.json").exists() or not (path / "vehicles.csv").exists():
         raise CavsumoError(f"{path} is not a run directory (no summary.json and vehicles.csv)")
     headways = path / "headways.csv"
-    return RunResult(path, pd.read_csv(path / "vehicles.csv"), pd.read_csv(path / "decisions.csv"),
-                     json.loads((path / "summary.json").read_text(encoding="utf-8")),
-                     pd.read_csv(headways) if headways.exists() else None)
+    return RunResult(
+        path,
+        pd.read_csv(path / "vehicles.csv"),
+        pd.read_csv(path / "decisions.csv"),
+        json.loads((path / "summary.json").read_text(encoding="utf-8")),
+        pd.read_csv(headways) if headways.exists() else None,
+    )

@@ -23,7 +23,10 @@ from cavsumo.errors import CavsumoError
 def _free_flow_routes(routes: Path, out: Path) -> Path:
     """The same route file with SUMO's drivers told to ignore junction foes."""
     text = routes.read_text(encoding="utf-8")
-    out.write_text(text.replace('<vType id="cav"', '<vType id="cav" jmIgnoreFoeProb="1" jmIgnoreJunctionFoeProb="1"', 1), encoding="utf-8")
+    out.write_text(
+        text.replace('<vType id="cav"', '<vType id="cav" jmIgnoreFoeProb="1" jmIgnoreJunctionFoeProb="1"', 1),
+        encoding="utf-8",
+    )
     return out
 
 
@@ -32,8 +35,15 @@ def _bare_sumo(net: Path, routes: Path, out_dir: Path, scenario: Scenario) -> fl
 
     n_steps = int(round(scenario.run.duration_s / scenario.run.step_s))
     t0 = time.perf_counter()
-    sumo.start(net=net, routes=routes, out_dir=out_dir, step_s=scenario.run.step_s, seed=scenario.run.seed, duration_s=scenario.run.duration_s,
-               extra=("--no-warnings", "true"))
+    sumo.start(
+        net=net,
+        routes=routes,
+        out_dir=out_dir,
+        step_s=scenario.run.step_s,
+        seed=scenario.run.seed,
+        duration_s=scenario.run.duration_s,
+        extra=("--no-warnings", "true"),
+    )
     try:
         for _ in range(n_steps):
             sumo.step()
@@ -90,8 +100,10 @@ def machine_info() -> str:
 
     from cavsumo.sim import sumo
 
-    return (f"machine: {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {numpy.__version__}, "
-            f"numba {numba.__version__}, SUMO {sumo.version()}")
+    return (
+        f"machine: {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {numpy.__version__}, "
+        f"numba {numba.__version__}, SUMO {sumo.version()}"
+    )
 
 
 def _emit(fig: dict, out: Path | None) -> dict:
@@ -128,9 +140,16 @@ def parse_variant(label: str) -> tuple[str, dict]:
     return label, {}
 
 
-def strategies(*, sizes: tuple[int, ...] = (5, 10, 15, 20, 25, 30, 35, 40), samples: int = 10, seed: int = 1,
-               names: tuple[str, ...] = BENCH_STRATEGIES, exact_budget_ms: float = 100.0, out: Path | None = None,
-               plot: Path | None = None) -> list[dict]:
+def strategies(
+    *,
+    sizes: tuple[int, ...] = (5, 10, 15, 20, 25, 30, 35, 40),
+    samples: int = 10,
+    seed: int = 1,
+    names: tuple[str, ...] = BENCH_STRATEGIES,
+    exact_budget_ms: float = 100.0,
+    out: Path | None = None,
+    plot: Path | None = None,
+) -> list[dict]:
     """Decision time and sequences evaluated per strategy vs number of CAVs (the paper's Fig. 6).
 
     Both kernels of a strategy that has them are measured in this one run (`mcts` is the
@@ -152,8 +171,11 @@ def strategies(*, sizes: tuple[int, ...] = (5, 10, 15, 20, 25, 30, 35, 40), samp
         STRATEGIES.create(name, params | ({"budget_ms": exact_budget_ms} if name == "exact" else {}), seed=seed)
     warm = warmup_seconds()
     if warm:
-        print("kernel warm-up (once per process, at strategy creation): "
-              + ", ".join(f"{k} {v:.2f} s" for k, v in sorted(warm.items())), flush=True)
+        print(
+            "kernel warm-up (once per process, at strategy creation): "
+            + ", ".join(f"{k} {v:.2f} s" for k, v in sorted(warm.items())),
+            flush=True,
+        )
     rows = []
     for n in sizes:
         snaps = [draw_snapshot(rng=rng, n=n, model=model, scenario=sc) for _ in range(samples)]
@@ -168,10 +190,20 @@ def strategies(*, sizes: tuple[int, ...] = (5, 10, 15, 20, 25, 30, 35, 40), samp
                 plan = strat.plan(snap)
                 walls.append((time.perf_counter() - t0) * 1000.0)
                 seqs.append(plan.sequences_evaluated)
-            rows.append({"strategy": label, "n_vehicles": n, "wall_ms_mean": float(np.mean(walls)),
-                         "wall_ms_max": float(np.max(walls)), "sequences_mean": float(np.mean(seqs))})
-            print(f"{label:>14} n={n:>2}  wall_ms mean {rows[-1]['wall_ms_mean']:9.3f}  max {rows[-1]['wall_ms_max']:9.3f}  "
-                  f"sequences {rows[-1]['sequences_mean']:10.1f}", flush=True)
+            rows.append(
+                {
+                    "strategy": label,
+                    "n_vehicles": n,
+                    "wall_ms_mean": float(np.mean(walls)),
+                    "wall_ms_max": float(np.max(walls)),
+                    "sequences_mean": float(np.mean(seqs)),
+                }
+            )
+            print(
+                f"{label:>14} n={n:>2}  wall_ms mean {rows[-1]['wall_ms_mean']:9.3f}  max {rows[-1]['wall_ms_max']:9.3f}  "
+                f"sequences {rows[-1]['sequences_mean']:10.1f}",
+                flush=True,
+            )
     for name in dict.fromkeys(name for name, _ in variants.values()):
         fast = {r["n_vehicles"]: r for r in rows if r["strategy"] == name}
         slow = {r["n_vehicles"]: r for r in rows if r["strategy"] == f"{name}[python]"}
@@ -210,7 +242,12 @@ def _plot_strategies(rows: list[dict], path: Path) -> None:
         ax1.plot([r["n_vehicles"] for r in rs], [r["wall_ms_mean"] for r in rs], marker="o", label=name)
         ax2.plot([r["n_vehicles"] for r in rs], [r["sequences_mean"] for r in rs], marker="o", label=name)
     ax1.set(xlabel="CAVs in the control zone", ylabel="decision time (ms)", yscale="log", title="(a) computation time")
-    ax2.set(xlabel="CAVs in the control zone", ylabel="complete sequences evaluated", yscale="log", title="(b) sequences considered")
+    ax2.set(
+        xlabel="CAVs in the control zone",
+        ylabel="complete sequences evaluated",
+        yscale="log",
+        title="(b) sequences considered",
+    )
     for ax in (ax1, ax2):
         ax.grid(True, which="both", alpha=0.3)
         ax.legend()
@@ -220,7 +257,9 @@ def _plot_strategies(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def _gaps_on(snap, names: tuple[str, ...], seed: int, best: float, bound: float) -> dict[str, tuple[float, float, float]]:
+def _gaps_on(
+    snap, names: tuple[str, ...], seed: int, best: float, bound: float
+) -> dict[str, tuple[float, float, float]]:
     """Each strategy's (objective, % gap to the best known sequence, % gap to the lower bound)."""
     import dataclasses
 
@@ -235,9 +274,18 @@ def _gaps_on(snap, names: tuple[str, ...], seed: int, best: float, bound: float)
     return out
 
 
-def optimality(*, count: int = 200, size_range: tuple[int, int] = (4, 12), sizes: tuple[int, ...] = (), samples: int = 10,
-               exact_budget_s: float = 10.0, seed: int = 1, milp_max_n: int = 8,
-               names: tuple[str, ...] = ("fifo", "modified-fifo", "dr", "mcts"), out: Path | None = None) -> dict:
+def optimality(
+    *,
+    count: int = 200,
+    size_range: tuple[int, int] = (4, 12),
+    sizes: tuple[int, ...] = (),
+    samples: int = 10,
+    exact_budget_s: float = 10.0,
+    seed: int = 1,
+    milp_max_n: int = 8,
+    names: tuple[str, ...] = ("fifo", "modified-fifo", "dr", "mcts"),
+    out: Path | None = None,
+) -> dict:
     """Gap of each strategy's objective to the exact search on random snapshots (MCTS at its
     default 100 ms), and how fast `exact` proves the optimum.
 
@@ -261,7 +309,9 @@ def optimality(*, count: int = 200, size_range: tuple[int, int] = (4, 12), sizes
     sc = Scenario()
     model = _bench_model(sc)
     rng = np.random.default_rng(seed)
-    plan_sizes = list(sizes) * samples if sizes else [int(rng.integers(size_range[0], size_range[1] + 1)) for _ in range(count)]
+    plan_sizes = (
+        list(sizes) * samples if sizes else [int(rng.integers(size_range[0], size_range[1] + 1)) for _ in range(count)]
+    )
     if sizes:
         plan_sizes.sort(key=list(sizes).index)
     gaps: dict[tuple[str, int], list[tuple[float, float]]] = {}
@@ -286,34 +336,70 @@ def optimality(*, count: int = 200, size_range: tuple[int, int] = (4, 12), sizes
     by_size = bool(sizes)
     for label, n in keys:
         g = np.array(gaps[(label, n)])
-        rows.append({"strategy": label, "n_vehicles": n, "samples": len(g), "gap_mean_pct": float(g[:, 0].mean()),
-                     "gap_max_pct": float(g[:, 0].max()), "gap_to_bound_mean_pct": float(g[:, 1].mean())})
+        rows.append(
+            {
+                "strategy": label,
+                "n_vehicles": n,
+                "samples": len(g),
+                "gap_mean_pct": float(g[:, 0].mean()),
+                "gap_max_pct": float(g[:, 0].max()),
+                "gap_to_bound_mean_pct": float(g[:, 1].mean()),
+            }
+        )
         if by_size:
-            print(f"{label:>14} n={n:>2}  gap mean {rows[-1]['gap_mean_pct']:7.3f} %  max {rows[-1]['gap_max_pct']:7.3f} %  "
-                  f"to the bound {rows[-1]['gap_to_bound_mean_pct']:7.3f} %  ({len(g)} snapshots)", flush=True)
+            print(
+                f"{label:>14} n={n:>2}  gap mean {rows[-1]['gap_mean_pct']:7.3f} %  max {rows[-1]['gap_max_pct']:7.3f} %  "
+                f"to the bound {rows[-1]['gap_to_bound_mean_pct']:7.3f} %  ({len(g)} snapshots)",
+                flush=True,
+            )
     for label in names:
         g = np.array([x for (nm, _), xs in gaps.items() if nm == label for x in xs])
-        rows.append({"strategy": label, "n_vehicles": "all", "samples": len(g), "gap_mean_pct": float(g[:, 0].mean()),
-                     "gap_max_pct": float(g[:, 0].max()), "gap_to_bound_mean_pct": float(g[:, 1].mean())})
-        print(f"{label:>14}  all  gap mean {rows[-1]['gap_mean_pct']:7.3f} %  max {rows[-1]['gap_max_pct']:7.3f} %  "
-              f"({len(g)} snapshots)")
+        rows.append(
+            {
+                "strategy": label,
+                "n_vehicles": "all",
+                "samples": len(g),
+                "gap_mean_pct": float(g[:, 0].mean()),
+                "gap_max_pct": float(g[:, 0].max()),
+                "gap_to_bound_mean_pct": float(g[:, 1].mean()),
+            }
+        )
+        print(
+            f"{label:>14}  all  gap mean {rows[-1]['gap_mean_pct']:7.3f} %  max {rows[-1]['gap_max_pct']:7.3f} %  "
+            f"({len(g)} snapshots)"
+        )
     for n in sorted(proofs):
         p = proofs[n]
         proven = [ms for ok, ms in p if ok]
-        row = {"strategy": "exact (proof)", "n_vehicles": n, "samples": len(p),
-               "proven_100ms_share": sum(ms <= 100.0 for ms in proven) / len(p), "proven_share": len(proven) / len(p),
-               "prove_ms_median": float(np.median(proven)) if proven else float("nan"),
-               "prove_ms_max": float(np.max(proven)) if proven else float("nan")}
+        row = {
+            "strategy": "exact (proof)",
+            "n_vehicles": n,
+            "samples": len(p),
+            "proven_100ms_share": sum(ms <= 100.0 for ms in proven) / len(p),
+            "proven_share": len(proven) / len(p),
+            "prove_ms_median": float(np.median(proven)) if proven else float("nan"),
+            "prove_ms_max": float(np.max(proven)) if proven else float("nan"),
+        }
         rows.append(row)
-        print(f"         exact n={n:>2}  proven within 100 ms {100 * row['proven_100ms_share']:5.1f} %  within "
-              f"{exact_budget_s:g} s {100 * row['proven_share']:5.1f} %  time to prove median {row['prove_ms_median']:.1f} ms "
-              f"max {row['prove_ms_max']:.1f} ms", flush=True)
+        print(
+            f"         exact n={n:>2}  proven within 100 ms {100 * row['proven_100ms_share']:5.1f} %  within "
+            f"{exact_budget_s:g} s {100 * row['proven_share']:5.1f} %  time to prove median {row['prove_ms_median']:.1f} ms "
+            f"max {row['prove_ms_max']:.1f} ms",
+            flush=True,
+        )
     if milp_checked:
-        print(f"exact vs HiGHS MILP: max |difference| {milp_diff:.2e} s over {milp_checked} snapshots with n <= {milp_max_n}")
+        print(
+            f"exact vs HiGHS MILP: max |difference| {milp_diff:.2e} s over {milp_checked} snapshots with n <= {milp_max_n}"
+        )
     if "dr" in names:
         print(f"DR worse than FIFO on the same insertion: {dr_worse_than_fifo} of {len(plan_sizes)}")
     _write_rows_union(rows, out)
-    return {"rows": rows, "milp_max_diff_s": milp_diff, "milp_checked": milp_checked, "dr_worse_than_fifo": dr_worse_than_fifo}
+    return {
+        "rows": rows,
+        "milp_max_diff_s": milp_diff,
+        "milp_checked": milp_checked,
+        "dr_worse_than_fifo": dr_worse_than_fifo,
+    }
 
 
 def _write_rows_union(rows: list[dict], out: Path | None) -> None:
@@ -324,7 +410,9 @@ def _write_rows_union(rows: list[dict], out: Path | None) -> None:
     _write_rows([{k: r.get(k, "") for k in fields} for r in rows], out)
 
 
-def controllers(*, calls: int = 20000, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3, out: Path | None = None) -> dict:
+def controllers(
+    *, calls: int = 20000, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3, out: Path | None = None
+) -> dict:
     """Controller cost per vehicle per step (micro-benchmark of `command`), and the wall
     time of a whole FIFO run with each controller (medians, measured in this run)."""
     import numpy as np
@@ -339,7 +427,14 @@ def controllers(*, calls: int = 20000, rate: float = 450.0, duration_s: float = 
     cases = []
     for _ in range(200):
         dist = float(rng.uniform(100, 250))
-        traj = energy_optimal(t0=0.0, distance=dist, speed=15.0, arrival_time=dist / 15 + float(rng.uniform(0, 8)), final_speed=15.0, limits=limits)
+        traj = energy_optimal(
+            t0=0.0,
+            distance=dist,
+            speed=15.0,
+            arrival_time=dist / 15 + float(rng.uniform(0, 8)),
+            final_speed=15.0,
+            limits=limits,
+        )
         t = float(rng.uniform(0, traj.end))
         cases.append((t, traj, traj.velocity(t), float(rng.uniform(25, 60)), float(rng.uniform(8, 15))))
     fig: dict = {}
@@ -350,7 +445,16 @@ def controllers(*, calls: int = 20000, rate: float = 450.0, duration_s: float = 
             t0 = time.perf_counter()
             for k in range(calls):
                 t, traj, v, gap, vl = cases[k % len(cases)]
-                ctrl.command(t=t, dt=0.1, distance=100.0, speed=v, trajectory=traj, leader_gap=gap, leader_speed=vl, limits=limits)
+                ctrl.command(
+                    t=t,
+                    dt=0.1,
+                    distance=100.0,
+                    speed=v,
+                    trajectory=traj,
+                    leader_gap=gap,
+                    leader_speed=vl,
+                    limits=limits,
+                )
             per.append((time.perf_counter() - t0) / calls * 1e6)
         fig[f"{name}_us_per_call"] = statistics.median(per)
     walls: dict[str, list[float]] = {"analytic": [], "cbf-qp": []}
@@ -374,8 +478,11 @@ def sweep_speedup(*, runs: int = 8, duration_s: float = 1200.0, rate: float = 45
     with tempfile.TemporaryDirectory() as tmp:
         spec = Path(tmp) / "sweep.toml"
         seeds = ", ".join(str(s) for s in range(1, runs + 1))
-        spec.write_text(f"[run]\nduration_s = {duration_s}\n[demand]\nrates_veh_h = [{rate}, {rate}, {rate}, {rate}]\n"
-                        f"[sweep]\nseeds = [{seeds}]\n", encoding="utf-8")
+        spec.write_text(
+            f"[run]\nduration_s = {duration_s}\n[demand]\nrates_veh_h = [{rate}, {rate}, {rate}, {rate}]\n"
+            f"[sweep]\nseeds = [{seeds}]\n",
+            encoding="utf-8",
+        )
         plan = load_sweep(spec)
         for workers in (1, 2):
             t0 = time.perf_counter()

@@ -42,10 +42,18 @@ class RunConfig:
     fcd: bool = False  # also write SUMO's floating-car data (fcd.xml), needed for sumo-gui replay
 
     def __post_init__(self) -> None:
-        _check(_finite(self.duration_s) and self.duration_s > 0, "run.duration_s", f"must be > 0, got {self.duration_s}")
+        _check(
+            _finite(self.duration_s) and self.duration_s > 0, "run.duration_s", f"must be > 0, got {self.duration_s}"
+        )
         _check(_finite(self.step_s) and 0 < self.step_s <= 1.0, "run.step_s", f"must be in (0, 1], got {self.step_s}")
-        _check(isinstance(self.seed, int) and 0 <= self.seed < 2**31, "run.seed", f"must be an integer in [0, 2^31), got {self.seed}")
-        _check(isinstance(self.trajectories, bool), "run.trajectories", f"must be true or false, got {self.trajectories!r}")
+        _check(
+            isinstance(self.seed, int) and 0 <= self.seed < 2**31,
+            "run.seed",
+            f"must be an integer in [0, 2^31), got {self.seed}",
+        )
+        _check(
+            isinstance(self.trajectories, bool), "run.trajectories", f"must be true or false, got {self.trajectories!r}"
+        )
         _check(isinstance(self.fcd, bool), "run.fcd", f"must be true or false, got {self.fcd!r}")
 
 
@@ -64,31 +72,75 @@ class NetworkConfig:
     zone_length_m: float = 250.0  # control-zone length of every approach of `net` ...
     approach_lengths: tuple[tuple[str, float], ...] = ()  # ... unless given per approach name
     road_speeds: bool = True  # custom nets: cap v_max and the crossing speed by the zone's speed limit
-    conflict_zone_m: float = 0.0  # generated cross: straight path through the junction (m); 0: netconvert's default (14.4 m)
+    conflict_zone_m: float = (
+        0.0  # generated cross: straight path through the junction (m); 0: netconvert's default (14.4 m)
+    )
 
     @property
     def custom(self) -> bool:
         return bool(self.net)
 
     def __post_init__(self) -> None:
-        _check(isinstance(self.net, str) and isinstance(self.junction, str), "network.net", "net and junction must be strings")
-        _check(isinstance(self.road_speeds, bool), "network.road_speeds", f"must be true or false, got {self.road_speeds!r}")
+        _check(
+            isinstance(self.net, str) and isinstance(self.junction, str),
+            "network.net",
+            "net and junction must be strings",
+        )
+        _check(
+            isinstance(self.road_speeds, bool),
+            "network.road_speeds",
+            f"must be true or false, got {self.road_speeds!r}",
+        )
         if self.lonlat:
             _check(len(self.lonlat) == 2, "network.lonlat", f"needs 2 values (lon, lat), got {len(self.lonlat)}")
-            _check(-180 <= self.lonlat[0] <= 180 and -90 <= self.lonlat[1] <= 90, "network.lonlat", f"not a longitude, latitude: {self.lonlat}")
+            _check(
+                -180 <= self.lonlat[0] <= 180 and -90 <= self.lonlat[1] <= 90,
+                "network.lonlat",
+                f"not a longitude, latitude: {self.lonlat}",
+            )
         _check(not (self.junction and self.lonlat), "network", "give junction or lonlat, not both")
         _check(not ((self.junction or self.lonlat) and not self.net), "network", "junction and lonlat need a net")
 
-        for name, length in (("zone_length_m", self.zone_length_m), *((f"approach_lengths.{k}", v) for k, v in self.approach_lengths)):
-            _check(_finite(length) and 20.0 <= length <= 5000.0, f"network.{name}", f"must be in [20, 5000] m, got {length}")
+        for name, length in (
+            ("zone_length_m", self.zone_length_m),
+            *((f"approach_lengths.{k}", v) for k, v in self.approach_lengths),
+        ):
+            _check(
+                _finite(length) and 20.0 <= length <= 5000.0,
+                f"network.{name}",
+                f"must be in [20, 5000] m, got {length}",
+            )
         _check(len(self.lengths_m) == 4, "network.lengths_m", f"needs 4 values (N, E, S, W), got {len(self.lengths_m)}")
         for name, length in zip(APPROACHES, self.lengths_m):
-            _check(_finite(length) and 20.0 <= length <= 5000.0, "network.lengths_m", f"{name} length must be in [20, 5000] m, got {length}")
-        _check(self.conflict_model in ("auto", "subzones", "geometry"), "network.conflict_model",
-               f"must be 'auto', 'subzones' or 'geometry', got {self.conflict_model!r}")
-        _check(_finite(self.lane_width_m) and 2.0 <= self.lane_width_m <= 5.0, "network.lane_width_m", f"must be in [2, 5] m, got {self.lane_width_m}")
-        _check(_finite(self.exit_length_m) and self.exit_length_m >= 20.0, "network.exit_length_m", f"must be >= 20 m, got {self.exit_length_m}")
-        _check(_finite(self.conflict_zone_m) and 0 <= self.conflict_zone_m <= 100 and not (self.custom and self.conflict_zone_m), "network.conflict_zone_m", "applies to the generated cross only" if self.custom and self.conflict_zone_m else f"must be 0 (netconvert's default junction) or a straight path length of at most 100 m, got {self.conflict_zone_m}")
+            _check(
+                _finite(length) and 20.0 <= length <= 5000.0,
+                "network.lengths_m",
+                f"{name} length must be in [20, 5000] m, got {length}",
+            )
+        _check(
+            self.conflict_model in ("auto", "subzones", "geometry"),
+            "network.conflict_model",
+            f"must be 'auto', 'subzones' or 'geometry', got {self.conflict_model!r}",
+        )
+        _check(
+            _finite(self.lane_width_m) and 2.0 <= self.lane_width_m <= 5.0,
+            "network.lane_width_m",
+            f"must be in [2, 5] m, got {self.lane_width_m}",
+        )
+        _check(
+            _finite(self.exit_length_m) and self.exit_length_m >= 20.0,
+            "network.exit_length_m",
+            f"must be >= 20 m, got {self.exit_length_m}",
+        )
+        _check(
+            _finite(self.conflict_zone_m)
+            and 0 <= self.conflict_zone_m <= 100
+            and not (self.custom and self.conflict_zone_m),
+            "network.conflict_zone_m",
+            "applies to the generated cross only"
+            if self.custom and self.conflict_zone_m
+            else f"must be 0 (netconvert's default junction) or a straight path length of at most 100 m, got {self.conflict_zone_m}",
+        )
 
     def conflict_model_name(self) -> str:
         """The conflict model in use: the paper's subzones on the generated cross by default."""
@@ -112,13 +164,28 @@ class DemandConfig:
     admission: str = "auto"
 
     def __post_init__(self) -> None:
-        _check(self.admission in ("auto", "insertion", "feasible"), "demand.admission",
-               f"must be 'auto', 'insertion' or 'feasible', got {self.admission!r}")
+        _check(
+            self.admission in ("auto", "insertion", "feasible"),
+            "demand.admission",
+            f"must be 'auto', 'insertion' or 'feasible', got {self.admission!r}",
+        )
         for name, rate in self.approach_rates:
-            _check(_finite(rate) and 0 <= rate <= 3600, f"demand.approach_rates.{name}", f"must be in [0, 3600] veh/h, got {rate}")
-        _check(len(self.rates_veh_h) == 4, "demand.rates_veh_h", f"needs 4 values (N, E, S, W), got {len(self.rates_veh_h)}")
+            _check(
+                _finite(rate) and 0 <= rate <= 3600,
+                f"demand.approach_rates.{name}",
+                f"must be in [0, 3600] veh/h, got {rate}",
+            )
+        _check(
+            len(self.rates_veh_h) == 4,
+            "demand.rates_veh_h",
+            f"needs 4 values (N, E, S, W), got {len(self.rates_veh_h)}",
+        )
         for name, rate in zip(APPROACHES, self.rates_veh_h):
-            _check(_finite(rate) and 0 <= rate <= 3600, "demand.rates_veh_h", f"{name} rate must be in [0, 3600] veh/h, got {rate}")
+            _check(
+                _finite(rate) and 0 <= rate <= 3600,
+                "demand.rates_veh_h",
+                f"{name} rate must be in [0, 3600] veh/h, got {rate}",
+            )
         _check(sum(self.rates_veh_h) > 0, "demand.rates_veh_h", "at least one rate must be > 0")
         for turn in TURNS:
             share = getattr(self, turn)
@@ -148,16 +215,29 @@ class VehicleConfig:
     earliest_arrival: str = "fastest"
 
     def __post_init__(self) -> None:
-        _check(self.earliest_arrival in ("fastest", "entry_speed"), "vehicle.earliest_arrival",
-               f"must be 'fastest' or 'entry_speed', got {self.earliest_arrival!r}")
+        _check(
+            self.earliest_arrival in ("fastest", "entry_speed"),
+            "vehicle.earliest_arrival",
+            f"must be 'fastest' or 'entry_speed', got {self.earliest_arrival!r}",
+        )
         for name in ("length_m", "min_gap_m", "v_max", "a_max"):
             value = getattr(self, name)
             _check(_finite(value) and value > 0, f"vehicle.{name}", f"must be > 0, got {value}")
-        _check(_finite(self.v_min) and 0 <= self.v_min < self.v_max, "vehicle.v_min", f"must be in [0, v_max), got {self.v_min}")
-        _check(_finite(self.a_min) and self.a_min < 0, "vehicle.a_min", f"must be < 0 (a deceleration), got {self.a_min}")
+        _check(
+            _finite(self.v_min) and 0 <= self.v_min < self.v_max,
+            "vehicle.v_min",
+            f"must be in [0, v_max), got {self.v_min}",
+        )
+        _check(
+            _finite(self.a_min) and self.a_min < 0, "vehicle.a_min", f"must be < 0 (a deceleration), got {self.a_min}"
+        )
         for name in ("entry_speed", "crossing_speed"):
             value = getattr(self, name)
-            _check(_finite(value) and 0 < value <= self.v_max and value >= self.v_min, f"vehicle.{name}", f"must be in (v_min, v_max], got {value}")
+            _check(
+                _finite(value) and 0 < value <= self.v_max and value >= self.v_min,
+                f"vehicle.{name}",
+                f"must be in (v_min, v_max], got {value}",
+            )
 
     @property
     def braking_distance_m(self) -> float:
@@ -218,7 +298,11 @@ class Scenario:
         brake = self.vehicle.braking_distance_m
         custom = [("zone_length_m", self.network.zone_length_m), *self.network.approach_lengths]
         for name, length in custom if self.network.custom else ():
-            _check(length >= brake, f"network.{name}", f"control zone {length:g} m is shorter than the braking distance {brake:g} m at the entry speed")
+            _check(
+                length >= brake,
+                f"network.{name}",
+                f"control zone {length:g} m is shorter than the braking distance {brake:g} m at the entry speed",
+            )
         for name, length in zip(APPROACHES, self.network.lengths_m):
             _check(
                 length >= brake,
@@ -229,25 +313,38 @@ class Scenario:
             2 * min(self.vehicle.a_max, -self.vehicle.a_min)
         )
         for name, length in zip(APPROACHES, self.network.lengths_m):
-            _check(length >= reach, "network.lengths_m", f"{name} control zone {length:g} m is too short to reach the crossing speed")
-        _check(not (self.demand.admission == "feasible" and self.network.custom), "demand.admission",
-               "'feasible' applies to the generated cross (on a user's network CAVs reach the zone from upstream)")
+            _check(
+                length >= reach,
+                "network.lengths_m",
+                f"{name} control zone {length:g} m is too short to reach the crossing speed",
+            )
+        _check(
+            not (self.demand.admission == "feasible" and self.network.custom),
+            "demand.admission",
+            "'feasible' applies to the generated cross (on a user's network CAVs reach the zone from upstream)",
+        )
         # SUMO moves CAVs and sees them cross stop lines and conflict points once per step, so a
         # headway is resolved only to within a step: refuse a step above 1/5 of the smallest
         # headway (with 1 s steps a 1.5 s headway was measured as 1.4968 s), warn above 1/10
         import warnings
 
         refuse, warn = 5, 10
-        field_name, headway = min(((n, getattr(self.headway, n)) for n in ("rear_s", "left_s", "straight_s", "right_s")),
-                                  key=lambda p: p[1])
+        field_name, headway = min(
+            ((n, getattr(self.headway, n)) for n in ("rear_s", "left_s", "straight_s", "right_s")), key=lambda p: p[1]
+        )
         step = self.run.step_s
-        _check(step <= headway / refuse * (1 + 1e-9), "run.step_s",
-               f"{step:g} s is too coarse for the {headway:g} s headway (headway.{field_name}): SUMO resolves a crossing only "
-               f"to within a step; use <= {math.floor(round(headway / refuse * 1000, 6)) / 1000:g} s (1/{refuse} of the smallest headway)")
+        _check(
+            step <= headway / refuse * (1 + 1e-9),
+            "run.step_s",
+            f"{step:g} s is too coarse for the {headway:g} s headway (headway.{field_name}): SUMO resolves a crossing only "
+            f"to within a step; use <= {math.floor(round(headway / refuse * 1000, 6)) / 1000:g} s (1/{refuse} of the smallest headway)",
+        )
         if step > headway / warn * (1 + 1e-9):
-            warnings.warn(f"run.step_s {step:g} s is coarse for the {headway:g} s headway (headway.{field_name}): headways and "
-                          f"arrival times are resolved only to a step; <= {math.floor(round(headway / warn * 1000, 6)) / 1000:g} s is recommended",
-                          stacklevel=3)
+            warnings.warn(
+                f"run.step_s {step:g} s is coarse for the {headway:g} s headway (headway.{field_name}): headways and "
+                f"arrival times are resolved only to a step; <= {math.floor(round(headway / warn * 1000, 6)) / 1000:g} s is recommended",
+                stacklevel=3,
+            )
 
     @property
     def admission(self) -> str:
@@ -256,7 +353,7 @@ class Scenario:
             return self.demand.admission
         return "feasible" if self.vehicle.v_min > 0 and not self.network.custom else "insertion"
 
-    def replace(self, **sections: Any) -> "Scenario":
+    def replace(self, **sections: Any) -> Scenario:
         """A copy with some sections replaced; `strategy='dr'` style names are accepted, and
         single fields as `section__field=value` (`demand__rate=450`, `strategy__alpha=0.01`,
         `run__duration_s=300`), validated as in a sweep file."""
@@ -270,7 +367,7 @@ class Scenario:
         return out
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> "Scenario":
+    def from_toml(cls, path: str | Path) -> Scenario:
         """Read and validate a scenario TOML file (as `cavsumo run --scenario`)."""
         return load_scenario(path)
 
@@ -333,7 +430,11 @@ def _plugin(data: Any, name: str, default: PluginConfig) -> PluginConfig:
     plugin_name = data.pop("name", default.name)
     _check(isinstance(plugin_name, str), f"{name}.name", f"must be a string, got {plugin_name!r}")
     for key, value in data.items():
-        _check(isinstance(value, (int, float, bool, str)), f"{name}.{key}", f"must be a number, boolean or string, got {value!r}")
+        _check(
+            isinstance(value, (int, float, bool, str)),
+            f"{name}.{key}",
+            f"must be a number, boolean or string, got {value!r}",
+        )
     return PluginConfig(plugin_name, tuple(sorted(data.items())))
 
 
@@ -384,7 +485,11 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
 
 def _plain(value: Any) -> Any:
     """TOML-ready: name/value pairs become a table, other tuples lists."""
-    if isinstance(value, (tuple, list)) and value and all(isinstance(p, (tuple, list)) and len(p) == 2 and isinstance(p[0], str) for p in value):
+    if (
+        isinstance(value, (tuple, list))
+        and value
+        and all(isinstance(p, (tuple, list)) and len(p) == 2 and isinstance(p[0], str) for p in value)
+    ):
         return {k: v for k, v in value}
     if isinstance(value, (tuple, list)):
         return [_plain(v) for v in value]
@@ -422,4 +527,6 @@ def override(scenario: Scenario, key: str, value: Any, *, where: str = "override
             raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(sorted(hints))})")
         coerced = _coerce(value, hints[name], f"{where}.{key}")
         return scenario.replace(**{section: dataclasses.replace(part, **{name: coerced})})
-    raise ConfigError(f"{where}: unknown key {key!r} (use strategy, controller, strategy.<param>, <section>.<field>, demand.rate)")
+    raise ConfigError(
+        f"{where}: unknown key {key!r} (use strategy, controller, strategy.<param>, <section>.<field>, demand.rate)"
+    )

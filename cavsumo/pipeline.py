@@ -39,8 +39,8 @@ from cavsumo.metrics.measures import (
     trajectories_table,
     vehicles_table,
 )
-from cavsumo.network.build import build_cross
 from cavsumo.network import osm
+from cavsumo.network.build import build_cross
 from cavsumo.network.model import IntersectionModel, check_approach_names, load_intersection
 from cavsumo.network.zones import control_zones, refusal, zone_rows
 from cavsumo.scheduling.compiled import warmup_seconds
@@ -71,7 +71,9 @@ def resolve(scenario: Scenario) -> Scenario:
     strategy = STRATEGIES.defaults(scenario.strategy.name) | scenario.strategy.param_dict()
     controller = CONTROLLERS.defaults(scenario.controller.name) | scenario.controller.param_dict()
     STRATEGIES.create(scenario.strategy.name, scenario.strategy.param_dict(), seed=scenario.run.seed)
-    CONTROLLERS.create(scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed, vehicle=scenario.vehicle)
+    CONTROLLERS.create(
+        scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed, vehicle=scenario.vehicle
+    )
     return scenario.replace(
         strategy=PluginConfig(scenario.strategy.name, tuple(sorted(strategy.items()))),
         controller=PluginConfig(scenario.controller.name, tuple(sorted(controller.items()))),
@@ -116,13 +118,20 @@ def build_intersection(scenario: Scenario, out_dir: Path):
             raise NetworkError(f"network.net: {source} does not exist")
         junction = net_cfg.junction or (osm.junction_at(source, *net_cfg.lonlat) if net_cfg.lonlat else "")
         if not junction:
-            raise ConfigError("network.net needs network.junction (an id) or network.lonlat (see `cavsumo osm junctions NET`)")
+            raise ConfigError(
+                "network.net needs network.junction (an id) or network.lonlat (see `cavsumo osm junctions NET`)"
+            )
         net = osm.signal_free(source, junction, out_dir)
         model = load_intersection(net, junction)
     else:
-        net = build_cross(lengths=net_cfg.lengths_m, out_dir=out_dir, lane_width=net_cfg.lane_width_m,
-                          speed=scenario.vehicle.v_max, exit_length=net_cfg.exit_length_m,
-                          conflict_zone=net_cfg.conflict_zone_m)
+        net = build_cross(
+            lengths=net_cfg.lengths_m,
+            out_dir=out_dir,
+            lane_width=net_cfg.lane_width_m,
+            speed=scenario.vehicle.v_max,
+            exit_length=net_cfg.exit_length_m,
+            conflict_zone=net_cfg.conflict_zone_m,
+        )
         model = load_intersection(net)
     model.conflict_model(net_cfg.conflict_model_name())  # a clear error if the model does not exist here
     if not any(model.conflict_model(net_cfg.conflict_model_name()).uses):
@@ -138,8 +147,10 @@ def build_intersection(scenario: Scenario, out_dir: Path):
         rows = zone_rows(model, zones, scenario.vehicle, road_speeds=net_cfg.road_speeds, step_s=scenario.run.step_s)
         for row in rows:
             if row.v_max < scenario.vehicle.v_min + 0.5:
-                raise NetworkError(f"approach {row.approach} of junction {model.junction_id!r}: the road's speed limit "
-                                   f"{row.v_max:.2f} m/s leaves no room above [vehicle] v_min {scenario.vehicle.v_min:g} m/s")
+                raise NetworkError(
+                    f"approach {row.approach} of junction {model.junction_id!r}: the road's speed limit "
+                    f"{row.v_max:.2f} m/s leaves no room above [vehicle] v_min {scenario.vehicle.v_min:g} m/s"
+                )
             if not row.ok:
                 raise NetworkError(refusal(row, model.junction_id))
     rates = approach_rates(model, scenario.demand, generated=not net_cfg.custom)
@@ -148,8 +159,9 @@ def build_intersection(scenario: Scenario, out_dir: Path):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         # only routes SUMO can drive: a movement a car cannot reach is left out with a warning
-        flows = make_flows(model, {name: z.upstream for name, z in zones.items()}, rates, scenario.demand,
-                           gaps=route_gaps(net))
+        flows = make_flows(
+            model, {name: z.upstream for name, z in zones.items()}, rates, scenario.demand, gaps=route_gaps(net)
+        )
     for w in caught:
         print(f"cavsumo: warning: {w.message}", file=sys.stderr)
     if not flows:
@@ -193,14 +205,32 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
                 raise KeyboardInterrupt from None
             raise
         strategy = STRATEGIES.create(scenario.strategy.name, scenario.strategy.param_dict(), seed=scenario.run.seed)
-        controller = CONTROLLERS.create(scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed, vehicle=scenario.vehicle)
+        controller = CONTROLLERS.create(
+            scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed, vehicle=scenario.vehicle
+        )
         route_file = staging / "routes.rou.xml"
         feasible = scenario.admission == "feasible"  # the runner keeps the point queue (docs/model.md)
-        routes = write_routes(flows=flows, vehicle=scenario.vehicle, duration_s=scenario.run.duration_s, path=route_file,
-                              tau=controller.time_gap_s or 1.0, at_zone_start=not scenario.network.custom, with_flows=not feasible)
-        arrivals = poisson_arrivals(flows, duration_s=scenario.run.duration_s, seed=scenario.run.seed) if feasible else None
-        runner = Runner(scenario=scenario, model=model, zones=zones, routes=routes, strategy=strategy, controller=controller,
-                        arrivals=arrivals)
+        routes = write_routes(
+            flows=flows,
+            vehicle=scenario.vehicle,
+            duration_s=scenario.run.duration_s,
+            path=route_file,
+            tau=controller.time_gap_s or 1.0,
+            at_zone_start=not scenario.network.custom,
+            with_flows=not feasible,
+        )
+        arrivals = (
+            poisson_arrivals(flows, duration_s=scenario.run.duration_s, seed=scenario.run.seed) if feasible else None
+        )
+        runner = Runner(
+            scenario=scenario,
+            model=model,
+            zones=zones,
+            routes=routes,
+            strategy=strategy,
+            controller=controller,
+            arrivals=arrivals,
+        )
         # from SUMO's start to the commit a Ctrl-C only marks the run (the step loop stops at once)
         with Interrupts() as interrupts:
             record = runner.run(staging, net=net, route_file=route_file, interrupts=interrupts)

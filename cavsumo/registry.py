@@ -98,15 +98,19 @@ class Registry(Generic[T]):
         try:
             cls = load()
         except Exception as exc:  # noqa: BLE001 - whatever the plug-in's import raises
-            raise ConfigError(f"{self.kind} plug-in {name!r} ({where}) cannot be loaded: "
-                              f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+            raise ConfigError(
+                f"{self.kind} plug-in {name!r} ({where}) cannot be loaded: "
+                f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+            ) from None
         if not isinstance(cls, type) or (self.base is not None and not issubclass(cls, self.base)):
             base = self.base.__name__ if self.base is not None else "class"
             raise ConfigError(f"{self.kind} plug-in {name!r} is not a {base} subclass: {cls!r}")
         for p in list(inspect.signature(cls.__init__).parameters.values())[1:]:
             if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD) or (p.default is p.empty and p.name not in self.context):
-                raise ConfigError(f"{self.kind} plug-in {name!r}: constructor parameter {p.name!r} must be a keyword "
-                                  "with a default (no positional-only, *args or **kwargs)")
+                raise ConfigError(
+                    f"{self.kind} plug-in {name!r}: constructor parameter {p.name!r} must be a keyword "
+                    "with a default (no positional-only, *args or **kwargs)"
+                )
         if not getattr(cls, "name", ""):
             cls.name = name  # type: ignore[attr-defined]
         self._items[name] = cls

@@ -50,9 +50,16 @@ def random_snapshot(rng: random.Random, n: int, *, t: float = 100.0, n_planned: 
         uses.append(quadrant_uses(lanes[i], turns[i]))
         clearance.append(2.5 if turns[i] == "left" else 1.5)
     problem = SchedulingProblem(
-        lane=tuple(lanes), earliest=tuple(earliest), latest=tuple([float("inf")] * n), reference=tuple(reference),
-        uses=tuple(uses), clearance=tuple(clearance), rear_headway=1.5, fixed=tuple([None] * n),
-        counted=tuple([True] * n), n_resources=4,
+        lane=tuple(lanes),
+        earliest=tuple(earliest),
+        latest=tuple([float("inf")] * n),
+        reference=tuple(reference),
+        uses=tuple(uses),
+        clearance=tuple(clearance),
+        rear_headway=1.5,
+        fixed=tuple([None] * n),
+        counted=tuple([True] * n),
+        n_resources=4,
     )
     return ZoneSnapshot(t, "arrival", tuple(vehicles), problem, (), tuple(range(n)))
 
@@ -85,10 +92,13 @@ def contract_snapshot(rng: random.Random, n: int, *, reason: str = "period", tig
     )
     problem = dataclasses.replace(p, fixed=tuple(fixed), latest=tuple(latest))
     return dataclasses.replace(
-        base, reason=reason, vehicles=vehicles, problem=problem,
-        current_order=tuple(range(n_planned)), new=tuple(range(n_planned, n)),
+        base,
+        reason=reason,
+        vehicles=vehicles,
+        problem=problem,
+        current_order=tuple(range(n_planned)),
+        new=tuple(range(n_planned, n)),
     )
-
 
 
 def _build(registry, plugin, params: dict[str, Any] | None, seed: int):
@@ -107,8 +117,10 @@ def _same_lane_order_kept(snap: ZoneSnapshot, order) -> bool:
     by_lane: dict[int, list[int]] = {}
     for i in order:
         by_lane.setdefault(snap.problem.lane[i], []).append(i)
-    return all([snap.vehicles[i].distance_m for i in m] == sorted(snap.vehicles[i].distance_m for i in m)
-               for m in by_lane.values())
+    return all(
+        [snap.vehicles[i].distance_m for i in m] == sorted(snap.vehicles[i].distance_m for i in m)
+        for m in by_lane.values()
+    )
 
 
 def check_strategy(strategy, *, params: dict[str, Any] | None = None, cases: int = 25, seed: int = 7) -> None:
@@ -176,10 +188,22 @@ def check_controller(controller, *, params: dict[str, Any] | None = None, cases:
         rng = random.Random(2000 + case)
         distance, speed = rng.uniform(80.0, 250.0), rng.uniform(5.0, vehicle.v_max)
         vc = vehicle.crossing_speed
-        lo = earliest_trackable_arrival(distance=distance, speed=speed, crossing_speed=vc, v_max=vehicle.v_max,
-                                        a_max=vehicle.a_max, a_min=vehicle.a_min)
-        hi = latest_arrival(distance=distance, speed=speed, crossing_speed=vc, v_min=vehicle.v_min, a_max=vehicle.a_max,
-                            a_min=vehicle.a_min)
+        lo = earliest_trackable_arrival(
+            distance=distance,
+            speed=speed,
+            crossing_speed=vc,
+            v_max=vehicle.v_max,
+            a_max=vehicle.a_max,
+            a_min=vehicle.a_min,
+        )
+        hi = latest_arrival(
+            distance=distance,
+            speed=speed,
+            crossing_speed=vc,
+            v_min=vehicle.v_min,
+            a_max=vehicle.a_max,
+            a_min=vehicle.a_min,
+        )
         if not (math.isfinite(lo) and hi >= lo):
             continue
         target = lo + rng.uniform(0.0, min(hi - lo, 10.0))
@@ -189,11 +213,21 @@ def check_controller(controller, *, params: dict[str, Any] | None = None, cases:
             traj = ctrl.plan(t0=0.0, distance=distance, speed=speed, arrival_time=target, final_speed=vc, limits=limits)
             t, x, v, accs = 0.0, 0.0, speed, []
             while x < distance and t < target + 30.0:
-                a = ctrl.command(t=t, dt=dt, distance=distance - x, speed=v, trajectory=traj, leader_gap=None,
-                                 leader_speed=None, limits=limits)
+                a = ctrl.command(
+                    t=t,
+                    dt=dt,
+                    distance=distance - x,
+                    speed=v,
+                    trajectory=traj,
+                    leader_gap=None,
+                    leader_speed=None,
+                    limits=limits,
+                )
                 if not math.isfinite(a) or a < limits.a_min - 1e-6 or a > limits.a_max + 1e-6:
-                    raise ContractError(f"case {case}: command returned {a!r} m/s², outside "
-                                        f"[{limits.a_min}, {limits.a_max}] at t={t:.1f}")
+                    raise ContractError(
+                        f"case {case}: command returned {a!r} m/s², outside "
+                        f"[{limits.a_min}, {limits.a_max}] at t={t:.1f}"
+                    )
                 v_next = max(v + a * dt, 0.0)
                 x += (v + v_next) / 2 * dt
                 v, t = v_next, t + dt

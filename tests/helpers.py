@@ -62,10 +62,21 @@ def interrupt_at(tmp_path, moment: str, *, args=(), sigint_ignored: bool = False
     ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else None
     cmd = [sys.executable, "-m", "cavsumo", "run", "--duration", "60", *args, "--out", str(out)]
     with err_path.open("w") as err:
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err, stdin=subprocess.DEVNULL,
-                                preexec_fn=ignore, start_new_session=whole_group)
+        proc = subprocess.Popen(
+            cmd,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+            stdin=subprocess.DEVNULL,
+            preexec_fn=ignore,
+            start_new_session=whole_group,
+        )
     try:
-        wait_for(lambda: at_moment() or proc.poll() is not None, timeout_s=INTERRUPT_TIMEOUT_S, what=f"the run to reach {moment}")
+        wait_for(
+            lambda: at_moment() or proc.poll() is not None,
+            timeout_s=INTERRUPT_TIMEOUT_S,
+            what=f"the run to reach {moment}",
+        )
         assert proc.poll() is None, f"the run ended before {moment}: {err_path.read_text()}"
         if whole_group:
             os.killpg(proc.pid, signal.SIGINT)

@@ -17,8 +17,10 @@ from cavsumo.scheduling.bounds import latest_arrival
 
 # ---- the rule, without SUMO -----------------------------------------------------------
 def test_admission_time_is_the_append_time_or_none_past_the_latest():
-    planned = [Reservation(lane=0, arrival=30.0, uses=((0, 0.0), (1, 1.0)), clearance=1.5),
-               Reservation(lane=1, arrival=31.0, uses=((1, 0.0),), clearance=2.5)]
+    planned = [
+        Reservation(lane=0, arrival=30.0, uses=((0, 0.0), (1, 1.0)), clearance=1.5),
+        Reservation(lane=1, arrival=31.0, uses=((1, 0.0),), clearance=2.5),
+    ]
     state = planned_state(resource_free=[-math.inf, -math.inf], lane_last={}, planned=planned)
     # same lane as the first: after it by the rear headway (30 + 2) ...
     cand = Candidate(lane=0, earliest=20.0, latest=40.0, uses=((0, 0.0),), clearance=1.5)
@@ -47,8 +49,11 @@ def test_room_to_enter_is_the_krauss_safe_speed():
 
 
 def test_poisson_arrivals_are_seeded_poisson_and_named_like_sumo_flows():
-    flows = [Flow("N_left_0", "N", "x", "left", ("a", "x"), 0.1), Flow("N_straight_1", "N", "y", "straight", ("a", "y"), 0.2),
-             Flow("E_right_2", "E", "z", "right", ("b", "z"), 0.05)]
+    flows = [
+        Flow("N_left_0", "N", "x", "left", ("a", "x"), 0.1),
+        Flow("N_straight_1", "N", "y", "straight", ("a", "y"), 0.2),
+        Flow("E_right_2", "E", "z", "right", ("b", "z"), 0.05),
+    ]
     a = poisson_arrivals(flows, duration_s=20000.0, seed=3)
     assert a == poisson_arrivals(flows, duration_s=20000.0, seed=3)
     assert a != poisson_arrivals(flows, duration_s=20000.0, seed=4)
@@ -68,7 +73,9 @@ def test_poisson_arrivals_are_seeded_poisson_and_named_like_sumo_flows():
 def test_admission_setting_is_checked_and_resolved():
     assert Scenario().admission == "insertion"
     assert Scenario(vehicle=VehicleConfig(v_min=5.0)).admission == "feasible"
-    assert Scenario(vehicle=VehicleConfig(v_min=5.0), demand=DemandConfig(admission="insertion")).admission == "insertion"
+    assert (
+        Scenario(vehicle=VehicleConfig(v_min=5.0), demand=DemandConfig(admission="insertion")).admission == "insertion"
+    )
     with pytest.raises(ConfigError, match="demand.admission"):
         DemandConfig(admission="maybe")
     with pytest.raises(ConfigError, match="generated cross"):
@@ -78,9 +85,13 @@ def test_admission_setting_is_checked_and_resolved():
 # ---- real SUMO above capacity -----------------------------------------------------------
 def _saturated(strategy: str, seed: int = 1) -> Scenario:
     """0.5 veh/s per lane (the paper's fairness setting), v_min 5 m/s, a 30 m conflict zone."""
-    return Scenario(run=RunConfig(duration_s=240.0, seed=seed), network=NetworkConfig(conflict_zone_m=30.0),
-                    demand=DemandConfig(rates_veh_h=(1800.0,) * 4), vehicle=VehicleConfig(v_min=5.0),
-                    headway=HeadwayConfig(left_s=2.5)).replace(strategy=strategy)
+    return Scenario(
+        run=RunConfig(duration_s=240.0, seed=seed),
+        network=NetworkConfig(conflict_zone_m=30.0),
+        demand=DemandConfig(rates_veh_h=(1800.0,) * 4),
+        vehicle=VehicleConfig(v_min=5.0),
+        headway=HeadwayConfig(left_s=2.5),
+    ).replace(strategy=strategy)
 
 
 @pytest.fixture(scope="module", params=["fifo", "dr"])
@@ -134,8 +145,11 @@ def test_earliest_arrival_rule_at_low_demand(tmp_path, rule):
     """CAVs entering at 13 m/s with 13 m/s to cross: "entry_speed" lets an unhindered CAV hold its
     speed (energy ~0, delay = L/v0 - sigma against the fastest arrival), "fastest" plans the
     bang-cruise-bang arrival (delay ~0, energy spent speeding up and braking back)."""
-    sc = Scenario(run=RunConfig(duration_s=200.0, seed=4), demand=DemandConfig(rates_veh_h=(60.0,) * 4),
-                  vehicle=VehicleConfig(entry_speed=13.0, crossing_speed=13.0, earliest_arrival=rule))
+    sc = Scenario(
+        run=RunConfig(duration_s=200.0, seed=4),
+        demand=DemandConfig(rates_veh_h=(60.0,) * 4),
+        vehicle=VehicleConfig(entry_speed=13.0, crossing_speed=13.0, earliest_arrival=rule),
+    )
     res = run_scenario(sc, out_dir=tmp_path / rule)
     v = res.vehicles[res.vehicles["crossed"]]
     assert res.summary["collisions"] == 0 and len(v) >= 5
@@ -164,8 +178,10 @@ def late_strategy():
 
         def plan(self, snapshot):
             p = append_new(snapshot)
-            late = [a if i not in snapshot.new else max(a, snapshot.problem.latest[i] + 5.0)
-                    for i, a in zip(p.order, p.arrivals)]
+            late = [
+                a if i not in snapshot.new else max(a, snapshot.problem.latest[i] + 5.0)
+                for i, a in zip(p.order, p.arrivals)
+            ]
             return CrossingPlan(p.order, tuple(late), p.objective_s, 1)
 
     yield "test-late"
@@ -176,8 +192,11 @@ def late_strategy():
 def test_a_plan_past_the_latest_arrival_is_replaced_by_the_current_plan(tmp_path, late_strategy):
     """With v_min > 0 a CAV cannot arrive later than its latest; the runner keeps the current plan
     (new CAVs appended, FIFO's rule) instead of planning them to the latest, off the schedule."""
-    base = Scenario(run=RunConfig(duration_s=150.0, seed=5), demand=DemandConfig(rates_veh_h=(450.0,) * 4),
-                    vehicle=VehicleConfig(v_min=5.0))
+    base = Scenario(
+        run=RunConfig(duration_s=150.0, seed=5),
+        demand=DemandConfig(rates_veh_h=(450.0,) * 4),
+        vehicle=VehicleConfig(v_min=5.0),
+    )
     late = run_scenario(base.replace(strategy=late_strategy), out_dir=tmp_path / "late")
     fifo = run_scenario(base.replace(strategy="fifo"), out_dir=tmp_path / "fifo")
     assert late.summary["plans_rejected"] == late.summary["decisions"] > 20  # every decision (each has a new CAV)

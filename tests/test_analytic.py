@@ -143,7 +143,9 @@ def test_unconstrained_matches_closed_form(L, v0, vc, T):
 
 
 def test_energy_unconstrained_zero_for_constant_speed():
-    assert energy_unconstrained(distance=150.0, speed=10.0, duration=15.0, final_speed=10.0) == pytest.approx(0.0, abs=1e-12)
+    assert energy_unconstrained(distance=150.0, speed=10.0, duration=15.0, final_speed=10.0) == pytest.approx(
+        0.0, abs=1e-12
+    )
 
 
 # ---------------------------------------------------------------- constrained cases by hand
@@ -296,12 +298,21 @@ def qp_energy(L, v0, vc, T, lim, N=100):
     constraints = [
         {"type": "ineq", "fun": lambda v: Dm @ v + off - lim.a_min * h, "jac": lambda v: Dm},
         {"type": "ineq", "fun": lambda v: lim.a_max * h - Dm @ v - off, "jac": lambda v: -Dm},
-        {"type": "eq", "fun": lambda v: np.array([h * v.sum() + h * (v0 + vc) / 2 - L]), "jac": lambda v: np.full((1, n), h)},
+        {
+            "type": "eq",
+            "fun": lambda v: np.array([h * v.sum() + h * (v0 + vc) / 2 - L]),
+            "jac": lambda v: np.full((1, n), h),
+        },
     ]
     start = np.clip(np.linspace(v0, vc, N + 1)[1:-1], lo_v, hi_v)
     res = optimize.minimize(
-        energy, start, jac=grad, method="SLSQP", bounds=optimize.Bounds(np.full(n, lo_v), np.full(n, hi_v)),
-        constraints=constraints, options={"maxiter": 500, "ftol": 1e-12},
+        energy,
+        start,
+        jac=grad,
+        method="SLSQP",
+        bounds=optimize.Bounds(np.full(n, lo_v), np.full(n, hi_v)),
+        constraints=constraints,
+        options={"maxiter": 500, "ftol": 1e-12},
     )
     assert res.success, res.message
     return float(res.fun)

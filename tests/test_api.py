@@ -33,8 +33,11 @@ def test_run_from_a_toml_file_and_a_sweep_from_a_dict(tmp_path):
     assert sc.run.seed == 3
     res = cavsumo.run(path, out_dir=tmp_path / "r")
     assert res.summary["seed"] == 3
-    df = cavsumo.sweep({"run": {"duration_s": 60.0}, "sweep": {"seeds": [1], "grid": {"strategy": ["fifo", "dr"]}}},
-                       out_dir=tmp_path / "sw", workers=2)
+    df = cavsumo.sweep(
+        {"run": {"duration_s": 60.0}, "sweep": {"seeds": [1], "grid": {"strategy": ["fifo", "dr"]}}},
+        out_dir=tmp_path / "sw",
+        workers=2,
+    )
     assert list(df["status"]) == ["complete", "complete"] and set(df["strategy"]) == {"fifo", "dr"}
 
 

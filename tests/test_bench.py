@@ -57,11 +57,14 @@ def exit_code(argv) -> int:
         return int(exc.code)
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--sizes", "0,5"], "sizes must be >= 1"),
-    (["--sizes", "five"], "expected comma-separated integers"),
-    (["--exact-budget-s", "0"], "--exact-budget-s must be > 0"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--sizes", "0,5"], "sizes must be >= 1"),
+        (["--sizes", "five"], "expected comma-separated integers"),
+        (["--exact-budget-s", "0"], "--exact-budget-s must be > 0"),
+    ],
+)
 def test_bench_rejects_impossible_options(argv, message, capsys):
     assert exit_code(["bench", "optimality", *argv]) == 2
     assert message in capsys.readouterr().err

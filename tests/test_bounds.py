@@ -23,8 +23,12 @@ def sigma(L, v0, **kw):
 
 def sigma_hat(L, v0, vc, **kw):
     return earliest_trackable_arrival(
-        distance=L, speed=v0, crossing_speed=vc, v_max=kw.get("v_max", VMAX),
-        a_max=kw.get("a_max", A), a_min=kw.get("a_min", -D),
+        distance=L,
+        speed=v0,
+        crossing_speed=vc,
+        v_max=kw.get("v_max", VMAX),
+        a_max=kw.get("a_max", A),
+        a_min=kw.get("a_min", -D),
     )
 
 

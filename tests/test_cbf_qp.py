@@ -49,7 +49,9 @@ def test_tracks_reference_without_leader():
     x, v, dt = 0.0, 15.0, 0.1
     for k in range(200):
         t = k * dt
-        u = ctrl.command(t=t, dt=dt, distance=250 - x, speed=v, trajectory=traj, leader_gap=None, leader_speed=None, limits=limits())
+        u = ctrl.command(
+            t=t, dt=dt, distance=250 - x, speed=v, trajectory=traj, leader_gap=None, leader_speed=None, limits=limits()
+        )
         v_new = v + u * dt
         x += (v + v_new) / 2 * dt
         v = v_new
@@ -61,7 +63,9 @@ def test_rear_barrier_brakes_for_a_close_leader():
     ctrl = CbfQpController(vehicle=VehicleConfig())
     traj = energy_optimal(t0=0.0, distance=200.0, speed=15.0, arrival_time=200 / 15, final_speed=15.0, limits=limits())
     # leader 30 m ahead at 14 m/s: b = 30 − 2.5 − 1.8·15 = 0.5, the CBF asks u <= -0.417
-    u = ctrl.command(t=0.0, dt=0.1, distance=200.0, speed=15.0, trajectory=traj, leader_gap=30.0, leader_speed=14.0, limits=limits())
+    u = ctrl.command(
+        t=0.0, dt=0.1, distance=200.0, speed=15.0, trajectory=traj, leader_gap=30.0, leader_speed=14.0, limits=limits()
+    )
     b = 30.0 - 2.5 - 1.8 * 15.0
     assert u == pytest.approx((14.0 - 15.0 + 0.5 * b) / 1.8)
     assert ctrl.fallbacks == 0
@@ -70,7 +74,9 @@ def test_rear_barrier_brakes_for_a_close_leader():
 def test_conflicting_rows_fall_back_to_full_braking_and_are_counted():
     ctrl = CbfQpController(vehicle=VehicleConfig())
     traj = energy_optimal(t0=0.0, distance=200.0, speed=15.0, arrival_time=200 / 15, final_speed=15.0, limits=limits())
-    u = ctrl.command(t=0.0, dt=0.1, distance=200.0, speed=15.0, trajectory=traj, leader_gap=3.0, leader_speed=0.0, limits=limits())
+    u = ctrl.command(
+        t=0.0, dt=0.1, distance=200.0, speed=15.0, trajectory=traj, leader_gap=3.0, leader_speed=0.0, limits=limits()
+    )
     assert u == -3.0
     assert ctrl.fallbacks == 1
 
@@ -78,7 +84,9 @@ def test_conflicting_rows_fall_back_to_full_braking_and_are_counted():
 def test_speed_barriers_keep_speed_in_bounds():
     ctrl = CbfQpController(vehicle=VehicleConfig())
     traj = energy_optimal(t0=0.0, distance=200.0, speed=15.0, arrival_time=200 / 15, final_speed=15.0, limits=limits())
-    u = ctrl.command(t=0.0, dt=0.1, distance=200.0, speed=15.0, trajectory=traj, leader_gap=None, leader_speed=None, limits=limits())
+    u = ctrl.command(
+        t=0.0, dt=0.1, distance=200.0, speed=15.0, trajectory=traj, leader_gap=None, leader_speed=None, limits=limits()
+    )
     assert 15.0 + u * 0.1 <= 15.0 + 1e-12
 
 

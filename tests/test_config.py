@@ -1,12 +1,12 @@
 """Scenario loading: defaults, strict validation, round trip."""
 
+import tomllib
 from pathlib import Path
 
 import pytest
 
 from cavsumo.config import Scenario, dump_scenario, load_scenario, scenario_from_dict
 from cavsumo.errors import ConfigError
-import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 

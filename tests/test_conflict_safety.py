@@ -52,6 +52,7 @@ def models(nets):
 
 # --------------------------------------------------------------------------- the paper's bare model
 
+
 def _quadrant(x: float, y: float) -> int:
     return QUADRANTS.index(("N" if y >= 0 else "S") + ("E" if x >= 0 else "W"))
 
@@ -74,6 +75,7 @@ def paper_subzones(model) -> ConflictModel:
 
 
 # --------------------------------------------------------------------------- kinematics and the check
+
 
 def centre_points(m, s: np.ndarray) -> np.ndarray:
     """Points of m's centre line at lane positions s (any shape), straight on beyond both ends."""
@@ -112,18 +114,32 @@ def min_distance(mi, ai: float, mj, aj: float, v: float) -> float:
     return float(np.sqrt((dx * dx + dy * dy).min()))
 
 
-def schedule(model, cm: ConflictModel, movements: list[int], earliest: list[float], v: float,
-             rng: np.random.Generator | None = None, headway: float = HEADWAY) -> list[float]:
+def schedule(
+    model,
+    cm: ConflictModel,
+    movements: list[int],
+    earliest: list[float],
+    v: float,
+    rng: np.random.Generator | None = None,
+    headway: float = HEADWAY,
+) -> list[float]:
     """Arrival times at the stop line of a random order that keeps each lane's order
     (without ``rng``: the order given)."""
     lanes = sorted({m.from_lane for m in model.movements})
     n = len(movements)
     lane = [lanes.index(model.movements[k].from_lane) for k in movements]
     problem = SchedulingProblem(
-        lane=tuple(lane), earliest=tuple(earliest), latest=(math.inf,) * n, reference=tuple(earliest),
+        lane=tuple(lane),
+        earliest=tuple(earliest),
+        latest=(math.inf,) * n,
+        reference=tuple(earliest),
         uses=tuple(tuple((r, s / v) for r, s in cm.uses[k]) for k in movements),
-        clearance=(headway,) * n, rear_headway=headway, fixed=(None,) * n, counted=(True,) * n,
-        n_resources=len(cm.resources))
+        clearance=(headway,) * n,
+        rear_headway=headway,
+        fixed=(None,) * n,
+        counted=(True,) * n,
+        n_resources=len(cm.resources),
+    )
     queues: dict[int, list[int]] = {}
     for i in sorted(range(n), key=lambda i: earliest[i]):  # a lane's CAVs in the order they arrive
         queues.setdefault(lane[i], []).append(i)
@@ -163,6 +179,7 @@ def worst_case(model, cm: ConflictModel, v: float, *, seed: int, cases: int = CA
 
 
 # --------------------------------------------------------------------------- tests
+
 
 def test_checker_sees_a_crossing_and_a_safe_pass(models):
     m = models["default"]

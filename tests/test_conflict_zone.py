@@ -62,7 +62,9 @@ def test_too_small_a_junction_is_a_one_line_network_error(tmp_path):
     text = str(info.value)
     assert "network.conflict_zone_m" in text and "14.40 m" in text and "\n" not in text
     # within the 0.5 m tolerance of the default size it is built
-    assert all(abs(p - 14.0) <= 0.5 for p in straight_paths(build_cross(lengths=LENGTHS, out_dir=tmp_path, conflict_zone=14.0)))
+    assert all(
+        abs(p - 14.0) <= 0.5 for p in straight_paths(build_cross(lengths=LENGTHS, out_dir=tmp_path, conflict_zone=14.0))
+    )
 
 
 @pytest.mark.parametrize("bad", [-1.0, 100.5, math.nan, math.inf, "x"])
@@ -90,11 +92,14 @@ def test_cli_network_builds_the_size(tmp_path):
     assert all(abs(p - 30.0) <= 0.5 for p in straight_paths(tmp_path / "net.xml"))
 
 
-@pytest.mark.parametrize("argv, fragment", [
-    (["--conflict-zone", "10"], "network.conflict_zone_m"),
-    (["--conflict-zone", "500"], "network.conflict_zone_m"),
-    (["--net", "city.net.xml", "--junction", "J1", "--conflict-zone", "30"], "applies to the generated cross only"),
-])
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["--conflict-zone", "10"], "network.conflict_zone_m"),
+        (["--conflict-zone", "500"], "network.conflict_zone_m"),
+        (["--net", "city.net.xml", "--junction", "J1", "--conflict-zone", "30"], "applies to the generated cross only"),
+    ],
+)
 def test_cli_run_bad_conflict_zone_is_one_line_exit_2(tmp_path, capsys, argv, fragment):
     out = tmp_path / "never"
     assert main(["run", *argv, "--duration", "10", "--out", str(out)]) == 2
@@ -109,8 +114,11 @@ def test_cli_run_bad_conflict_zone_is_one_line_exit_2(tmp_path, capsys, argv, fr
 def test_large_junction_runs_without_collisions(tmp_path, size, conflict_model, seed):
     """450 veh/h per lane for 600 s. Before the subzone model was made safe, its bare
     quadrants gave 0/0/0 collisions at 30 m and 18/34/37 at 45 m (seeds 1-3, 1200 s)."""
-    sc = Scenario(run=RunConfig(duration_s=600.0, seed=seed), demand=DemandConfig(rates_veh_h=(450.0,) * 4),
-                  network=NetworkConfig(conflict_zone_m=size, conflict_model=conflict_model))
+    sc = Scenario(
+        run=RunConfig(duration_s=600.0, seed=seed),
+        demand=DemandConfig(rates_veh_h=(450.0,) * 4),
+        network=NetworkConfig(conflict_zone_m=size, conflict_model=conflict_model),
+    )
     from cavsumo.pipeline import run_scenario
 
     result = run_scenario(sc, out_dir=tmp_path / "run")

@@ -18,7 +18,9 @@ def intended_departures(tmp_path, demand: DemandConfig, duration: float, seed: i
     """Run SUMO, remove each CAV as it is inserted, and return intended departs per movement."""
     net = build_cross(lengths=(250, 250, 250, 250), out_dir=tmp_path)
     model = load_intersection(net)
-    flows = make_flows(model, {a.name: (a.edge_id,) for a in model.approaches}, approach_rates(model, demand, generated=True), demand)
+    flows = make_flows(
+        model, {a.name: (a.edge_id,) for a in model.approaches}, approach_rates(model, demand, generated=True), demand
+    )
     routes = write_routes(flows=flows, vehicle=VehicleConfig(), duration_s=duration, path=tmp_path / "r.rou.xml")
     sumo.start(net=net, routes=tmp_path / "r.rou.xml", out_dir=tmp_path, step_s=0.1, seed=seed, duration_s=duration)
     times: dict[int, list[float]] = {}
@@ -27,7 +29,9 @@ def intended_departures(tmp_path, demand: DemandConfig, duration: float, seed: i
             sumo.step()
             for vid in sumo.simulation.getDepartedIDList():
                 f = routes[sumo.vehicle.getRouteID(vid)]
-                m = next(m.index for m in model.movements if m.approach == f.approach and edge_of(m.to_lane) == f.to_edge)
+                m = next(
+                    m.index for m in model.movements if m.approach == f.approach and edge_of(m.to_lane) == f.to_edge
+                )
                 times.setdefault(m, []).append(sumo.vehicle.getDeparture(vid) - sumo.vehicle.getDepartDelay(vid))
                 sumo.vehicle.remove(vid)
     finally:

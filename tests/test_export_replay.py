@@ -3,8 +3,8 @@
 import json
 import os
 import re
-import signal
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
@@ -179,7 +179,9 @@ def _gui_run(cmd: list[str], *, env: dict, timeout_s: float = 120.0, tries: int 
     hangs at start-up or close (seen once in ~10 suite runs, never in the replay itself): such
     a try is killed with its whole group and run again; a second hang fails the test."""
     for attempt in range(tries):
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True
+        )
         try:
             out, err = proc.communicate(timeout=timeout_s)
             return subprocess.CompletedProcess(cmd, proc.returncode, out, err)

@@ -24,9 +24,7 @@ def test_fifo_never_changes_planned_times():
     first = fifo.plan(snap)
     planned = dict(zip(first.order, first.arrivals))
     # the first 6 are planned; the last 4 arrive now
-    vehicles = tuple(
-        dataclasses.replace(v, planned=planned[i]) if i < 6 else v for i, v in enumerate(snap.vehicles)
-    )
+    vehicles = tuple(dataclasses.replace(v, planned=planned[i]) if i < 6 else v for i, v in enumerate(snap.vehicles))
     snap2 = dataclasses.replace(snap, vehicles=vehicles, current_order=tuple(range(6)), new=(6, 7, 8, 9))
     second = fifo.plan(snap2)
     again = dict(zip(second.order, second.arrivals))

@@ -44,8 +44,17 @@ def test_the_constrained_plan_keeps_the_distance_and_the_arrival(delay):
     dist = 250.0 + behind
     path = LeaderPath(offset=dist - 250.0, path=lead)
     arrival = 60.0 + delay
-    plan = follow_plan(energy_optimal, t0=t0, distance=dist, speed=15.0, arrival_time=arrival, final_speed=VC, limits=LIM,
-                       leader=path, spacing=SPACING)
+    plan = follow_plan(
+        energy_optimal,
+        t0=t0,
+        distance=dist,
+        speed=15.0,
+        arrival_time=arrival,
+        final_speed=VC,
+        limits=LIM,
+        leader=path,
+        spacing=SPACING,
+    )
     assert plan.following
     ts, x, v = _sample(plan, t0, arrival)
     xl = np.array([path.offset + lead.position(t) for t in ts])
@@ -59,8 +68,17 @@ def test_the_constrained_plan_keeps_the_distance_and_the_arrival(delay):
 def test_a_free_plan_is_kept_when_it_is_far_enough_behind():
     lead = energy_optimal(t0=0.0, distance=250.0, speed=15.0, arrival_time=250.0 / 15.0, final_speed=VC, limits=LIM)
     path = LeaderPath(offset=0.0, path=lead)
-    plan = follow_plan(energy_optimal, t0=0.0, distance=250.0 - 0.0 + 0.0 + 40.0, speed=15.0, arrival_time=290.0 / 15.0 + 1.0,
-                       final_speed=VC, limits=LIM, leader=LeaderPath(offset=40.0, path=lead), spacing=SPACING)
+    plan = follow_plan(
+        energy_optimal,
+        t0=0.0,
+        distance=250.0 - 0.0 + 0.0 + 40.0,
+        speed=15.0,
+        arrival_time=290.0 / 15.0 + 1.0,
+        final_speed=VC,
+        limits=LIM,
+        leader=LeaderPath(offset=40.0, path=lead),
+        spacing=SPACING,
+    )
     assert not plan.following
     assert path.offset == 0.0
 
@@ -69,8 +87,17 @@ def test_an_arrival_that_leaves_no_braking_margin_is_refused_with_the_free_plan(
     """10 m behind a leader at the same speed, with an arrival that forbids slowing down."""
     lead = constant_speed(t0=0.0, speed=VC)
     with pytest.raises(RearEndInfeasible) as info:
-        follow_plan(energy_optimal, t0=0.0, distance=100.0, speed=15.0, arrival_time=100.0 / 15.0, final_speed=VC, limits=LIM,
-                    leader=LeaderPath(offset=10.0, path=lead), spacing=SPACING)
+        follow_plan(
+            energy_optimal,
+            t0=0.0,
+            distance=100.0,
+            speed=15.0,
+            arrival_time=100.0 / 15.0,
+            final_speed=VC,
+            limits=LIM,
+            leader=LeaderPath(offset=10.0, path=lead),
+            spacing=SPACING,
+        )
     assert isinstance(info.value, InfeasibleError)
     assert abs(info.value.free.end - 100.0 / 15.0) < 1e-9
 
@@ -81,8 +108,17 @@ def test_a_follower_queued_a_centimetre_too_close_still_gets_a_plan():
     case, from an MCTS run at 1800 veh/h/lane, used to end unresolved)."""
     lead = energy_optimal(t0=76.0, distance=178.3185, speed=0.0, arrival_time=120.3799, final_speed=VC, limits=LIM)
     leader = LeaderPath(offset=7.9898, path=lead)
-    plan = follow_plan(energy_optimal, t0=76.0, distance=186.3083, speed=0.0, arrival_time=123.9706, final_speed=VC,
-                       limits=LIM, leader=leader, spacing=SPACING)
+    plan = follow_plan(
+        energy_optimal,
+        t0=76.0,
+        distance=186.3083,
+        speed=0.0,
+        arrival_time=123.9706,
+        final_speed=VC,
+        limits=LIM,
+        leader=leader,
+        spacing=SPACING,
+    )
     assert abs(plan.end - 123.9706) < 1e-9
     ts, x, _ = _sample(plan, 76.0, 123.9706)
     assert (np.array([leader.offset + lead.position(t) for t in ts]) - x).min() >= SPACING - 0.02

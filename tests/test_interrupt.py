@@ -94,14 +94,20 @@ def test_ctrl_c_while_python_shuts_down_is_never_exit_0(tmp_path):
     """After main() returned, a SIGINT used to land in an atexit callback ("Exception ignored")
     and the process exited 0; now it ends the process by SIGINT (the shell's 130)."""
     err_path = tmp_path / "stderr.txt"
-    code = ("import atexit, runpy, sys; from cavsumo.checkpoints import checkpoint; atexit.register(checkpoint, 'exit'); "
-            "sys.argv = ['cavsumo', 'strategies']; runpy.run_module('cavsumo', run_name='__main__')")
+    code = (
+        "import atexit, runpy, sys; from cavsumo.checkpoints import checkpoint; atexit.register(checkpoint, 'exit'); "
+        "sys.argv = ['cavsumo', 'strategies']; runpy.run_module('cavsumo', run_name='__main__')"
+    )
     with err_path.open("w") as err:
-        proc = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, ENV: "exit"}, stdout=subprocess.DEVNULL,
-                                stderr=err)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", code], env={**os.environ, ENV: "exit"}, stdout=subprocess.DEVNULL, stderr=err
+        )
     try:
-        wait_for(lambda: "checkpoint exit:" in err_path.read_text() or proc.poll() is not None, timeout_s=INTERRUPT_TIMEOUT_S,
-                 what="the process to shut down")
+        wait_for(
+            lambda: "checkpoint exit:" in err_path.read_text() or proc.poll() is not None,
+            timeout_s=INTERRUPT_TIMEOUT_S,
+            what="the process to shut down",
+        )
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=INTERRUPT_TIMEOUT_S)
     finally:
@@ -130,5 +136,7 @@ def test_without_the_hook_no_checkpoint_waits():
     """Outside tests (the variable unset) checkpoint() is one comparison and returns at once."""
     code = "from cavsumo.checkpoints import NAMES, checkpoint; [checkpoint(n) for n in NAMES * 1000]; print('ok')"
     env = {k: v for k, v in os.environ.items() if k != ENV}
-    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=INTERRUPT_TIMEOUT_S)
+    done = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=INTERRUPT_TIMEOUT_S
+    )
     assert done.returncode == 0 and done.stdout.strip() == "ok" and "checkpoint" not in done.stderr

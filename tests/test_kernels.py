@@ -123,8 +123,10 @@ def test_compiled_mcts_at_least_matches_the_python_kernel_on_dense_snapshots():
     gaps = []
     for k in range(6):
         snap = draw_snapshot(rng=rng, n=20, model=model, scenario=sc)
-        j = {kern: STRATEGIES.create("mcts", {"kernel": kern, "iterations": 150}, seed=k).plan(snap).objective_s
-             for kern in ("compiled", "python")}
+        j = {
+            kern: STRATEGIES.create("mcts", {"kernel": kern, "iterations": 150}, seed=k).plan(snap).objective_s
+            for kern in ("compiled", "python")
+        }
         gaps.append((j["compiled"] - j["python"]) / j["python"])
     assert np.mean(gaps) <= 0.01
 
@@ -148,7 +150,8 @@ def test_reference_order_is_the_compiled_seed():
     plan = mcts(iterations=0, budget_ms=1e-6).plan(snap)
     ref = reference_order(snap)
     assert plan.objective_s <= objective(snap.problem, ref, arrival_times(snap.problem, ref)) + 1e-9 or not feasible(
-        snap.problem, ref, arrival_times(snap.problem, ref))
+        snap.problem, ref, arrival_times(snap.problem, ref)
+    )
 
 
 @pytest.mark.sumo

@@ -56,6 +56,7 @@ def sumo_foes(model, node) -> set[tuple[int, int]]:
 
 # --------------------------------------------------------------------------- build
 
+
 @pytest.mark.parametrize("name", sorted(PAPER_GEOMETRIES))
 def test_paper_lane_lengths(paper_nets, name):
     got = lane_lengths(paper_nets[name])
@@ -73,7 +74,9 @@ def test_random_geometry_lengths(tmp_path):
         assert got[f"{approach}_in"] == pytest.approx(want, abs=0.01)
         assert got[f"{approach}_out"] == pytest.approx(61.234, abs=0.01)
     m = load_intersection(net)
-    assert {a.name: a.zone_length for a in m.approaches} == pytest.approx(dict(zip(build.APPROACHES, lengths)), abs=0.01)
+    assert {a.name: a.zone_length for a in m.approaches} == pytest.approx(
+        dict(zip(build.APPROACHES, lengths)), abs=0.01
+    )
 
 
 def test_rebuild_is_byte_identical(paper_nets, tmp_path):
@@ -110,8 +113,17 @@ def test_junction_type_and_connections(paper_nets):
     assert all(lane.getSpeed() == 15.0 for e in net.getEdges() for lane in e.getLanes())
 
 
-@pytest.mark.parametrize("bad", [(250, 250, 250), (250, 250, 250, 5.0), (250, 250, 250, math.inf),
-                                 (250, 250, 250, math.nan), (250, -1, 250, 250), (250, "x", 250, 250)])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        (250, 250, 250),
+        (250, 250, 250, 5.0),
+        (250, 250, 250, math.inf),
+        (250, 250, 250, math.nan),
+        (250, -1, 250, 250),
+        (250, "x", 250, 250),
+    ],
+)
 def test_bad_lengths_rejected(tmp_path, bad):
     with pytest.raises(ValueError):
         build_cross(lengths=bad, out_dir=tmp_path)
@@ -133,6 +145,7 @@ def test_netconvert_failure_is_one_line_network_error(tmp_path):
 
 
 # --------------------------------------------------------------------------- model
+
 
 def test_approaches_and_movements(model):
     assert model.junction_id == "C"
@@ -183,7 +196,7 @@ def test_geometry_model_matches_sumo_foes(model, centre):
     assert len(kinds["cross"]) == 16
     near = {tuple(sorted(model.movements[m].label for m in geo.users(r))) for r in kinds["near"]}
     assert near == {tuple(sorted(p)) for p in OPPOSING_LEFTS}
-    merge_pairs = {(a, b) for r in kinds["merge"] for k, a in enumerate(geo.users(r)) for b in geo.users(r)[k + 1:]}
+    merge_pairs = {(a, b) for r in kinds["merge"] for k, a in enumerate(geo.users(r)) for b in geo.users(r)[k + 1 :]}
     assert len(merge_pairs) == 12 and merge_pairs <= foes  # SUMO lists merges as foes
     # no movement pair from the same approach conflicts
     assert all(model.movements[i].approach != model.movements[j].approach for i, j in foes)
@@ -247,7 +260,13 @@ def test_subzone_model(model):
     # from its left (which passes the same quadrant near the centre)
     nw = sub.resources.index("NW")
     assert {model.movements[m].label for m in sub.users(nw)} == {
-        "N.right", "N.straight", "N.left", "E.straight", "S.left", "W.left"}
+        "N.right",
+        "N.straight",
+        "N.left",
+        "E.straight",
+        "S.left",
+        "W.left",
+    }
 
 
 def test_subzones_more_conservative_than_sumo(model, centre):
@@ -257,7 +276,11 @@ def test_subzones_more_conservative_than_sumo(model, centre):
     assert foes <= other_approach
     # the extra pairs: each right turn against the left turn entering its quadrant
     assert labelled(model, other_approach - foes) == {
-        ("N.right", "W.left"), ("N.left", "E.right"), ("E.left", "S.right"), ("S.left", "W.right")}
+        ("N.right", "W.left"),
+        ("N.left", "E.right"),
+        ("E.left", "S.right"),
+        ("S.left", "W.right"),
+    }
 
 
 def test_model_is_frozen(model):
@@ -269,11 +292,25 @@ def test_model_is_frozen(model):
 
 def test_no_usable_junction(tmp_path):
     (tmp_path / "line.nod.xml").write_text(
-        '<nodes><node id="A" x="0" y="0"/><node id="B" x="100" y="0"/><node id="C" x="200" y="0"/></nodes>\n')
+        '<nodes><node id="A" x="0" y="0"/><node id="B" x="100" y="0"/><node id="C" x="200" y="0"/></nodes>\n'
+    )
     (tmp_path / "line.edg.xml").write_text(
-        '<edges><edge id="AB" from="A" to="B" numLanes="1"/><edge id="BC" from="B" to="C" numLanes="1"/></edges>\n')
-    subprocess.run([build.netconvert_binary(), "--node-files", "line.nod.xml", "--edge-files", "line.edg.xml",
-                    "--output-file", "net.xml"], cwd=tmp_path, check=True, capture_output=True)
+        '<edges><edge id="AB" from="A" to="B" numLanes="1"/><edge id="BC" from="B" to="C" numLanes="1"/></edges>\n'
+    )
+    subprocess.run(
+        [
+            build.netconvert_binary(),
+            "--node-files",
+            "line.nod.xml",
+            "--edge-files",
+            "line.edg.xml",
+            "--output-file",
+            "net.xml",
+        ],
+        cwd=tmp_path,
+        check=True,
+        capture_output=True,
+    )
     with pytest.raises(NetworkError, match="no usable junction"):
         load_intersection(tmp_path / "net.xml")
     with pytest.raises(NetworkError, match="missing"):
@@ -293,13 +330,32 @@ def test_junction_without_subzones_is_geometry_only(tmp_path):
     # a T junction: three approaches, no quadrant model, geometry still agrees with SUMO
     (tmp_path / "t.nod.xml").write_text(
         '<nodes><node id="C" x="0" y="0" type="right_before_left"/><node id="E" x="100" y="0"/>'
-        '<node id="S" x="0" y="-100"/><node id="W" x="-100" y="0"/></nodes>\n')
+        '<node id="S" x="0" y="-100"/><node id="W" x="-100" y="0"/></nodes>\n'
+    )
     (tmp_path / "t.edg.xml").write_text(
-        "<edges>" + "".join(f'<edge id="{a}_in" from="{a}" to="C" numLanes="1" width="3.2"/>'
-                            f'<edge id="{a}_out" from="C" to="{a}" numLanes="1" width="3.2"/>' for a in "ESW")
-        + "</edges>\n")
-    subprocess.run([build.netconvert_binary(), "--node-files", "t.nod.xml", "--edge-files", "t.edg.xml",
-                    "--output-file", "net.xml", "--no-turnarounds"], cwd=tmp_path, check=True, capture_output=True)
+        "<edges>"
+        + "".join(
+            f'<edge id="{a}_in" from="{a}" to="C" numLanes="1" width="3.2"/>'
+            f'<edge id="{a}_out" from="C" to="{a}" numLanes="1" width="3.2"/>'
+            for a in "ESW"
+        )
+        + "</edges>\n"
+    )
+    subprocess.run(
+        [
+            build.netconvert_binary(),
+            "--node-files",
+            "t.nod.xml",
+            "--edge-files",
+            "t.edg.xml",
+            "--output-file",
+            "net.xml",
+            "--no-turnarounds",
+        ],
+        cwd=tmp_path,
+        check=True,
+        capture_output=True,
+    )
     m = load_intersection(tmp_path / "net.xml")
     assert [a.name for a in m.approaches] == ["E", "S", "W"]
     assert len(m.movements) == 6 and list(m.conflicts) == ["geometry"]

@@ -41,8 +41,11 @@ def test_cli_lists_junctions(town, capsys):
 @pytest.mark.parametrize("strategy", ["fifo", "modified-fifo", "dr", "mcts", "exact"])
 def test_every_strategy_on_the_hand_made_junctions(town, tmp_path, junction, strategy):
     params = {"mcts": (("iterations", 8),), "exact": (("budget_ms", 0.0),)}.get(strategy, ())  # no wall-clock budgets
-    sc = Scenario(run=RunConfig(duration_s=600.0, seed=1), network=NetworkConfig(net=str(town), junction=junction),
-                  demand=DemandConfig(rates_veh_h=(250.0,) * 4)).replace(strategy=PluginConfig(strategy, params))
+    sc = Scenario(
+        run=RunConfig(duration_s=600.0, seed=1),
+        network=NetworkConfig(net=str(town), junction=junction),
+        demand=DemandConfig(rates_veh_h=(250.0,) * 4),
+    ).replace(strategy=PluginConfig(strategy, params))
     res = run_scenario(sc, out_dir=tmp_path / "run")
     s, v = res.summary, res.vehicles
     assert s["collisions"] == 0
@@ -56,8 +59,11 @@ def test_every_strategy_on_the_hand_made_junctions(town, tmp_path, junction, str
 @pytest.mark.parametrize("strategy", ["fifo", "dr", "mcts"])
 def test_real_osm_network_multilane_junction(tmp_path, strategy):
     params = (("iterations", 8),) if strategy == "mcts" else ()
-    sc = Scenario(run=RunConfig(duration_s=600.0, seed=2), network=NetworkConfig(net=str(INGOLSTADT), junction="gneJ21"),
-                  demand=DemandConfig(rates_veh_h=(200.0,) * 4)).replace(strategy=PluginConfig(strategy, params))
+    sc = Scenario(
+        run=RunConfig(duration_s=600.0, seed=2),
+        network=NetworkConfig(net=str(INGOLSTADT), junction="gneJ21"),
+        demand=DemandConfig(rates_veh_h=(200.0,) * 4),
+    ).replace(strategy=PluginConfig(strategy, params))
     res = run_scenario(sc, out_dir=tmp_path / "run")
     assert res.summary["collisions"] == 0
     assert res.summary["vehicles_crossed"] > 80
@@ -81,12 +87,22 @@ def test_run_by_lonlat_and_scenario_file(town, tmp_path, capsys):
         (["--junction", "nope"], "junction 'nope' is not in"),
         (["--junction", "4"], "has 1 arm(s)"),
         (["--lonlat", "12.5,40.0"], "is outside the network"),
-        (["--lonlat", "11.0", ], "--lonlat must be 2 comma-separated numbers"),
+        (
+            [
+                "--lonlat",
+                "11.0",
+            ],
+            "--lonlat must be 2 comma-separated numbers",
+        ),
     ],
 )
 def test_bad_junctions_are_one_line_errors(town, tmp_path, capsys, argv, fragment):
     out = tmp_path / "never"
-    code = main(["run", "--net", str(town), *argv, "--duration", "30", "--out", str(out)]) if argv[0] != "--lonlat" or "," in argv[1] else None
+    code = (
+        main(["run", "--net", str(town), *argv, "--duration", "30", "--out", str(out)])
+        if argv[0] != "--lonlat" or "," in argv[1]
+        else None
+    )
     if code is None:
         with pytest.raises(SystemExit) as exc:
             main(["run", "--net", str(town), *argv, "--out", str(out)])
@@ -120,8 +136,10 @@ def test_sweep_on_a_users_junction(town, tmp_path):
     from cavsumo.experiments.sweep import load_sweep, run_sweep
 
     path = tmp_path / "sw.toml"
-    path.write_text(f'[network]\nnet = "{town}"\njunction = "5"\n[run]\nduration_s = 120.0\n'
-                    '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n')
+    path.write_text(
+        f'[network]\nnet = "{town}"\njunction = "5"\n[run]\nduration_s = 120.0\n'
+        '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n'
+    )
     df = run_sweep(load_sweep(path), out_dir=tmp_path / "out", workers=2, progress=False)
     assert (df["status"] == "complete").all() and set(df["strategy"]) == {"fifo", "dr"}
 
@@ -135,7 +153,9 @@ def test_road_speed_limits_set_the_planned_speeds(tmp_path, capsys):
     import pandas as pd
 
     out = tmp_path / "run"
-    code = main(["run", "--net", str(BS3D), "--junction", "34814866", "--duration", "90", "--rate", "300", "--out", str(out)])
+    code = main(
+        ["run", "--net", str(BS3D), "--junction", "34814866", "--duration", "90", "--rate", "300", "--out", str(out)]
+    )
     assert code == 0, capsys.readouterr().err
     scenario = (out / "config.toml").read_text()
     assert "road_speeds = true" in scenario

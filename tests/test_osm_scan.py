@@ -33,24 +33,47 @@ def _netconvert(tmp: Path, nodes: str, edges: str) -> Path:
     (tmp / "n.nod.xml").write_text(f"<nodes>{nodes}</nodes>")
     (tmp / "e.edg.xml").write_text(f"<edges>{edges}</edges>")
     net = tmp / "net.xml"
-    subprocess.run([netconvert_binary(), "--node-files", str(tmp / "n.nod.xml"), "--edge-files", str(tmp / "e.edg.xml"),
-                    "--no-turnarounds", "--output-file", str(net)], check=True, capture_output=True)
+    subprocess.run(
+        [
+            netconvert_binary(),
+            "--node-files",
+            str(tmp / "n.nod.xml"),
+            "--edge-files",
+            str(tmp / "e.edg.xml"),
+            "--no-turnarounds",
+            "--output-file",
+            str(net),
+        ],
+        check=True,
+        capture_output=True,
+    )
     return net
 
 
 def _road(a: str, b: str, lanes: int = 1) -> str:
-    return (f'<edge id="{a}_to_{b}" from="{a}" to="{b}" numLanes="{lanes}" speed="13.89"/>'
-            f'<edge id="{b}_to_{a}" from="{b}" to="{a}" numLanes="{lanes}" speed="13.89"/>')
+    return (
+        f'<edge id="{a}_to_{b}" from="{a}" to="{b}" numLanes="{lanes}" speed="13.89"/>'
+        f'<edge id="{b}_to_{a}" from="{b}" to="{a}" numLanes="{lanes}" speed="13.89"/>'
+    )
 
 
 @pytest.fixture(scope="module")
 def long_ids(tmp_path_factory):
     """A 4-arm junction with a 73-character id (400 m arms) next to a 3-arm one with a short northern arm."""
     tmp = tmp_path_factory.mktemp("long")
-    nodes = (f'<node id="{LONG_ID}" x="0" y="0" type="priority"/><node id="{TEE_ID}" x="400" y="0" type="priority"/>'
-             '<node id="n" x="0" y="400"/><node id="s" x="0" y="-400"/><node id="w" x="-400" y="0"/>'
-             '<node id="e" x="800" y="0"/><node id="t" x="400" y="90"/>')
-    edges = _road(LONG_ID, "n") + _road(LONG_ID, "s", 2) + _road(LONG_ID, "w") + _road(LONG_ID, TEE_ID) + _road(TEE_ID, "e") + _road(TEE_ID, "t")
+    nodes = (
+        f'<node id="{LONG_ID}" x="0" y="0" type="priority"/><node id="{TEE_ID}" x="400" y="0" type="priority"/>'
+        '<node id="n" x="0" y="400"/><node id="s" x="0" y="-400"/><node id="w" x="-400" y="0"/>'
+        '<node id="e" x="800" y="0"/><node id="t" x="400" y="90"/>'
+    )
+    edges = (
+        _road(LONG_ID, "n")
+        + _road(LONG_ID, "s", 2)
+        + _road(LONG_ID, "w")
+        + _road(LONG_ID, TEE_ID)
+        + _road(TEE_ID, "e")
+        + _road(TEE_ID, "t")
+    )
     return _netconvert(tmp, nodes, edges)
 
 
@@ -83,6 +106,7 @@ def _check_aligned(lines: list[str], right: set[str]) -> None:
 # osm junctions
 # ---------------------------------------------------------------------------
 
+
 def test_junctions_columns_with_a_long_id(long_ids, urban, capsys):
     assert main(["osm", "junctions", str(long_ids), "--scenario", str(urban)]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -95,7 +119,10 @@ def test_junctions_columns_with_a_long_id(long_ids, urban, capsys):
     # one indented line per approach, aligned among themselves
     approach_lines = [ln for ln in lines if ln.startswith("    ")]
     assert len(approach_lines) == 4 + 3
-    assert len({ln.index("walked") for ln in approach_lines}) == 1 and len({ln.index("needs") for ln in approach_lines}) == 1
+    assert (
+        len({ln.index("walked") for ln in approach_lines}) == 1
+        and len({ln.index("needs") for ln in approach_lines}) == 1
+    )
     truncated = [ln for ln in approach_lines if "truncated:" in ln]
     assert len(truncated) == 1 and truncated[0].split()[:3] == ["N", "edge", f"t_to_{TEE_ID}"]  # 250 m elsewhere
     assert "2 lanes" in "".join(approach_lines)
@@ -108,10 +135,16 @@ def test_junctions_zone_and_verdicts(long_ids, urban, capsys):
     row = next(ln for ln in lines if ln.startswith(LONG_ID))
     assert row.count("*") == 4 and row.endswith("ok")
     notes = [ln for ln in lines if ln.startswith("    ") and "truncated:" in ln]
-    assert len(notes) == 4 + 3 and any(f"at node {TEE_ID}" in ln for ln in notes) and any(f"at node {LONG_ID}" in ln for ln in notes)
+    assert (
+        len(notes) == 4 + 3
+        and any(f"at node {TEE_ID}" in ln for ln in notes)
+        and any(f"at node {LONG_ID}" in ln for ln in notes)
+    )
     # at 20 m/s (road speeds off) the short arm is too short, the others are not
     fast = urban.parent / "fast.toml"
-    fast.write_text("[vehicle]\nv_max = 20.0\nentry_speed = 20.0\ncrossing_speed = 20.0\n[network]\nroad_speeds = false\n")
+    fast.write_text(
+        "[vehicle]\nv_max = 20.0\nentry_speed = 20.0\ncrossing_speed = 20.0\n[network]\nroad_speeds = false\n"
+    )
     assert main(["osm", "junctions", str(long_ids), "--scenario", str(fast), "--zone", "200"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert next(ln for ln in lines if ln.startswith(LONG_ID)).endswith("  ok")
@@ -136,16 +169,25 @@ def test_junctions_bad_input(tmp_path, capsys):
     assert err.startswith("cavsumo: error:") and "no such network file" in err and "\n" not in err
     road = _netconvert(tmp_path, '<node id="a" x="0" y="0"/><node id="b" x="500" y="0"/>', _road("a", "b"))
     for command in ("junctions", "scan"):
-        assert main(["osm", command, str(road), "--no-progress"] if command == "scan" else ["osm", command, str(road)]) == 2
+        assert (
+            main(["osm", command, str(road), "--no-progress"] if command == "scan" else ["osm", command, str(road)])
+            == 2
+        )
         err = capsys.readouterr().err.strip()
-        assert err.startswith("cavsumo: error:") and "has no junction with three or more arms" in err and "\n" not in err
+        assert (
+            err.startswith("cavsumo: error:") and "has no junction with three or more arms" in err and "\n" not in err
+        )
     assert main(["osm", "scan", str(tmp_path / "missing.net.xml")]) == 2
     assert "no such network file" in capsys.readouterr().err
 
 
 def test_scan_bad_options_fail_once(long_ids, tmp_path, capsys):
-    for argv, fragment in ((["--strategy", "nope"], "unknown strategy 'nope'"), (["--workers", "0"], "--workers must be >= 1"),
-                           (["--zone", "5"], "zone_length_m"), (["--scenario", str(tmp_path / "no.toml")], "cannot read scenario")):
+    for argv, fragment in (
+        (["--strategy", "nope"], "unknown strategy 'nope'"),
+        (["--workers", "0"], "--workers must be >= 1"),
+        (["--zone", "5"], "zone_length_m"),
+        (["--scenario", str(tmp_path / "no.toml")], "cannot read scenario"),
+    ):
         assert main(["osm", "scan", str(long_ids), "--no-progress", *argv]) == 2
         err = capsys.readouterr().err.strip()
         assert fragment in err and "\n" not in err
@@ -155,16 +197,45 @@ def test_scan_bad_options_fail_once(long_ids, tmp_path, capsys):
 # osm scan
 # ---------------------------------------------------------------------------
 
+
 def test_scan_table_csv_and_kept_runs(long_ids, urban, tmp_path, capsys):
     out, keep = tmp_path / "t" / "scan.csv", tmp_path / "runs"
-    code = main(["osm", "scan", str(long_ids), "--scenario", str(urban), "--strategy", "dr", "--duration", "60",
-                 "--rate", "300", "--out", str(out), "--keep", str(keep), "--no-progress"])
+    code = main(
+        [
+            "osm",
+            "scan",
+            str(long_ids),
+            "--scenario",
+            str(urban),
+            "--strategy",
+            "dr",
+            "--duration",
+            "60",
+            "--rate",
+            "300",
+            "--out",
+            str(out),
+            "--keep",
+            str(keep),
+            "--no-progress",
+        ]
+    )
     lines = capsys.readouterr().out.splitlines()
     assert code == 0
     assert lines[-1].startswith("2 junctions: 2 ok, 0 refused, 0 unsafe, 0 failed")
     table = lines[:-1]
-    _check_aligned(table, right={"arms", "collisions", "safety_interventions", "vehicles_crossed", "mean_delay_s",
-                                 "vehicles_lost", "wall_s"})
+    _check_aligned(
+        table,
+        right={
+            "arms",
+            "collisions",
+            "safety_interventions",
+            "vehicles_crossed",
+            "mean_delay_s",
+            "vehicles_lost",
+            "wall_s",
+        },
+    )
     rows = list(csv.DictReader(out.open()))
     assert [r["junction"] for r in rows] == [LONG_ID, TEE_ID]
     assert list(rows[0]) == list(scan.CSV_COLUMNS)
@@ -200,9 +271,28 @@ def scanned(request, tmp_path_factory, urban, urban_dr):
     """One scan per network (every junction with 3-5 arms, urban speeds, dr, 120 s at 300 veh/h, 2 workers)."""
     name = request.param
     tmp = tmp_path_factory.mktemp(f"scan-{name}")
-    code = main(["osm", "scan", str(NETS[name]), "--scenario", str(urban_dr), "--duration", "120",
-                 "--rate", "300", "--seed", "1", "--workers", "2", "--out", str(tmp / "scan.csv"), "--keep", str(tmp / "runs"),
-                 "--no-progress"])
+    code = main(
+        [
+            "osm",
+            "scan",
+            str(NETS[name]),
+            "--scenario",
+            str(urban_dr),
+            "--duration",
+            "120",
+            "--rate",
+            "300",
+            "--seed",
+            "1",
+            "--workers",
+            "2",
+            "--out",
+            str(tmp / "scan.csv"),
+            "--keep",
+            str(tmp / "runs"),
+            "--no-progress",
+        ]
+    )
     rows = list(csv.DictReader((tmp / "scan.csv").open()))
     return name, code, rows, tmp / "runs", urban
 
@@ -236,8 +326,11 @@ def test_junctions_verdict_predicts_the_run(scanned):
     net = NETS[name]
     zones = scan.junction_zones(net, scan.scannable(osm.candidates(net)), scenario=scan.scan_scenario(urban, net=net))
     verdict = {z.candidate.junction_id: z for z in zones}
-    wrong = {r["junction"]: (verdict[r["junction"]].verdict, r["status"], r["reason"]) for r in rows
-             if (verdict[r["junction"]].verdict == "ok") != (r["status"] == "ok")}
+    wrong = {
+        r["junction"]: (verdict[r["junction"]].verdict, r["status"], r["reason"])
+        for r in rows
+        if (verdict[r["junction"]].verdict == "ok") != (r["status"] == "ok")
+    }
     assert not wrong, f"{name}: osm junctions' verdict disagrees with the run: {wrong}"
     for r in rows:
         listed = ";".join(f"{z.approach}:{z.zone_m:.0f}" for z in verdict[r["junction"]].zones)

@@ -34,8 +34,11 @@ def _write(tmp_path: Path, name: str, text: str) -> Path:
 def test_profile_settings_lie_under_the_sweep_file_and_its_grid(tmp_path):
     prof = load_profile(_write(tmp_path, "p.toml", PROFILE))
     assert (prof.name, prof.delay, prof.why) == ("tiny", "exit", "a test")
-    sweep = _write(tmp_path, "s.toml", '[sweep]\nseeds = [1]\n[sweep.grid]\n"vehicle.v_min" = [0.0, 3.0]\n'
-                                       '[headway]\nleft_s = 2.5\n')
+    sweep = _write(
+        tmp_path,
+        "s.toml",
+        '[sweep]\nseeds = [1]\n[sweep.grid]\n"vehicle.v_min" = [0.0, 3.0]\n[headway]\nleft_s = 2.5\n',
+    )
     runs = load_sweep(sweep, profile=prof)
     assert [r.scenario.vehicle.v_min for r in runs] == [0.0, 3.0]  # the grid wins
     assert all(r.scenario.headway.left_s == 2.5 for r in runs)  # the file's own value wins
@@ -46,10 +49,16 @@ def test_profile_settings_lie_under_the_sweep_file_and_its_grid(tmp_path):
 
 
 def test_tied_grid_keys_take_each_value_together(tmp_path):
-    sweep = _write(tmp_path, "s.toml", '[sweep]\nseeds = [1]\n[sweep.grid]\n'
-                                       '"vehicle.entry_speed,vehicle.crossing_speed" = [12.0, 14.0]\n')
+    sweep = _write(
+        tmp_path,
+        "s.toml",
+        '[sweep]\nseeds = [1]\n[sweep.grid]\n"vehicle.entry_speed,vehicle.crossing_speed" = [12.0, 14.0]\n',
+    )
     runs = load_sweep(sweep)
-    assert [(r.scenario.vehicle.entry_speed, r.scenario.vehicle.crossing_speed) for r in runs] == [(12.0, 12.0), (14.0, 14.0)]
+    assert [(r.scenario.vehicle.entry_speed, r.scenario.vehicle.crossing_speed) for r in runs] == [
+        (12.0, 12.0),
+        (14.0, 14.0),
+    ]
 
 
 def test_bad_profiles_are_refused_in_one_line(tmp_path):
@@ -67,19 +76,39 @@ def test_the_shipped_paper_profile_loads_under_every_paper_sweep():
     assert prof.name == "paper" and prof.why
     for name in reproduce_mod.PAPER_SWEEPS:
         runs = load_sweep(default_scenarios() / f"{name}.toml", seeds=[1], profile=prof)
-        assert runs and all(r.scenario.network.conflict_zone_m == dict(prof.settings)["network"]["conflict_zone_m"] for r in runs)
+        assert runs and all(
+            r.scenario.network.conflict_zone_m == dict(prof.settings)["network"]["conflict_zone_m"] for r in runs
+        )
 
 
 @pytest.mark.sumo
 def test_reproduce_under_a_profile_records_it_and_refuses_to_mix(tmp_path):
     scen = tmp_path / "scen"
     scen.mkdir()
-    _write(scen, "table1.toml", '[run]\nduration_s = 60.0\n[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo"]\n'
-                                '"demand.rate" = [270]\n')
+    _write(
+        scen,
+        "table1.toml",
+        '[run]\nduration_s = 60.0\n[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo"]\n"demand.rate" = [270]\n',
+    )
     _write(scen, "profile.toml", PROFILE.replace('name = "tiny"', 'name = "paper"'))
     out = tmp_path / "study"
-    assert main(["reproduce", "--out", str(out), "--scenarios", str(scen), "--only", "table1", "--profile", "paper",
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "reproduce",
+                "--out",
+                str(out),
+                "--scenarios",
+                str(scen),
+                "--only",
+                "table1",
+                "--profile",
+                "paper",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     study = json.loads((out / "study.json").read_text())
     assert study["profile"] == "paper" and study["delay"] == "exit"
     run_dir = next(p for p in (out / "table1" / "runs").iterdir() if p.is_dir())
@@ -91,9 +120,11 @@ def test_reproduce_under_a_profile_records_it_and_refuses_to_mix(tmp_path):
 def test_reproduce_fails_when_the_study_had_a_collision(tmp_path, monkeypatch):
     scen = tmp_path / "scen"
     scen.mkdir()
-    _write(scen, "table1.toml", '[sweep]\nseeds = [1]\n')
+    _write(scen, "table1.toml", "[sweep]\nseeds = [1]\n")
     monkeypatch.setattr(reproduce_mod, "run_sweep", lambda runs, **kw: None)
-    monkeypatch.setattr(reproduce_mod, "build_report", lambda root, out: {"safety": {"total": {"collisions": 2, "unsafe_runs": 1}}})
+    monkeypatch.setattr(
+        reproduce_mod, "build_report", lambda root, out: {"safety": {"total": {"collisions": 2, "unsafe_runs": 1}}}
+    )
     with pytest.raises(UnsafeStudy, match="2 SUMO collision"):
         reproduce_mod.reproduce(out=tmp_path / "o", scenarios=scen, only=("table1",), progress=False)
     assert UnsafeStudy.exit_code == 3
@@ -102,7 +133,7 @@ def test_reproduce_fails_when_the_study_had_a_collision(tmp_path, monkeypatch):
 @pytest.mark.sumo
 def test_sweep_under_a_profile_file(tmp_path):
     prof = _write(tmp_path, "p.toml", PROFILE)
-    sweep = _write(tmp_path, "s.toml", '[run]\nduration_s = 60.0\n[sweep]\nseeds = [1]\n')
+    sweep = _write(tmp_path, "s.toml", "[run]\nduration_s = 60.0\n[sweep]\nseeds = [1]\n")
     out = tmp_path / "sw"
     assert main(["sweep", str(sweep), "--out", str(out), "--profile", str(prof), "--no-progress"]) == 0
     assert json.loads((out / "study.json").read_text())["profile"] == "tiny"

@@ -42,8 +42,12 @@ def test_scheduler_invariants(seed, n):
 
 
 @SETTINGS
-@given(seed=st.integers(0, 10**6), n=st.integers(1, 14), name=st.sampled_from(STRATEGIES.names()),
-       reason=st.sampled_from(["arrival", "period"]))
+@given(
+    seed=st.integers(0, 10**6),
+    n=st.integers(1, 14),
+    name=st.sampled_from(STRATEGIES.names()),
+    reason=st.sampled_from(["arrival", "period"]),
+)
 def test_every_strategy_contract(seed, n, name, reason):
     rng = random.Random(seed)
     snap = contract_snapshot(rng, n, reason=reason, tight=seed % 2 == 0)
@@ -70,7 +74,9 @@ def test_controller_within_bounds_and_on_time(distance, speed, final, extra):
         return
     hi = min(hi, lo + 120.0)
     arrival = lo + extra * (hi - lo)
-    traj = energy_optimal(t0=0.0, distance=distance, speed=speed, arrival_time=arrival, final_speed=final, limits=LIMITS)
+    traj = energy_optimal(
+        t0=0.0, distance=distance, speed=speed, arrival_time=arrival, final_speed=final, limits=LIMITS
+    )
     assert traj.end == pytest.approx(arrival, abs=1e-6)
     assert traj.position(traj.end) == pytest.approx(distance, abs=1e-5)
     assert traj.velocity(traj.end) == pytest.approx(final, abs=1e-5)

@@ -13,7 +13,7 @@ pytestmark = pytest.mark.sumo
 SMALL = {
     # MCTS with a fixed iteration count (reproducible; its 100 ms wall budget made every run ~3x slower)
     "table1": '[sweep]\nseeds = [1, 2]\n[sweep.grid]\nstrategy = ["fifo", "modified-fifo", "dr", "mcts"]\n"demand.rate" = [270, 450]\n'
-              '[strategy]\nname = "mcts"\niterations = 30\n',
+    '[strategy]\nname = "mcts"\niterations = 30\n',
     "table2": '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "modified-fifo"]\n"demand.rate" = [450]\n[network]\nlengths_m = [150.0, 250.0, 250.0, 250.0]\n',
     "computation_time": '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n[demand]\nrates_veh_h = [450.0, 450.0, 450.0, 450.0]\n',
     "fairness": '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n[demand]\nrates_veh_h = [1800.0, 1800.0, 1800.0, 1800.0]\n[headway]\nleft_s = 2.5\n',
@@ -33,17 +33,39 @@ def test_small_reproduction_writes_tables_figures_and_conclusions(tmp_path):
     scen.mkdir()
     for name, text in SMALL.items():  # 100 s runs: the report's structure and conclusions, not their values
         run = "[run]\nduration_s = 100.0\n"
-        (scen / f"{name}.toml").write_text(text.replace("[run]\n", run) if "[run]" in text else text.replace("[sweep]\n", run + "[sweep]\n", 1))
+        (scen / f"{name}.toml").write_text(
+            text.replace("[run]\n", run) if "[run]" in text else text.replace("[sweep]\n", run + "[sweep]\n", 1)
+        )
     out = tmp_path / "study"
-    code = main(["reproduce", "--out", str(out), "--workers", "2", "--scenarios", str(scen), "--no-progress",
-                 "--only", ",".join(SMALL), "--seeds", "1"])  # one seed: intervals over seeds are test_report_sweeps
+    code = main(
+        [
+            "reproduce",
+            "--out",
+            str(out),
+            "--workers",
+            "2",
+            "--scenarios",
+            str(scen),
+            "--no-progress",
+            "--only",
+            ",".join(SMALL),
+            "--seeds",
+            "1",
+        ]
+    )  # one seed: intervals over seeds are test_report_sweeps
     assert code == 0
     report = out / "report"
     text = (report / "report.md").read_text()
     assert "Table I" in text and "| 450 | FIFO |" in text and "6.3254" in text  # the paper's value beside ours
     assert "delay to conflict-zone exit (s), ours |" in text and "the paper's written definition" in text  # both delays
-    for fig in ["delay_energy_table1.png", "delay_energy_table2.png", "computation_time.png", "fairness_travel_times.png",
-                "dr_alpha.png", "trajectories.png"]:
+    for fig in [
+        "delay_energy_table1.png",
+        "delay_energy_table2.png",
+        "computation_time.png",
+        "fairness_travel_times.png",
+        "dr_alpha.png",
+        "trajectories.png",
+    ]:
         assert (report / fig).stat().st_size > 10_000, fig
     conclusions = json.loads((report / "conclusions.json").read_text())
     assert conclusions["mcts_lowest_delay_table1"][1] == 2

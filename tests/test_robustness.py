@@ -34,12 +34,19 @@ def make_net(out: Path, *, bus_only: str = "", no_left: str = "", closed: str = 
     nodes = ['<node id="C" x="0" y="0" type="priority"/>']
     edges, conns = [], []
     for a, (dx, dy) in ARMS.items():
-        nodes += [f'<node id="{a}0" x="{300 * dx}" y="{300 * dy}"/>', f'<node id="{a}1" x="{100 * dx}" y="{100 * dy}"/>']
-        edges += [f'<edge id="{a}u" from="{a}0" to="{a}1" numLanes="1" speed="15"/>',
-                  f'<edge id="{a}o" from="C" to="{a}1" numLanes="1" speed="15"/>',
-                  f'<edge id="{a}b" from="{a}1" to="{a}0" numLanes="1" speed="15"/>']
+        nodes += [
+            f'<node id="{a}0" x="{300 * dx}" y="{300 * dy}"/>',
+            f'<node id="{a}1" x="{100 * dx}" y="{100 * dy}"/>',
+        ]
+        edges += [
+            f'<edge id="{a}u" from="{a}0" to="{a}1" numLanes="1" speed="15"/>',
+            f'<edge id="{a}o" from="C" to="{a}1" numLanes="1" speed="15"/>',
+            f'<edge id="{a}b" from="{a}1" to="{a}0" numLanes="1" speed="15"/>',
+        ]
         if a in bus_only:  # lane 0 for buses only, and the upstream edge joins only that lane
-            edges.append(f'<edge id="{a}a" from="{a}1" to="C" numLanes="2" speed="15"><lane index="0" allow="bus"/></edge>')
+            edges.append(
+                f'<edge id="{a}a" from="{a}1" to="C" numLanes="2" speed="15"><lane index="0" allow="bus"/></edge>'
+            )
             conns.append(f'<connection from="{a}u" to="{a}a" fromLane="0" toLane="0"/>')
         else:
             edges.append(f'<edge id="{a}a" from="{a}1" to="C" numLanes="1" speed="15"/>')
@@ -52,8 +59,22 @@ def make_net(out: Path, *, bus_only: str = "", no_left: str = "", closed: str = 
     for name, tag, items in (("nod", "nodes", nodes), ("edg", "edges", edges), ("con", "connections", conns)):
         (out / f"c.{name}.xml").write_text(f"<{tag}>\n" + "\n".join(items) + f"\n</{tag}>\n")
     net = out / "c.net.xml"
-    subprocess.run([netconvert_binary(), "-n", str(out / "c.nod.xml"), "-e", str(out / "c.edg.xml"), "-x", str(out / "c.con.xml"),
-                    "--no-turnarounds", "-o", str(net)], check=True, capture_output=True)
+    subprocess.run(
+        [
+            netconvert_binary(),
+            "-n",
+            str(out / "c.nod.xml"),
+            "-e",
+            str(out / "c.edg.xml"),
+            "-x",
+            str(out / "c.con.xml"),
+            "--no-turnarounds",
+            "-o",
+            str(net),
+        ],
+        check=True,
+        capture_output=True,
+    )
     return net
 
 
@@ -106,7 +127,10 @@ def test_run_on_a_junction_with_undrivable_routes(broken, tmp_path):
     assert "Traceback" not in proc.stderr and "valid route" not in proc.stderr
     warned = [ln for ln in proc.stderr.splitlines() if ln.startswith("cavsumo: warning: approach ")]
     assert [ln for ln in warned if "no drivable route to outgoing edge" in ln] == [
-        next(ln for ln in warned if ln.startswith("cavsumo: warning: approach N: no drivable route to outgoing edge Eo"))]
+        next(
+            ln for ln in warned if ln.startswith("cavsumo: warning: approach N: no drivable route to outgoing edge Eo")
+        )
+    ]
     assert any(ln.startswith("cavsumo: warning: approach W: the zone ends") for ln in warned)
     vehicles = pd.read_csv(out / "vehicles.csv")
     assert len(vehicles) > 10 and set(vehicles["approach"]) <= {"N", "E", "S", "W"}
@@ -119,7 +143,9 @@ def test_junction_without_any_drivable_route_is_refused(tmp_path):
     proc = cli("run", "--net", str(net), "--junction", "C", "--duration", "30", "--out", str(out), cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("cavsumo: error: junction 'C': no drivable route through it"), proc.stderr
+    assert len(lines) == 1 and lines[0].startswith("cavsumo: error: junction 'C': no drivable route through it"), (
+        proc.stderr
+    )
     assert not out.exists() and not any(p.name.startswith(".run") for p in tmp_path.iterdir())
 
 
@@ -134,12 +160,16 @@ ISOLATED_ROAD = """<?xml version="1.0" encoding="UTF-8"?>
 FOOTWAY = ISOLATED_ROAD.replace('"residential"', '"footway"')
 
 
-@pytest.mark.parametrize("text, fragment", [
-    ("<osm><node id='1' lat='x' lon='y'/></osm>", "netconvert rejected"),
-    ("<osm><node id='1' lat='48' lon='11'/><way id='1'><nd ref='1'/>", "netconvert rejected"),
-    (ISOLATED_ROAD, "the import has no roads for passenger cars"),  # netconvert succeeds with an empty net
-    (FOOTWAY, "the import has no roads for passenger cars"),
-], ids=["bad-number", "truncated", "isolated-road", "footway"])
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        ("<osm><node id='1' lat='x' lon='y'/></osm>", "netconvert rejected"),
+        ("<osm><node id='1' lat='48' lon='11'/><way id='1'><nd ref='1'/>", "netconvert rejected"),
+        (ISOLATED_ROAD, "the import has no roads for passenger cars"),  # netconvert succeeds with an empty net
+        (FOOTWAY, "the import has no roads for passenger cars"),
+    ],
+    ids=["bad-number", "truncated", "isolated-road", "footway"],
+)
 def test_failed_osm_import_leaves_no_net(tmp_path, text, fragment):
     bad = tmp_path / "bad.osm"
     bad.write_text(text)
@@ -175,7 +205,9 @@ def test_failed_osm_import_keeps_an_existing_directory_and_net(tmp_path):
 def test_step_too_coarse_for_the_headways_is_refused():
     with pytest.raises(ConfigError, match=r"run\.step_s: 1 s is too coarse for the 1\.5 s headway .*use <= 0\.3 s"):
         Scenario(run=RunConfig(step_s=1.0))
-    with pytest.raises(ConfigError, match=r"run\.step_s: 0\.15 s is too coarse for the 0\.7 s headway \(headway\.left_s\).*<= 0\.14 s"):
+    with pytest.raises(
+        ConfigError, match=r"run\.step_s: 0\.15 s is too coarse for the 0\.7 s headway \(headway\.left_s\).*<= 0\.14 s"
+    ):
         Scenario(run=RunConfig(step_s=0.15), headway=HeadwayConfig(left_s=0.7))
     with pytest.warns(UserWarning, match="is coarse"):  # exactly 1/5: valid, with a warning
         Scenario(run=RunConfig(step_s=0.14), headway=HeadwayConfig(left_s=0.7, rear_s=1.4))
@@ -184,7 +216,9 @@ def test_step_too_coarse_for_the_headways_is_refused():
 def test_step_merely_imprecise_is_a_warning_and_the_defaults_are_quiet():
     from cavsumo.experiments.sweep import load_profile, load_sweep
 
-    with pytest.warns(UserWarning, match=r"run\.step_s 0\.2 s is coarse for the 1\.5 s headway.*<= 0\.15 s is recommended"):
+    with pytest.warns(
+        UserWarning, match=r"run\.step_s 0\.2 s is coarse for the 1\.5 s headway.*<= 0\.15 s is recommended"
+    ):
         Scenario(run=RunConfig(step_s=0.2))
     scenarios = Path(__file__).parents[1] / "scenarios"
     with warnings.catch_warnings():

@@ -27,15 +27,46 @@ def test_run_directory_is_complete(heavy_run):
     for name in FILES:
         assert (heavy_run.out_dir / name).exists(), name
     summary = json.loads((heavy_run.out_dir / "summary.json").read_text())
-    for key in ["strategy", "controller", "seed", "duration_s", "vehicles_crossed", "vehicles_uncrossed", "mean_delay_s",
-                "mean_energy", "travel_time_mean_s", "travel_time_std_s", "collisions", "min_headway_s",
-                "decision_ms_mean", "decision_ms_max", "sequences_mean", "wall_s", "sumo_version", "cavsumo_version"]:
+    for key in [
+        "strategy",
+        "controller",
+        "seed",
+        "duration_s",
+        "vehicles_crossed",
+        "vehicles_uncrossed",
+        "mean_delay_s",
+        "mean_energy",
+        "travel_time_mean_s",
+        "travel_time_std_s",
+        "collisions",
+        "min_headway_s",
+        "decision_ms_mean",
+        "decision_ms_max",
+        "sequences_mean",
+        "wall_s",
+        "sumo_version",
+        "cavsumo_version",
+    ]:
         assert key in summary, key
     assert summary["strategy"] == "fifo" and summary["controller"] == "analytic"
     df = pd.read_csv(heavy_run.out_dir / "vehicles.csv")
-    assert list(df.columns[:15]) == ["vehicle_id", "approach", "movement", "turn", "t_depart_intended_s", "t_enter_zone_s",
-                                     "t_arrive_s", "t_exit_s", "sigma_s", "sigma_hat_s", "delay_s", "energy", "fuel_mg",
-                                     "travel_time_s", "crossed"]
+    assert list(df.columns[:15]) == [
+        "vehicle_id",
+        "approach",
+        "movement",
+        "turn",
+        "t_depart_intended_s",
+        "t_enter_zone_s",
+        "t_arrive_s",
+        "t_exit_s",
+        "sigma_s",
+        "sigma_hat_s",
+        "delay_s",
+        "energy",
+        "fuel_mg",
+        "travel_time_s",
+        "crossed",
+    ]
     dec = pd.read_csv(heavy_run.out_dir / "decisions.csv")
     assert list(dec.columns) == ["t_s", "reason", "n_vehicles", "wall_ms", "sequences_evaluated", "objective_s"]
     assert len(dec) > 0 and (dec["sequences_evaluated"] == 1).all()
@@ -80,7 +111,9 @@ def test_seed_changes_the_run(tmp_path):
 
 def test_cli_run_prints_summary_and_writes(tmp_path, capsys):
     out = tmp_path / "cli"
-    code = main(["run", "--duration", "60", "--rate", "270", "--seed", "4", "--lengths", "150,250,250,250", "--out", str(out)])
+    code = main(
+        ["run", "--duration", "60", "--rate", "270", "--seed", "4", "--lengths", "150,250,250,250", "--out", str(out)]
+    )
     assert code == 0
     text = capsys.readouterr().out
     assert "mean delay" in text and str(out) in text

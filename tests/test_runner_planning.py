@@ -20,22 +20,40 @@ def runner(tmp_path_factory):
     net = build_cross(lengths=(250.0,) * 4, out_dir=tmp_path_factory.mktemp("cross"))
     model = load_intersection(net)
     zones = control_zones(net, model, {a.name: 250.0 for a in model.approaches})
-    return Runner(scenario=Scenario(), model=model, zones=zones, routes={}, strategy=Fifo(), controller=AnalyticController())
+    return Runner(
+        scenario=Scenario(), model=model, zones=zones, routes={}, strategy=Fifo(), controller=AnalyticController()
+    )
 
 
 def _cav(runner, vid, *, travelled, speed):
     m = runner.model.movements[0]
     limits, vc = runner.speeds[m.approach]
-    return Tracked(vid=vid, movement=m.index, lane=0, zone_length=250.0, path_length=m.path_length, odo0=0.0, t_intended=0.0,
-                   t_enter=0.0, sigma=0.0, sigma_hat=0.0, uses=(), clearance=1.5, limits=limits, vc=vc, travelled=travelled,
-                   speed=speed)
+    return Tracked(
+        vid=vid,
+        movement=m.index,
+        lane=0,
+        zone_length=250.0,
+        path_length=m.path_length,
+        odo0=0.0,
+        t_intended=0.0,
+        t_enter=0.0,
+        sigma=0.0,
+        sigma_hat=0.0,
+        uses=(),
+        clearance=1.5,
+        limits=limits,
+        vc=vc,
+        travelled=travelled,
+        speed=speed,
+    )
 
 
 def test_an_arrival_too_close_behind_the_leader_raises_the_earliest(runner):
     t = 10.0
     lead = _cav(runner, "lead", travelled=150.0, speed=15.0)  # 100 m to go at full speed, planned so
-    lead.trajectory = runner.controller.plan(t0=t, distance=100.0, speed=15.0, arrival_time=t + 100.0 / 15.0, final_speed=15.0,
-                                             limits=lead.limits)
+    lead.trajectory = runner.controller.plan(
+        t0=t, distance=100.0, speed=15.0, arrival_time=t + 100.0 / 15.0, final_speed=15.0, limits=lead.limits
+    )
     lead.traj_x0, lead.planned = lead.travelled, lead.trajectory.end
     follower = _cav(runner, "f", travelled=140.0, speed=15.0)  # 10 m behind, at the same speed
     runner.active = {"lead": lead, "f": follower}

@@ -29,8 +29,12 @@ STRATEGIES = {
 @pytest.mark.parametrize("strategy", list(STRATEGIES))
 @pytest.mark.parametrize("rate", [800.0, 1800.0, 3600.0])
 def test_queues_in_the_zone_are_collision_free(tmp_path, rate, strategy, controller):
-    sc = Scenario(run=RunConfig(duration_s=100.0, seed=1), demand=DemandConfig(rates_veh_h=(rate,) * 4),
-                  strategy=PluginConfig(strategy, STRATEGIES[strategy]), controller=PluginConfig(controller))
+    sc = Scenario(
+        run=RunConfig(duration_s=100.0, seed=1),
+        demand=DemandConfig(rates_veh_h=(rate,) * 4),
+        strategy=PluginConfig(strategy, STRATEGIES[strategy]),
+        controller=PluginConfig(controller),
+    )
     s = run_scenario(sc, out_dir=tmp_path / "run").summary
     assert s["status"] == "complete"
     assert s["collisions"] == 0
@@ -66,8 +70,10 @@ def test_sweeps_keep_unsafe_runs_and_the_report_flags_them(tmp_path, monkeypatch
 
     root = tmp_path / "study"
     spec = tmp_path / "fair.toml"
-    spec.write_text('[run]\nduration_s = 300.0\n[demand]\nrates_veh_h = [800.0, 800.0, 800.0, 800.0]\n'
-                    '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n')
+    spec.write_text(
+        "[run]\nduration_s = 300.0\n[demand]\nrates_veh_h = [800.0, 800.0, 800.0, 800.0]\n"
+        '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n'
+    )
     assert main(["sweep", str(spec), "--out", str(root / "fairness"), "--no-progress"]) == 0
     runs = root / "fairness" / "runs"
     fifo = next(d for d in runs.iterdir() if d.is_dir() and load_scenario(d / "config.toml").strategy.name == "fifo")
@@ -97,8 +103,13 @@ def test_crossing_slower_than_v_max_keeps_every_headway(tmp_path, strategy, cont
     braking time, so the plans stay safe and no schedule is broken by the safety check."""
     from cavsumo.config import VehicleConfig
 
-    sc = Scenario(run=RunConfig(duration_s=300.0, seed=1), demand=DemandConfig(rates_veh_h=(450.0,) * 4),
-                  vehicle=VehicleConfig(crossing_speed=10.0), strategy=PluginConfig(strategy), controller=PluginConfig(controller))
+    sc = Scenario(
+        run=RunConfig(duration_s=300.0, seed=1),
+        demand=DemandConfig(rates_veh_h=(450.0,) * 4),
+        vehicle=VehicleConfig(crossing_speed=10.0),
+        strategy=PluginConfig(strategy),
+        controller=PluginConfig(controller),
+    )
     s = run_scenario(sc, out_dir=tmp_path / "run").summary
     assert s["collisions"] == 0 and s["safety_interventions"] == 0
     if controller == "analytic":

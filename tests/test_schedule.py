@@ -12,9 +12,16 @@ from tests.helpers import quadrant_uses, random_snapshot
 def problem(lanes, earliest, uses, *, clearance=1.5, rear=1.5, fixed=None, latest=None):
     n = len(lanes)
     return SchedulingProblem(
-        lane=tuple(lanes), earliest=tuple(earliest), latest=tuple(latest or [math.inf] * n),
-        reference=tuple(earliest), uses=tuple(uses), clearance=tuple([clearance] * n), rear_headway=rear,
-        fixed=tuple(fixed or [None] * n), counted=tuple([True] * n), n_resources=4,
+        lane=tuple(lanes),
+        earliest=tuple(earliest),
+        latest=tuple(latest or [math.inf] * n),
+        reference=tuple(earliest),
+        uses=tuple(uses),
+        clearance=tuple([clearance] * n),
+        rear_headway=rear,
+        fixed=tuple(fixed or [None] * n),
+        counted=tuple([True] * n),
+        n_resources=4,
     )
 
 

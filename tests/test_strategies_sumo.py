@@ -33,7 +33,9 @@ def test_strategy_in_sumo(tmp_path, name, rate):
 
 
 def test_dr_evaluates_about_one_sequence_per_lane(tmp_path):
-    sc = Scenario(run=RunConfig(duration_s=900.0, seed=2), demand=DemandConfig(rates_veh_h=(450.0,) * 4)).replace(strategy="dr")
+    sc = Scenario(run=RunConfig(duration_s=900.0, seed=2), demand=DemandConfig(rates_veh_h=(450.0,) * 4)).replace(
+        strategy="dr"
+    )
     res = run_scenario(sc, out_dir=tmp_path / "dr")
     assert 2.5 <= res.summary["sequences_mean"] <= 6.0
 

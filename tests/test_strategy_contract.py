@@ -12,7 +12,9 @@ from cavsumo.testing import ContractError, check_controller, check_strategy
 
 NAMES = STRATEGIES.names()
 # every strategy, and the python reference kernel of those that have a compiled one
-VARIANTS = [(n, None) for n in NAMES] + [(n, "python") for n in NAMES if "kernel" in [p.name for p in STRATEGIES.parameters(n)]]
+VARIANTS = [(n, None) for n in NAMES] + [
+    (n, "python") for n in NAMES if "kernel" in [p.name for p in STRATEGIES.parameters(n)]
+]
 
 
 @pytest.mark.parametrize("name, kernel", VARIANTS)

@@ -57,11 +57,22 @@ def test_expansion_is_grid_times_seeds(tmp_path):
 
 
 def test_paper_scenarios_expand():
-    counts = {p.stem: len(load_sweep(p)) for p in sorted((ROOT / "scenarios" / "paper").glob("*.toml")) if p.stem != "profile"}
+    counts = {
+        p.stem: len(load_sweep(p)) for p in sorted((ROOT / "scenarios" / "paper").glob("*.toml")) if p.stem != "profile"
+    }
     assert counts["calibration"] == 7 * 4 * 4 * 5  # conflict zone x speed x strategy x rate, one seed
     assert counts["calibration_vmin"] == 5 * 2
     assert counts["table1"] == 5 * 5 * 5 and counts["table3"] == 5 * 4 * 5 and counts["dr_alpha"] == 7 * 5
-    assert set(counts) >= {"table1", "table2", "ew_short", "table3", "computation_time", "fairness", "dr_alpha", "mcts_beta"}
+    assert set(counts) >= {
+        "table1",
+        "table2",
+        "ew_short",
+        "table3",
+        "computation_time",
+        "fairness",
+        "dr_alpha",
+        "mcts_beta",
+    }
 
 
 @pytest.mark.parametrize(
@@ -69,10 +80,10 @@ def test_paper_scenarios_expand():
     [
         ("[run]\nduration_s = 5.0\n", "needs a [sweep] table"),
         ("[sweep]\n[sweep.grid]\nbogus = [1]\n", "unknown key 'bogus'"),
-        ("[sweep]\n[sweep.grid]\n\"demand.nope\" = [1]\n", "unknown key"),
-        ("[sweep]\n[sweep.grid]\n\"strategy.alpha\" = [0.1]\n", "has no parameter 'alpha'"),
-        ("[sweep]\n[sweep.grid]\nstrategy = [\"nope\"]\n", "unknown strategy 'nope'"),
-        ("[sweep]\n[sweep.grid]\n\"demand.rate\" = [-5]\n", "rate must be in [0, 3600]"),
+        ('[sweep]\n[sweep.grid]\n"demand.nope" = [1]\n', "unknown key"),
+        ('[sweep]\n[sweep.grid]\n"strategy.alpha" = [0.1]\n', "has no parameter 'alpha'"),
+        ('[sweep]\n[sweep.grid]\nstrategy = ["nope"]\n', "unknown strategy 'nope'"),
+        ('[sweep]\n[sweep.grid]\n"demand.rate" = [-5]\n', "rate must be in [0, 3600]"),
         ("[sweep]\nseeds = []\n", "sweep.seeds"),
         ("[sweep]\n[sweep.grid]\nstrategy = []\n", "non-empty list"),
         ("[sweep]\nseeds = [1, 1]\n", "same run twice"),
@@ -127,12 +138,19 @@ def uninterrupted(tmp_path_factory):
     its first run is done, by a sweep of that run alone: the same run id), shared by both signals."""
     tmp = tmp_path_factory.mktemp("uninterrupted")
     path = write(tmp, KILLED)
-    done = subprocess.run(_sweep_cmd(path) + ["--out", str(tmp / "ref")], capture_output=True, text=True, env=_without_hook())
+    done = subprocess.run(
+        _sweep_cmd(path) + ["--out", str(tmp / "ref")], capture_output=True, text=True, env=_without_hook()
+    )
     assert done.returncode == 0, done.stderr
-    first = write(tmp, KILLED.replace('strategy = ["fifo", "dr"]', 'strategy = ["fifo"]').replace("seeds = [1, 2]", "seeds = [1]"),
-                  "first.toml")
+    first = write(
+        tmp,
+        KILLED.replace('strategy = ["fifo", "dr"]', 'strategy = ["fifo"]').replace("seeds = [1, 2]", "seeds = [1]"),
+        "first.toml",
+    )
     assert [r.run_id for r in load_sweep(first)] == [load_sweep(path)[0].run_id]
-    done = subprocess.run(_sweep_cmd(first) + ["--out", str(tmp / "first")], capture_output=True, text=True, env=_without_hook())
+    done = subprocess.run(
+        _sweep_cmd(first) + ["--out", str(tmp / "first")], capture_output=True, text=True, env=_without_hook()
+    )
     assert done.returncode == 0, done.stderr
     return pd.read_csv(tmp / "ref" / "results.csv"), tmp / "first"
 
@@ -150,8 +168,13 @@ def test_killed_sweep_resumes_to_the_same_results(tmp_path, sig, uninterrupted):
     reference, first_done = uninterrupted
     out = tmp_path / "cut"
     shutil.copytree(first_done, out)  # the first run was finished by an earlier sweep
-    proc = subprocess.Popen(cmd + ["--out", str(out)], env={**env, CHECKPOINT_ENV: "loop"}, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd + ["--out", str(out)],
+        env={**env, CHECKPOINT_ENV: "loop"},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         wait_for(lambda: any((out / "runs").glob(".*.partial-*")), timeout_s=300, what="the second run under way")
         os.killpg(proc.pid, sig)

@@ -166,7 +166,9 @@ def energy_unconstrained(*, distance: float, speed: float, duration: float, fina
     return 2.0 * (3.0 * L * L - 3.0 * L * T * (v0 + vc) + T * T * (v0 * v0 + v0 * vc + vc * vc)) / T**3
 
 
-def unconstrained_coefficients(*, distance: float, speed: float, duration: float, final_speed: float) -> tuple[float, float]:
+def unconstrained_coefficients(
+    *, distance: float, speed: float, duration: float, final_speed: float
+) -> tuple[float, float]:
     """(A, B) of the unconstrained optimum ``u(t) = A t + B`` (DESIGN §3.4)."""
     L, v0, vc, T = float(distance), float(speed), float(final_speed), float(duration)
     if not T > 0:
@@ -326,7 +328,9 @@ def _trajectory(t0: float, v0: float, pieces: list[Piece], end: float, *, follow
         t += h
         times.append(t)
     times[-1] = end
-    return Trajectory(t0=t0, times=tuple(times), x=tuple(xs), v=tuple(vs), u=tuple(us), jerk=tuple(js), following=following)
+    return Trajectory(
+        t0=t0, times=tuple(times), x=tuple(xs), v=tuple(vs), u=tuple(us), jerk=tuple(js), following=following
+    )
 
 
 def energy_optimal(
@@ -353,14 +357,10 @@ def energy_optimal(
     if vc > vmax + SPEED_TOL or vc < vmin - SPEED_TOL:
         raise InfeasibleError(f"final speed {vc:.6g} m/s is outside [{vmin:.6g}, {vmax:.6g}] m/s")
     vc = min(max(vc, vmin), vmax)
-    earliest = earliest_trackable_arrival(
-        distance=L, speed=v0, crossing_speed=vc, v_max=vmax, a_max=a, a_min=-d
-    )
+    earliest = earliest_trackable_arrival(distance=L, speed=v0, crossing_speed=vc, v_max=vmax, a_max=a, a_min=-d)
     latest = latest_arrival(distance=L, speed=v0, crossing_speed=vc, v_min=vmin, a_max=a, a_min=-d)
     if not math.isfinite(earliest) or latest == -math.inf:
-        raise InfeasibleError(
-            f"final speed {vc:.6g} m/s cannot be reached within {L:.6g} m from {v0:.6g} m/s"
-        )
+        raise InfeasibleError(f"final speed {vc:.6g} m/s cannot be reached within {L:.6g} m from {v0:.6g} m/s")
     if T < earliest - (_TIME_ATOL + _TIME_RTOL * earliest):
         raise InfeasibleError(f"arrival in {T:.6g} s is earlier than the earliest trackable {earliest:.6g} s")
     if T > latest + (_TIME_ATOL + _TIME_RTOL * latest):
@@ -402,11 +402,40 @@ class AnalyticController(Controller):
     def __init__(self) -> None:
         pass
 
-    def plan(self, *, t0: float, distance: float, speed: float, arrival_time: float, final_speed: float, limits: Limits,
-             leader: LeaderPath | None = None, spacing: float = 0.0) -> Trajectory:
-        return follow_plan(energy_optimal, t0=t0, distance=distance, speed=speed, arrival_time=arrival_time,
-                           final_speed=final_speed, limits=limits, leader=leader, spacing=spacing)
+    def plan(
+        self,
+        *,
+        t0: float,
+        distance: float,
+        speed: float,
+        arrival_time: float,
+        final_speed: float,
+        limits: Limits,
+        leader: LeaderPath | None = None,
+        spacing: float = 0.0,
+    ) -> Trajectory:
+        return follow_plan(
+            energy_optimal,
+            t0=t0,
+            distance=distance,
+            speed=speed,
+            arrival_time=arrival_time,
+            final_speed=final_speed,
+            limits=limits,
+            leader=leader,
+            spacing=spacing,
+        )
 
-    def command(self, *, t: float, dt: float, distance: float, speed: float, trajectory: Trajectory,
-                leader_gap: float | None, leader_speed: float | None, limits: Limits) -> float:
+    def command(
+        self,
+        *,
+        t: float,
+        dt: float,
+        distance: float,
+        speed: float,
+        trajectory: Trajectory,
+        leader_gap: float | None,
+        leader_speed: float | None,
+        limits: Limits,
+    ) -> float:
         return (trajectory.velocity(t + dt) - speed) / dt

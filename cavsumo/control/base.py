@@ -21,8 +21,18 @@ class Controller:
 
     name: ClassVar[str] = ""
 
-    def plan(self, *, t0: float, distance: float, speed: float, arrival_time: float, final_speed: float, limits: Limits,
-             leader: LeaderPath | None = None, spacing: float = 0.0) -> Trajectory:
+    def plan(
+        self,
+        *,
+        t0: float,
+        distance: float,
+        speed: float,
+        arrival_time: float,
+        final_speed: float,
+        limits: Limits,
+        leader: LeaderPath | None = None,
+        spacing: float = 0.0,
+    ) -> Trajectory:
         """Trajectory to the stop line arriving at `arrival_time` with `final_speed`; it must stay
         `spacing` metres (front to front) behind `leader`, the planned path of the same-lane CAV
         ahead (None: no CAV ahead). Raises InfeasibleError when no such plan exists."""
@@ -58,5 +68,6 @@ class Controller:
         return getattr(self, "infeasible", 0)
 
 
-CONTROLLERS: Registry[Controller] = Registry("controller", context=("seed", "vehicle"), group="cavsumo.controllers",
-                                              base=Controller)
+CONTROLLERS: Registry[Controller] = Registry(
+    "controller", context=("seed", "vehicle"), group="cavsumo.controllers", base=Controller
+)

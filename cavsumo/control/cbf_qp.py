@@ -49,8 +49,16 @@ class CbfQpController(Controller):
         "k_v": "class-K gain of the speed CBFs",
     }
 
-    def __init__(self, *, eps: float = 10.0, p: float = 0.1, phi: float = 1.8, k: float = 0.5, k_v: float = 5.0,
-                 vehicle: VehicleConfig | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        eps: float = 10.0,
+        p: float = 0.1,
+        phi: float = 1.8,
+        k: float = 0.5,
+        k_v: float = 5.0,
+        vehicle: VehicleConfig | None = None,
+    ) -> None:
         for name, value in (("eps", eps), ("p", p), ("phi", phi), ("k", k), ("k_v", k_v)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
@@ -63,13 +71,42 @@ class CbfQpController(Controller):
     def time_gap_s(self) -> float:
         return self.phi
 
-    def plan(self, *, t0: float, distance: float, speed: float, arrival_time: float, final_speed: float, limits: Limits,
-             leader: LeaderPath | None = None, spacing: float = 0.0) -> Trajectory:
-        return follow_plan(energy_optimal, t0=t0, distance=distance, speed=speed, arrival_time=arrival_time,
-                           final_speed=final_speed, limits=limits, leader=leader, spacing=spacing)
+    def plan(
+        self,
+        *,
+        t0: float,
+        distance: float,
+        speed: float,
+        arrival_time: float,
+        final_speed: float,
+        limits: Limits,
+        leader: LeaderPath | None = None,
+        spacing: float = 0.0,
+    ) -> Trajectory:
+        return follow_plan(
+            energy_optimal,
+            t0=t0,
+            distance=distance,
+            speed=speed,
+            arrival_time=arrival_time,
+            final_speed=final_speed,
+            limits=limits,
+            leader=leader,
+            spacing=spacing,
+        )
 
-    def command(self, *, t: float, dt: float, distance: float, speed: float, trajectory: Trajectory,
-                leader_gap: float | None, leader_speed: float | None, limits: Limits) -> float:
+    def command(
+        self,
+        *,
+        t: float,
+        dt: float,
+        distance: float,
+        speed: float,
+        trajectory: Trajectory,
+        leader_gap: float | None,
+        leader_speed: float | None,
+        limits: Limits,
+    ) -> float:
         u_ref = (trajectory.velocity(t + dt) - speed) / dt
         e = speed - trajectory.velocity(t)
         lo, hi = limits.a_min, limits.a_max

@@ -124,7 +124,9 @@ class _Bound:
         return bool(np.all(viol <= allow))
 
 
-def keeps_distance(plan: Trajectory, leader: LeaderPath, spacing: float, *, brake: float, t_start: float | None = None) -> bool:
+def keeps_distance(
+    plan: Trajectory, leader: LeaderPath, spacing: float, *, brake: float, t_start: float | None = None
+) -> bool:
     """Whether `plan` stays `spacing` behind the leader from its start (or `t_start`) to its end,
     and could always stop `spacing` behind the point where the leader would stop braking at
     `brake` (that point as it was LAG_S earlier, so a check one simulation step late still holds)."""
@@ -163,12 +165,24 @@ def _cut(traj: Trajectory, ta: float, tb: float) -> list[Piece]:
     return pieces
 
 
-def follow_plan(plan: Callable[..., Trajectory], *, t0: float, distance: float, speed: float, arrival_time: float,
-                final_speed: float, limits: Limits, leader: LeaderPath | None, spacing: float) -> Trajectory:
+def follow_plan(
+    plan: Callable[..., Trajectory],
+    *,
+    t0: float,
+    distance: float,
+    speed: float,
+    arrival_time: float,
+    final_speed: float,
+    limits: Limits,
+    leader: LeaderPath | None,
+    spacing: float,
+) -> Trajectory:
     """`plan(...)` (an energy-optimal arrival) when it keeps `spacing` behind `leader`, else the
     least-energy join of the leader's shadow (module doc). Raises InfeasibleError when the
     arrival itself is impossible, RearEndInfeasible when only the leader prevents it."""
-    free = plan(t0=t0, distance=distance, speed=speed, arrival_time=arrival_time, final_speed=final_speed, limits=limits)
+    free = plan(
+        t0=t0, distance=distance, speed=speed, arrival_time=arrival_time, final_speed=final_speed, limits=limits
+    )
     brake = -limits.a_min
     if leader is None or keeps_distance(free, leader, spacing, brake=brake):
         return free  # the common case: one check
@@ -187,8 +201,14 @@ def follow_plan(plan: Callable[..., Trajectory], *, t0: float, distance: float, 
         if x1 < -JOIN_TOL_M or not limits.v_min - 1e-6 <= v1 <= limits.v_max + 1e-6:
             return None
         try:
-            arc = plan(t0=t0, distance=max(x1, 0.0), speed=speed, arrival_time=t1,
-                       final_speed=min(max(v1, limits.v_min), limits.v_max), limits=limits)
+            arc = plan(
+                t0=t0,
+                distance=max(x1, 0.0),
+                speed=speed,
+                arrival_time=t1,
+                final_speed=min(max(v1, limits.v_min), limits.v_max),
+                limits=limits,
+            )
         except InfeasibleError:
             return None
         if not bound.holds(arc):
@@ -201,14 +221,22 @@ def follow_plan(plan: Callable[..., Trajectory], *, t0: float, distance: float, 
     coarse = [float(t) for t in np.arange(first, arrival_time - 1e-6, JOIN_COARSE_S)]
     found = [(t1, j) for t1 in coarse if (j := join(t1)) is not None]
     if not found:  # a join may only exist between the coarse candidates
-        found = [(float(t1), j) for t1 in np.arange(first, arrival_time - 1e-6, JOIN_STEP_S) if (j := join(float(t1))) is not None]
+        found = [
+            (float(t1), j)
+            for t1 in np.arange(first, arrival_time - 1e-6, JOIN_STEP_S)
+            if (j := join(float(t1))) is not None
+        ]
     best = None
     if found:
         t_best, best = min(found, key=lambda tj: tj[1][0])
-        for t1 in np.arange(max(first, t_best - JOIN_COARSE_S), min(t_best + JOIN_COARSE_S, arrival_time - 1e-6), JOIN_STEP_S):
+        for t1 in np.arange(
+            max(first, t_best - JOIN_COARSE_S), min(t_best + JOIN_COARSE_S, arrival_time - 1e-6), JOIN_STEP_S
+        ):
             j = join(float(t1))
             if j is not None and j[0] < best[0]:
                 best = j
     if best is None:
-        raise RearEndInfeasible(f"no plan to arrive at {arrival_time:.3f} s keeps {spacing:g} m behind the leader", free)
+        raise RearEndInfeasible(
+            f"no plan to arrive at {arrival_time:.3f} s keeps {spacing:g} m behind the leader", free
+        )
     return best[1]

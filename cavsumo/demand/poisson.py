@@ -55,8 +55,10 @@ def approach_rates(model: IntersectionModel, demand: DemandConfig, *, generated:
     given = check_approach_names(model, dict(demand.approach_rates), field="demand.approach_rates")
     names = {a.name for a in model.approaches}
     if set(names) - set(given) and len(set(demand.rates_veh_h)) > 1 and not set(names) <= set(APPROACHES):
-        raise ConfigError("demand.rates_veh_h differs per N,E,S,W but this junction's approaches are "
-                          f"{', '.join(sorted(names))}: give demand.approach_rates by name")
+        raise ConfigError(
+            "demand.rates_veh_h differs per N,E,S,W but this junction's approaches are "
+            f"{', '.join(sorted(names))}: give demand.approach_rates by name"
+        )
     by_compass = dict(zip(APPROACHES, demand.rates_veh_h))
     return {a.name: given.get(a.name, by_compass.get(a.name, demand.rates_veh_h[0])) for a in model.approaches}
 
@@ -93,8 +95,14 @@ def route_gaps(net_path: Path, vclass: str = VCLASS) -> RouteGap:
     return first_gap
 
 
-def make_flows(model: IntersectionModel, upstream: dict[str, tuple[str, ...]], rates_veh_h: dict[str, float],
-               demand: DemandConfig, *, gaps: RouteGap | None = None) -> list[Flow]:
+def make_flows(
+    model: IntersectionModel,
+    upstream: dict[str, tuple[str, ...]],
+    rates_veh_h: dict[str, float],
+    demand: DemandConfig,
+    *,
+    gaps: RouteGap | None = None,
+) -> list[Flow]:
     """Split each approach's rate over its outgoing edges by turning share (renormalised
     over the turns the approach offers; equal parts among edges of the same turn).
 
@@ -129,13 +137,21 @@ def make_flows(model: IntersectionModel, upstream: dict[str, tuple[str, ...]], r
                 flows.append(Flow(rid, approach.name, to_edge, turn, upstream[approach.name] + (to_edge,), r))
     if gaps is not None and skipped and not any(drivable.values()):
         name, to_edge, (a, b) = skipped[0]
-        raise NetworkError(f"junction {model.junction_id!r}: no drivable route through it for {VCLASS} cars "
-                           f"(e.g. approach {name} to {to_edge}: edges {a} and {b} are not connected for them); pick another junction")
+        raise NetworkError(
+            f"junction {model.junction_id!r}: no drivable route through it for {VCLASS} cars "
+            f"(e.g. approach {name} to {to_edge}: edges {a} and {b} are not connected for them); pick another junction"
+        )
     for name, to_edge, (a, b) in skipped:
-        then = ("the approach has no other drivable movement: no CAVs enter from it" if not drivable[name]
-                else "its share goes to the approach's other movements")
-        warnings.warn(f"approach {name}: no drivable route to outgoing edge {to_edge} (edges {a} and {b} are not "
-                      f"connected for {VCLASS} cars): movement skipped, {then}", stacklevel=2)
+        then = (
+            "the approach has no other drivable movement: no CAVs enter from it"
+            if not drivable[name]
+            else "its share goes to the approach's other movements"
+        )
+        warnings.warn(
+            f"approach {name}: no drivable route to outgoing edge {to_edge} (edges {a} and {b} are not "
+            f"connected for {VCLASS} cars): movement skipped, {then}",
+            stacklevel=2,
+        )
     return flows
 
 
@@ -186,8 +202,16 @@ def vtype_xml(vehicle: VehicleConfig, *, tau: float = 1.0) -> str:
     )
 
 
-def write_routes(*, flows: list[Flow], vehicle: VehicleConfig, duration_s: float, path: Path, tau: float = 1.0,
-                 at_zone_start: bool = True, with_flows: bool = True) -> dict[str, Flow]:
+def write_routes(
+    *,
+    flows: list[Flow],
+    vehicle: VehicleConfig,
+    duration_s: float,
+    path: Path,
+    tau: float = 1.0,
+    at_zone_start: bool = True,
+    with_flows: bool = True,
+) -> dict[str, Flow]:
     """Write the route file; returns route id -> flow. A CAV is admitted only when SUMO's
     car following with reaction time `tau` allows it (the point queue keeps the rear-end
     constraint feasible at entry, paper §IV). `at_zone_start`: CAVs are inserted at the
@@ -197,8 +221,11 @@ def write_routes(*, flows: list[Flow], vehicle: VehicleConfig, duration_s: float
     lines = ['<?xml version="1.0" encoding="UTF-8"?>\n', "<routes>\n", vtype_xml(vehicle, tau=tau)]
     for f in flows:
         lines.append(f"    <route id={quoteattr(f.route_id)} edges={quoteattr(' '.join(f.edges))}/>\n")
-    depart = (f'departLane="first" departPos="0" departSpeed="{vehicle.entry_speed:g}"' if at_zone_start
-              else 'departLane="best" departPos="base" departSpeed="max"')
+    depart = (
+        f'departLane="first" departPos="0" departSpeed="{vehicle.entry_speed:g}"'
+        if at_zone_start
+        else 'departLane="best" departPos="base" departSpeed="max"'
+    )
     for f in flows if with_flows else ():
         lines.append(
             f'    <flow id={quoteattr(f.route_id)} type="{VTYPE_ID}" route={quoteattr(f.route_id)} begin="0" end="{duration_s:g}" '

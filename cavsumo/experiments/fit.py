@@ -18,7 +18,14 @@ from cavsumo.experiments.plots import pyplot, save_figure
 from cavsumo.experiments.stats import abs_stats, groups, rate_key, rel_err, show
 from cavsumo.experiments.study import DELAYS
 
-FIT_COLUMNS = ("cells", "delay_stop_line_err_pct", "delay_exit_err_pct", "energy_err_pct", "score_stop_line_pct", "score_exit_pct")
+FIT_COLUMNS = (
+    "cells",
+    "delay_stop_line_err_pct",
+    "delay_exit_err_pct",
+    "energy_err_pct",
+    "score_stop_line_pct",
+    "score_exit_pct",
+)
 
 
 def fit_others(params: list[str]) -> list[str]:
@@ -43,12 +50,21 @@ def fit_table(means: pd.DataFrame, params: list[str], *, compared: str = "stop_l
             ref = paper.TABLE_I.get((rate_key(r["demand.rate"], "demand.rate"), r["strategy"]))
             if ref is None or r["strategy"] not in paper.PAPER_STRATEGIES:
                 continue
-            cells.append({"stop_line": rel_err(r.get("mean_delay_s"), ref[0]), "exit": rel_err(r.get("mean_delay_exit_s"), ref[0]),
-                          "energy": rel_err(r.get("mean_energy"), ref[1])})
+            cells.append(
+                {
+                    "stop_line": rel_err(r.get("mean_delay_s"), ref[0]),
+                    "exit": rel_err(r.get("mean_delay_exit_s"), ref[0]),
+                    "energy": rel_err(r.get("mean_energy"), ref[1]),
+                }
+            )
         if not cells:
             continue
         row = {**values, "cells": len(cells)}
-        for what, col in (("stop_line", "delay_stop_line_err_pct"), ("exit", "delay_exit_err_pct"), ("energy", "energy_err_pct")):
+        for what, col in (
+            ("stop_line", "delay_stop_line_err_pct"),
+            ("exit", "delay_exit_err_pct"),
+            ("energy", "energy_err_pct"),
+        ):
             row[col] = abs_stats([c[what] for c in cells])[0]
         for delay in DELAYS:
             d, e = row[f"delay_{delay}_err_pct"], row["energy_err_pct"]
@@ -73,8 +89,15 @@ def plot_fit(fit: pd.DataFrame, others: list[str], path: Path, *, score: str, ti
     lo, hi = np.nanmin(data), np.nanmax(data)
     for (i, j), v in np.ndenumerate(data):
         if math.isfinite(v):  # dark text on the light (low) end of the map
-            ax.text(j, i, f"{v:.1f}", ha="center", va="center", fontsize=8,
-                    color="black" if hi == lo or (v - lo) / (hi - lo) < 0.5 else "white")
+            ax.text(
+                j,
+                i,
+                f"{v:.1f}",
+                ha="center",
+                va="center",
+                fontsize=8,
+                color="black" if hi == lo or (v - lo) / (hi - lo) < 0.5 else "white",
+            )
     ax.set_xticks(range(len(grid.columns)), [show(c) for c in grid.columns])
     ax.set_yticks(range(len(grid.index)), [show(c) for c in grid.index])
     ax.set(xlabel=others[1], ylabel=others[0], title=title)
@@ -96,24 +119,40 @@ def fit_figures(fit: pd.DataFrame, params: list[str], out: Path) -> list[tuple[P
     return written
 
 
-def fit_section(fit: pd.DataFrame, params: list[str], out: Path, *, link: str, heading: str, compared: str) -> tuple[list[str], list[dict]]:
+def fit_section(
+    fit: pd.DataFrame, params: list[str], out: Path, *, link: str, heading: str, compared: str
+) -> tuple[list[str], list[dict]]:
     """Markdown of a sweep's fit to Table I (table, heatmaps) and its rows as JSON-ready dicts;
     writes fit.csv and the heatmaps to `out`, linked from report.md as `link` + file name."""
     others = fit_others(params)
     fit.to_csv(out / "fit.csv", index=False)
     cols = others + list(FIT_COLUMNS)
-    md = [f"{heading}# Fit to Table I", "",
-          "Per combination of " + ", ".join(f"`{o}`" for o in others) + ": mean |ours/paper − 1| (%) over the Table I "
-          "cells present (rate, strategy; paper strategies only) of the delay at the stop line, the delay to the "
-          "conflict-zone exit and the energy; score = mean of (delay error, energy error) per delay definition. Sorted by "
-          f"the score with the compared delay ({DELAYS[compared][1]}), best first; also `{link}fit.csv`. The score is only "
-          "meaningful for Table I's geometry (symmetric 250 m cross, the same rate on every approach): a sweep on another "
-          "geometry is not Table I's experiment.", "",
-          "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    md = [
+        f"{heading}# Fit to Table I",
+        "",
+        "Per combination of " + ", ".join(f"`{o}`" for o in others) + ": mean |ours/paper − 1| (%) over the Table I "
+        "cells present (rate, strategy; paper strategies only) of the delay at the stop line, the delay to the "
+        "conflict-zone exit and the energy; score = mean of (delay error, energy error) per delay definition. Sorted by "
+        f"the score with the compared delay ({DELAYS[compared][1]}), best first; also `{link}fit.csv`. The score is only "
+        "meaningful for Table I's geometry (symmetric 250 m cross, the same rate on every approach): a sweep on another "
+        "geometry is not Table I's experiment.",
+        "",
+        "| " + " | ".join(cols) + " |",
+        "|" + "---|" * len(cols),
+    ]
     for _, r in fit.iterrows():
-        md.append("| " + " | ".join(show(r[c]) if c in others else str(int(r[c])) if c == "cells" else
-                                    ("–" if r[c] is None or not math.isfinite(float(r[c])) else f"{float(r[c]):.1f}")
-                                    for c in cols) + " |")
+        md.append(
+            "| "
+            + " | ".join(
+                show(r[c])
+                if c in others
+                else str(int(r[c]))
+                if c == "cells"
+                else ("–" if r[c] is None or not math.isfinite(float(r[c])) else f"{float(r[c]):.1f}")
+                for c in cols
+            )
+            + " |"
+        )
     md.append("")
     for path, caption in fit_figures(fit, params, out):
         md += [f"![{caption}]({link}{path.name})", ""]
@@ -124,6 +163,10 @@ def _records(df: pd.DataFrame) -> list[dict]:
     """Rows as JSON-ready dicts (NaN as null, numpy scalars as Python numbers)."""
     out = []
     for row in df.to_dict(orient="records"):
-        out.append({k: (None if isinstance(v, float) and math.isnan(v) else v.item() if hasattr(v, "item") else v)
-                    for k, v in row.items()})
+        out.append(
+            {
+                k: (None if isinstance(v, float) and math.isnan(v) else v.item() if hasattr(v, "item") else v)
+                for k, v in row.items()
+            }
+        )
     return out

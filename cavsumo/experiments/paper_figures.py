@@ -23,7 +23,14 @@ def plot_rates(df: pd.DataFrame, path: Path, title: str) -> None:
         rates = sorted(rows["demand.rate"].unique())
         for ax, col in zip(axes, ("mean_delay_s", "mean_energy")):
             stats = [ci95(rows[rows["demand.rate"] == r][col].to_numpy()) for r in rates]
-            ax.errorbar(rates, [s[0] for s in stats], yerr=[s[1] for s in stats], marker="o", capsize=3, label=STRATEGY_LABEL[name])
+            ax.errorbar(
+                rates,
+                [s[0] for s in stats],
+                yerr=[s[1] for s in stats],
+                marker="o",
+                capsize=3,
+                label=STRATEGY_LABEL[name],
+            )
     axes[0].set(xlabel="arrival rate (veh/h/lane)", ylabel="average delay (s)", title=f"(a) delay — {title}")
     axes[1].set(xlabel="arrival rate (veh/h/lane)", ylabel="average energy ∫u² dt", title=f"(b) energy — {title}")
     for ax in axes:
@@ -43,8 +50,11 @@ def decisions_by_size(sweep_dir: Path, df: pd.DataFrame) -> pd.DataFrame:
         dec = dec.assign(strategy=row["strategy"])
         frames.append(dec)
     all_dec = pd.concat(frames)
-    return all_dec.groupby(["strategy", "n_vehicles"]).agg(wall_ms=("wall_ms", "mean"), sequences=("sequences_evaluated", "mean"),
-                                                            decisions=("wall_ms", "size")).reset_index()
+    return (
+        all_dec.groupby(["strategy", "n_vehicles"])
+        .agg(wall_ms=("wall_ms", "mean"), sequences=("sequences_evaluated", "mean"), decisions=("wall_ms", "size"))
+        .reset_index()
+    )
 
 
 def plot_computation(table: pd.DataFrame, path: Path) -> None:
@@ -56,8 +66,15 @@ def plot_computation(table: pd.DataFrame, path: Path) -> None:
             continue
         ax1.plot(rows["n_vehicles"], rows["wall_ms"], marker=".", label=STRATEGY_LABEL[name])
         ax2.plot(rows["n_vehicles"], rows["sequences"], marker=".", label=STRATEGY_LABEL[name])
-    ax1.set(xlabel="CAVs in the control zone", ylabel="computation time (ms)", yscale="log", title="(a) computation time")
-    ax2.set(xlabel="CAVs in the control zone", ylabel="crossing sequences considered", yscale="log", title="(b) sequences considered")
+    ax1.set(
+        xlabel="CAVs in the control zone", ylabel="computation time (ms)", yscale="log", title="(a) computation time"
+    )
+    ax2.set(
+        xlabel="CAVs in the control zone",
+        ylabel="crossing sequences considered",
+        yscale="log",
+        title="(b) sequences considered",
+    )
     for ax in (ax1, ax2):
         ax.grid(alpha=0.3, which="both")
         ax.legend()
@@ -79,12 +96,20 @@ def travel_times(sweep_dir: Path, df: pd.DataFrame, key: str = "strategy", colum
 def plot_fairness(tt: dict[str, np.ndarray], zt: dict[str, np.ndarray], path: Path) -> None:
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for ax, data, what in ((axes[0], tt, "travel time incl. point queue (s)"), (axes[1], zt, "time in the control zone (s)")):
+    for ax, data, what in (
+        (axes[0], tt, "travel time incl. point queue (s)"),
+        (axes[1], zt, "time in the control zone (s)"),
+    ):
         bins = np.linspace(min(a.min() for a in data.values()), max(a.max() for a in data.values()), 50)
         for name in ("fifo", "dr"):
             if name in data:
                 a = data[name]
-                ax.hist(a, bins=bins, alpha=0.55, label=f"{STRATEGY_LABEL[name]}: mean {a.mean():.2f} s, std {a.std(ddof=1):.2f} s")
+                ax.hist(
+                    a,
+                    bins=bins,
+                    alpha=0.55,
+                    label=f"{STRATEGY_LABEL[name]}: mean {a.mean():.2f} s, std {a.std(ddof=1):.2f} s",
+                )
         ax.set(xlabel=what, ylabel="CAVs")
         ax.legend()
     fig.suptitle("0.5 veh/s per lane")
@@ -98,9 +123,17 @@ def tradeoff(sweep_dir: Path, df: pd.DataFrame, key: str) -> pd.DataFrame:
     zt = travel_times(sweep_dir, df, key=key, column="zone_time_s")
     rows = []
     for value in sorted(tt):
-        rows.append({key: value, "travel_time_mean_s": float(tt[value].mean()), "travel_time_std_s": float(tt[value].std(ddof=1)),
-                     "zone_time_mean_s": float(zt[value].mean()), "zone_time_std_s": float(zt[value].std(ddof=1)),
-                     "mean_delay_s": float(df[df[key] == value]["mean_delay_s"].mean()), "runs": int((df[key] == value).sum())})
+        rows.append(
+            {
+                key: value,
+                "travel_time_mean_s": float(tt[value].mean()),
+                "travel_time_std_s": float(tt[value].std(ddof=1)),
+                "zone_time_mean_s": float(zt[value].mean()),
+                "zone_time_std_s": float(zt[value].std(ddof=1)),
+                "mean_delay_s": float(df[df[key] == value]["mean_delay_s"].mean()),
+                "runs": int((df[key] == value).sum()),
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -109,8 +142,18 @@ def plot_tradeoff(g: pd.DataFrame, key: str, path: Path, title: str) -> None:
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(g["zone_time_std_s"], g["zone_time_mean_s"], marker="o")
     for _, r in g.iterrows():
-        ax.annotate(f"{key.split('.')[-1]}={r[key]:g}", (r["zone_time_std_s"], r["zone_time_mean_s"]), textcoords="offset points", xytext=(4, 4), fontsize=8)
-    ax.set(xlabel="std of the time in the control zone (s) — fairness", ylabel="mean time in the control zone (s) — efficiency", title=title)
+        ax.annotate(
+            f"{key.split('.')[-1]}={r[key]:g}",
+            (r["zone_time_std_s"], r["zone_time_mean_s"]),
+            textcoords="offset points",
+            xytext=(4, 4),
+            fontsize=8,
+        )
+    ax.set(
+        xlabel="std of the time in the control zone (s) — fairness",
+        ylabel="mean time in the control zone (s) — efficiency",
+        title=title,
+    )
     ax.grid(alpha=0.3)
     save_figure(fig, path)
 
@@ -137,4 +180,3 @@ def plot_trajectories(sweep_dir: Path, df: pd.DataFrame, path: Path, *, lane: in
     axes[0].set_ylabel("position relative to the stop line (m)")
     save_figure(fig, path)
     return True
-

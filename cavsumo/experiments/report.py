@@ -35,13 +35,32 @@ import pandas as pd
 
 from cavsumo.errors import CavsumoError
 from cavsumo.experiments import paper_values as paper
-from cavsumo.experiments.paper_figures import (decisions_by_size, plot_computation, plot_fairness, plot_rates, plot_tradeoff,
-                                               plot_trajectories, tradeoff, travel_times)
+from cavsumo.experiments.paper_figures import (
+    decisions_by_size,
+    plot_computation,
+    plot_fairness,
+    plot_rates,
+    plot_tradeoff,
+    plot_trajectories,
+    tradeoff,
+    travel_times,
+)
 from cavsumo.experiments.paper_values import PAPER_SWEEPS
 from cavsumo.experiments.plots import plot_run
 from cavsumo.experiments.safety_totals import safety_section, safety_totals
-from cavsumo.experiments.stats import (ORDER, STRATEGY_LABEL, abs_stats, ci95, fmt_ci, load_results, rate_key, read_results, rel_err,
-                                       unsafe_flag, unsafe_runs)
+from cavsumo.experiments.stats import (
+    ORDER,
+    STRATEGY_LABEL,
+    abs_stats,
+    ci95,
+    fmt_ci,
+    load_results,
+    rate_key,
+    read_results,
+    rel_err,
+    unsafe_flag,
+    unsafe_runs,
+)
 from cavsumo.experiments.study import DELAYS, load_study, other_delay
 from cavsumo.experiments.sweep_report import plot_sweep, sweep_section
 
@@ -60,10 +79,12 @@ def rate_table(df: pd.DataFrame, ref: dict, key: str, *, compared: str = "stop_l
     values and the relative errors ours/paper − 1 per cell; plus the means per cell (compared delay,
     energy, other delay) and the error summary over the paper strategies' cells (mean and max
     |relative error| in %, for the compared delay and, prefixed other_, the other one)."""
-    lines = ["| arrival rates (veh/h/lane) | strategy | delay at the stop line (s), ours | delay to conflict-zone exit (s), ours "
-             "| delay, paper | ours/paper − 1, stop line | ours/paper − 1, exit | energy, ours | energy, paper "
-             "| ours/paper − 1, energy | runs |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| arrival rates (veh/h/lane) | strategy | delay at the stop line (s), ours | delay to conflict-zone exit (s), ours "
+        "| delay, paper | ours/paper − 1, stop line | ours/paper − 1, exit | energy, ours | energy, paper "
+        "| ours/paper − 1, energy | runs |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     means: dict = {}
     cells: list[dict] = []
     for level in sorted(df[key].unique(), key=lambda v: [float(x) for x in str(v).split(",")]):
@@ -72,19 +93,32 @@ def rate_table(df: pd.DataFrame, ref: dict, key: str, *, compared: str = "stop_l
             rows = sub[sub["strategy"] == name]
             if rows.empty:
                 continue
-            d = {"stop_line": ci95(rows["mean_delay_s"].to_numpy()),
-                 "exit": ci95(rows["mean_delay_exit_s"].to_numpy()) if "mean_delay_exit_s" in rows else (math.nan, math.nan)}
+            d = {
+                "stop_line": ci95(rows["mean_delay_s"].to_numpy()),
+                "exit": ci95(rows["mean_delay_exit_s"].to_numpy())
+                if "mean_delay_exit_s" in rows
+                else (math.nan, math.nan),
+            }
             e = ci95(rows["mean_energy"].to_numpy())
             means[(level, name)] = (d[compared][0], e[0], d[other_delay(compared)][0])
             p = ref.get((rate_key(level, key), name))
-            err = {"stop_line": rel_err(d["stop_line"][0], p[0]), "exit": rel_err(d["exit"][0], p[0]), "energy": rel_err(e[0], p[1])} if p \
+            err = (
+                {
+                    "stop_line": rel_err(d["stop_line"][0], p[0]),
+                    "exit": rel_err(d["exit"][0], p[0]),
+                    "energy": rel_err(e[0], p[1]),
+                }
+                if p
                 else {"stop_line": math.nan, "exit": math.nan, "energy": math.nan}
+            )
             if p and name in paper.PAPER_STRATEGIES:
                 cells.append(err)
             pd_, pe = (f"{p[0]:.4f}", f"{p[1]:.4f}") if p else ("–", "–")
-            lines.append(f"| {level} | {STRATEGY_LABEL[name]} | {fmt_ci(*d['stop_line'])} | {fmt_ci(*d['exit'])} | {pd_} | "
-                         f"{_pct(err['stop_line'])} | {_pct(err['exit'])} | {fmt_ci(*e, digits=4)} | {pe} | {_pct(err['energy'])} | "
-                         f"{len(rows)}{unsafe_flag(unsafe_runs(rows))} |")
+            lines.append(
+                f"| {level} | {STRATEGY_LABEL[name]} | {fmt_ci(*d['stop_line'])} | {fmt_ci(*d['exit'])} | {pd_} | "
+                f"{_pct(err['stop_line'])} | {_pct(err['exit'])} | {fmt_ci(*e, digits=4)} | {pe} | {_pct(err['energy'])} | "
+                f"{len(rows)}{unsafe_flag(unsafe_runs(rows))} |"
+            )
     return "\n".join(lines), means, error_summary(cells, compared=compared)
 
 
@@ -95,19 +129,24 @@ def error_summary(cells: list[dict], *, compared: str) -> dict:
     for prefix, delay in (("", compared), ("other_", other_delay(compared))):
         out[f"{prefix}delay"] = delay
         out[f"{prefix}delay_rel_err_mean"], out[f"{prefix}delay_rel_err_max"] = abs_stats([c[delay] for c in cells])
-        out[f"{prefix}energy_rel_err_mean"], out[f"{prefix}energy_rel_err_max"] = abs_stats([c["energy"] for c in cells])
+        out[f"{prefix}energy_rel_err_mean"], out[f"{prefix}energy_rel_err_max"] = abs_stats(
+            [c["energy"] for c in cells]
+        )
     return out
 
 
 def _error_line(err: dict) -> str:
     """The error summary of a table as one sentence under it."""
+
     def mm(prefix: str, what: str) -> str:
         mean, mx = err[f"{prefix}{what}_rel_err_mean"], err[f"{prefix}{what}_rel_err_max"]
         return "–" if mean is None else f"mean {mean:.1f} %, max {mx:.1f} %"
 
-    return (f"|ours/paper − 1| over the {err['n_cells']} cells with a paper value (MCTS, DR, modified FIFO, FIFO): "
-            f"compared delay ({DELAYS[err['delay']][1]}) {mm('', 'delay')}; other delay ({DELAYS[err['other_delay']][1]}) "
-            f"{mm('other_', 'delay')}; energy {mm('', 'energy')}.")
+    return (
+        f"|ours/paper − 1| over the {err['n_cells']} cells with a paper value (MCTS, DR, modified FIFO, FIFO): "
+        f"compared delay ({DELAYS[err['delay']][1]}) {mm('', 'delay')}; other delay ({DELAYS[err['other_delay']][1]}) "
+        f"{mm('other_', 'delay')}; energy {mm('', 'energy')}."
+    )
 
 
 # ---- the paper's study -------------------------------------------------------------
@@ -127,15 +166,23 @@ def _paper_sections(root: Path, out: Path, *, study: dict) -> tuple[list[str], d
     """The paper's tables and figures for the study layout under `root`: markdown, conclusions, missing sweeps."""
     compared = study["delay"]
     md: list[str] = []
-    conclusions: dict = {"compared_delay": {"delay": compared, "column": DELAYS[compared][0], "profile": study["profile"],
-                                            "why": study["why"]},
-                         "relative_errors": {}}
+    conclusions: dict = {
+        "compared_delay": {
+            "delay": compared,
+            "column": DELAYS[compared][0],
+            "profile": study["profile"],
+            "why": study["why"],
+        },
+        "relative_errors": {},
+    }
     missing = []
     means_by: dict[str, dict] = {}
-    for name, title, ref, key in (("table1", "Table I — symmetric intersection (250 m)", paper.TABLE_I, "demand.rate"),
-                                  ("table2", "Table II — one approach 150 m", paper.TABLE_II, "demand.rate"),
-                                  ("ew_short", "E/W approaches 150 m, N/S 250 m (paper Fig. 5)", {}, "demand.rate"),
-                                  ("table3", "Table III — different arrival rates per lane (N,E,S,W)", paper.TABLE_III, "demand.rates_veh_h")):
+    for name, title, ref, key in (
+        ("table1", "Table I — symmetric intersection (250 m)", paper.TABLE_I, "demand.rate"),
+        ("table2", "Table II — one approach 150 m", paper.TABLE_II, "demand.rate"),
+        ("ew_short", "E/W approaches 150 m, N/S 250 m (paper Fig. 5)", {}, "demand.rate"),
+        ("table3", "Table III — different arrival rates per lane (N,E,S,W)", paper.TABLE_III, "demand.rates_veh_h"),
+    ):
         df = load_results(root / name)
         if df is None or df.empty:
             missing.append(name)
@@ -157,11 +204,17 @@ def _paper_sections(root: Path, out: Path, *, study: dict) -> tuple[list[str], d
     if "table1" in means_by:
         m = means_by["table1"]
         conclusions["fifo_vs_modified_fifo_delay_ratio_symmetric"] = {
-            str(lv): m[(lv, "modified-fifo")][0] / m[(lv, "fifo")][0] for lv, n in m if n == "fifo" and (lv, "modified-fifo") in m}
+            str(lv): m[(lv, "modified-fifo")][0] / m[(lv, "fifo")][0]
+            for lv, n in m
+            if n == "fifo" and (lv, "modified-fifo") in m
+        }
     if "table2" in means_by:
         m = means_by["table2"]
         conclusions["modified_fifo_over_fifo_delay_ratio_one_short"] = {
-            str(lv): m[(lv, "modified-fifo")][0] / m[(lv, "fifo")][0] for lv, n in m if n == "fifo" and (lv, "modified-fifo") in m}
+            str(lv): m[(lv, "modified-fifo")][0] / m[(lv, "fifo")][0]
+            for lv, n in m
+            if n == "fifo" and (lv, "modified-fifo") in m
+        }
 
     df = load_results(root / "computation_time")
     if df is not None and not df.empty:
@@ -169,15 +222,26 @@ def _paper_sections(root: Path, out: Path, *, study: dict) -> tuple[list[str], d
         table.to_csv(out / "computation_time.csv", index=False)
         plot_computation(table, out / "computation_time.png")
         overall = {n: float(table[table["strategy"] == n]["wall_ms"].mean()) for n in table["strategy"].unique()}
-        seqs = {n: float(table[(table["strategy"] == n) & (table["decisions"] >= 5)]["sequences"].mean()) for n in table["strategy"].unique()}
+        seqs = {
+            n: float(table[(table["strategy"] == n) & (table["decisions"] >= 5)]["sequences"].mean())
+            for n in table["strategy"].unique()
+        }
         conclusions["decision_ms_mean"] = overall
         conclusions["sequences_mean"] = seqs
-        md += ["## Computation time (paper Fig. 6)", "",
-               "Decisions in SUMO at 450 veh/h/lane, grouped by the number of CAVs in the zone (time-driven strategies at their "
-               "replanning instants). Per-size table: `computation_time.csv`.", "",
-               "| strategy | mean decision time (ms) | mean sequences per decision |", "|---|---|---|"]
-        md += [f"| {STRATEGY_LABEL.get(n, n)}{unsafe_flag(unsafe_runs(df[df['strategy'] == n]))} | {overall[n]:.3f} | {seqs[n]:.1f} |"
-               for n in ORDER if n in overall]
+        md += [
+            "## Computation time (paper Fig. 6)",
+            "",
+            "Decisions in SUMO at 450 veh/h/lane, grouped by the number of CAVs in the zone (time-driven strategies at their "
+            "replanning instants). Per-size table: `computation_time.csv`.",
+            "",
+            "| strategy | mean decision time (ms) | mean sequences per decision |",
+            "|---|---|---|",
+        ]
+        md += [
+            f"| {STRATEGY_LABEL.get(n, n)}{unsafe_flag(unsafe_runs(df[df['strategy'] == n]))} | {overall[n]:.3f} | {seqs[n]:.1f} |"
+            for n in ORDER
+            if n in overall
+        ]
         md += ["", "![computation time](computation_time.png)", ""]
     else:
         missing.append("computation_time")
@@ -188,52 +252,76 @@ def _paper_sections(root: Path, out: Path, *, study: dict) -> tuple[list[str], d
         zt = travel_times(root / "fairness", df, column="zone_time_s")
         fig_path = out / "fairness_travel_times.png"
         plot_fairness(tt, zt, fig_path)
-        md += ["## Fairness (paper §V, Fig. 7)", "",
-               "The paper's travel time is the time in the control zone (zone entry to the conflict zone): its point-queue "
-               "model lets CAVs travel \"in the free-flow state until they get to the boundary\" (§IV), and at 0.5 veh/s per "
-               "lane, far above capacity, a time that included the queue would grow with the arrival time over the whole "
-               "20 minutes. We give both: the time in the zone, and the point-queue wait before it (with a feasible "
-               "admission, `demand.admission`, the queue stays outside the zone).", "",
-               "| strategy | time in zone mean / std (s), ours | travel time mean / std, paper | point-queue wait mean (s), ours | "
-               "travel time incl. the wait mean / std (s), ours |", "|---|---|---|---|---|"]
+        md += [
+            "## Fairness (paper §V, Fig. 7)",
+            "",
+            "The paper's travel time is the time in the control zone (zone entry to the conflict zone): its point-queue "
+            'model lets CAVs travel "in the free-flow state until they get to the boundary" (§IV), and at 0.5 veh/s per '
+            "lane, far above capacity, a time that included the queue would grow with the arrival time over the whole "
+            "20 minutes. We give both: the time in the zone, and the point-queue wait before it (with a feasible "
+            "admission, `demand.admission`, the queue stays outside the zone).",
+            "",
+            "| strategy | time in zone mean / std (s), ours | travel time mean / std, paper | point-queue wait mean (s), ours | "
+            "travel time incl. the wait mean / std (s), ours |",
+            "|---|---|---|---|---|",
+        ]
         for n in ("fifo", "dr"):
             if n in tt:
                 p = paper.FAIRNESS[n]
-                md.append(f"| {STRATEGY_LABEL[n]}{unsafe_flag(unsafe_runs(df[df['strategy'] == n]))} | {zt[n].mean():.2f} / {zt[n].std(ddof=1):.2f} | "
-                          f"{p[0]:.2f} / {p[1]:.2f} | {tt[n].mean() - zt[n].mean():.2f} | {tt[n].mean():.2f} / {tt[n].std(ddof=1):.2f} |")
+                md.append(
+                    f"| {STRATEGY_LABEL[n]}{unsafe_flag(unsafe_runs(df[df['strategy'] == n]))} | {zt[n].mean():.2f} / {zt[n].std(ddof=1):.2f} | "
+                    f"{p[0]:.2f} / {p[1]:.2f} | {tt[n].mean() - zt[n].mean():.2f} | {tt[n].mean():.2f} / {tt[n].std(ddof=1):.2f} |"
+                )
         if "fifo" in zt and "dr" in zt:
             lower = bool(zt["dr"].mean() < zt["fifo"].mean())
             wider = bool(zt["dr"].std(ddof=1) > zt["fifo"].std(ddof=1))
             conclusions["fairness_dr_lower_mean_higher_spread"] = {"lower_mean": lower, "higher_spread": wider}
-            md += ["", f"DR against FIFO, time in the zone: lower mean **{'yes' if lower else 'no'}**, higher spread "
-                       f"**{'yes' if wider else 'no'}** (the paper: yes, yes)."]
+            md += [
+                "",
+                f"DR against FIFO, time in the zone: lower mean **{'yes' if lower else 'no'}**, higher spread "
+                f"**{'yes' if wider else 'no'}** (the paper: yes, yes).",
+            ]
         md += ["", f"![fairness]({fig_path.name})", ""]
         conclusions["fairness_travel_time"] = {n: [float(a.mean()), float(a.std(ddof=1))] for n, a in tt.items()}
         conclusions["fairness_zone_time"] = {n: [float(a.mean()), float(a.std(ddof=1))] for n, a in zt.items()}
     else:
         missing.append("fairness")
-    for name, key, title in (("dr_alpha", "strategy.alpha", "DR balancing factor α (paper Fig. 8)"),
-                             ("mcts_beta", "strategy.beta", "MCTS fairness penalty β (paper §V)")):
+    for name, key, title in (
+        ("dr_alpha", "strategy.alpha", "DR balancing factor α (paper Fig. 8)"),
+        ("mcts_beta", "strategy.beta", "MCTS fairness penalty β (paper §V)"),
+    ):
         df = load_results(root / name)
         if df is None or df.empty:
             missing.append(name)
             continue
         g = tradeoff(root / name, df, key)
         plot_tradeoff(g, key, out / f"{name}.png", title)
-        md += [f"## {title}", "", f"| {key.split('.')[-1]} | time in zone mean / std (s) | travel time mean / std (s) | mean delay (s) | runs |",
-               "|---|---|---|---|---|"]
-        md += [f"| {r[key]:g}{unsafe_flag(unsafe_runs(df[df[key] == r[key]]))} | {r['zone_time_mean_s']:.2f} / {r['zone_time_std_s']:.2f} | {r['travel_time_mean_s']:.2f} / "
-               f"{r['travel_time_std_s']:.2f} | {r['mean_delay_s']:.3f} | {int(r['runs'])} |" for _, r in g.iterrows()]
+        md += [
+            f"## {title}",
+            "",
+            f"| {key.split('.')[-1]} | time in zone mean / std (s) | travel time mean / std (s) | mean delay (s) | runs |",
+            "|---|---|---|---|---|",
+        ]
+        md += [
+            f"| {r[key]:g}{unsafe_flag(unsafe_runs(df[df[key] == r[key]]))} | {r['zone_time_mean_s']:.2f} / {r['zone_time_std_s']:.2f} | {r['travel_time_mean_s']:.2f} / "
+            f"{r['travel_time_std_s']:.2f} | {r['mean_delay_s']:.3f} | {int(r['runs'])} |"
+            for _, r in g.iterrows()
+        ]
         if len(g) >= 3:  # the trade-off as a trend: does a larger value raise the mean and lower the spread?
             x = g[key].to_numpy(dtype=float)
             slope_mean = float(np.polyfit(x, g["zone_time_mean_s"].to_numpy(dtype=float), 1)[0])
             slope_std = float(np.polyfit(x, g["zone_time_std_s"].to_numpy(dtype=float), 1)[0])
             trades = slope_mean > 0 > slope_std
             conclusions[f"{name}_trend"] = {"mean_slope": slope_mean, "std_slope": slope_std, "trades": trades}
-            md += ["", f"Linear trend over {key.split('.')[-1]}: mean time in the zone {slope_mean:+.3g} s per unit, its std "
-                       f"{slope_std:+.3g} s per unit: {'a trade-off (mean up, spread down), as in the paper' if trades else 'no trade-off of the paper kind (mean up, spread down)'}."]
+            md += [
+                "",
+                f"Linear trend over {key.split('.')[-1]}: mean time in the zone {slope_mean:+.3g} s per unit, its std "
+                f"{slope_std:+.3g} s per unit: {'a trade-off (mean up, spread down), as in the paper' if trades else 'no trade-off of the paper kind (mean up, spread down)'}.",
+            ]
         md += ["", f"![{name}]({name}.png)", ""]
-        conclusions[f"{name}_tradeoff"] = g[[key, "zone_time_mean_s", "zone_time_std_s", "travel_time_mean_s", "travel_time_std_s"]].values.tolist()
+        conclusions[f"{name}_tradeoff"] = g[
+            [key, "zone_time_mean_s", "zone_time_std_s", "travel_time_mean_s", "travel_time_std_s"]
+        ].values.tolist()
     df = load_results(root / "trajectories")
     if df is not None and not df.empty and plot_trajectories(root / "trajectories", df, out / "trajectories.png"):
         md += ["## Time–space trajectories on one lane (paper Fig. 3)", "", "![trajectories](trajectories.png)", ""]
@@ -247,16 +335,23 @@ def _paper_intro(study: dict) -> list[str]:
     compared = study["delay"]
     col, name = DELAYS[compared]
     profile = f" (profile `{study['profile']}`)" if study["profile"] else ""
-    why = f" Why: {study['why'].rstrip()}" + ("" if study["why"].rstrip()[-1:] in ".!?" else ".") if study["why"] else ""
-    return ["# Reproduction of Xu et al., cooperative driving strategies at signal-free intersections", "",
-            "Our values: mean ± 95 % confidence interval over seeds (Student t); the paper's values beside them. "
-            "Energy is ∫u² dt over the control zone, as in the paper. Two delays stand in the tables: the arrival at the "
-            "conflict zone (the stop line) minus σ, the paper's written definition, and the delay to the conflict-zone exit "
-            "(t_exit − σ: the other reading of the paper's numbers, which docs/reproduction.md tests against Table I), "
-            "each with its relative error ours/paper − 1 per cell and, per table, the mean and max "
-            "|relative error| over the paper's strategies (exact excluded).", "",
-            f"**Compared delay: {name}** (`{col}`){profile}: the one the paper conclusions below (lowest delay, FIFO ratios) "
-            f"use.{why}", ""]
+    why = (
+        f" Why: {study['why'].rstrip()}" + ("" if study["why"].rstrip()[-1:] in ".!?" else ".") if study["why"] else ""
+    )
+    return [
+        "# Reproduction of Xu et al., cooperative driving strategies at signal-free intersections",
+        "",
+        "Our values: mean ± 95 % confidence interval over seeds (Student t); the paper's values beside them. "
+        "Energy is ∫u² dt over the control zone, as in the paper. Two delays stand in the tables: the arrival at the "
+        "conflict zone (the stop line) minus σ, the paper's written definition, and the delay to the conflict-zone exit "
+        "(t_exit − σ: the other reading of the paper's numbers, which docs/reproduction.md tests against Table I), "
+        "each with its relative error ours/paper − 1 per cell and, per table, the mean and max "
+        "|relative error| over the paper's strategies (exact excluded).",
+        "",
+        f"**Compared delay: {name}** (`{col}`){profile}: the one the paper conclusions below (lowest delay, FIFO ratios) "
+        f"use.{why}",
+        "",
+    ]
 
 
 def _sweep_dirs(root: Path) -> list[tuple[str, Path]]:
@@ -276,7 +371,9 @@ def build_report(root: Path, out: Path) -> dict:
         raise CavsumoError(f"{root} is not a directory of sweeps")
     sweeps = _sweep_dirs(root)
     if not sweeps:
-        raise CavsumoError(f"nothing to report: no results.csv found under {root} (neither a sweep directory nor a directory of sweeps)")
+        raise CavsumoError(
+            f"nothing to report: no results.csv found under {root} (neither a sweep directory nor a directory of sweeps)"
+        )
     study = load_study(root)
     out.mkdir(parents=True, exist_ok=True)
     single = len(sweeps) == 1 and sweeps[0][1] == root
@@ -289,14 +386,22 @@ def build_report(root: Path, out: Path) -> dict:
     if paper_layout:
         md = _paper_intro(study)
     else:
-        md = [f"# Sweep report: {root.resolve().name}", "",
-              "Our values: mean ± 95 % confidence interval over seeds (Student t) per combination of the swept parameters. "
-              "Delay at the stop line: arrival at the conflict zone minus σ; delay to the conflict-zone exit: t_exit − σ; "
-              "energy: ∫u² dt over the control zone.", ""]
+        md = [
+            f"# Sweep report: {root.resolve().name}",
+            "",
+            "Our values: mean ± 95 % confidence interval over seeds (Student t) per combination of the swept parameters. "
+            "Delay at the stop line: arrival at the conflict zone minus σ; delay to the conflict-zone exit: t_exit − σ; "
+            "energy: ∫u² dt over the control zone.",
+            "",
+        ]
     if unsafe:
-        md += ["> **⚠ Unsafe runs.** SUMO detected collisions in " + ", ".join(f"{n} run(s) of {k}" for k, n in unsafe.items())
-               + ". Their numbers are included and every aggregate built from them is marked ⚠; they are not a clean "
-               "comparison (docs/reliability.md).", ""]
+        md += [
+            "> **⚠ Unsafe runs.** SUMO detected collisions in "
+            + ", ".join(f"{n} run(s) of {k}" for k, n in unsafe.items())
+            + ". Their numbers are included and every aggregate built from them is marked ⚠; they are not a clean "
+            "comparison (docs/reliability.md).",
+            "",
+        ]
     md += safety_md
     missing: list[str] = []
     if paper_layout:
@@ -309,8 +414,9 @@ def build_report(root: Path, out: Path) -> dict:
         md += ["## Other sweeps" if paper_layout else "## Sweeps", ""]
     for name, path in generic:
         sub_out, link = (out, "") if single else (out / name, f"{name}/")
-        sec_md, sec_conc = sweep_section(path, name=name, out=sub_out, link=link, heading="##" if single else "###",
-                                         compared=study["delay"])
+        sec_md, sec_conc = sweep_section(
+            path, name=name, out=sub_out, link=link, heading="##" if single else "###", compared=study["delay"]
+        )
         md += sec_md
         conclusions.setdefault("sweeps", {})[name] = {k: v for k, v in sec_conc.items() if k != "fit"}
         fits += [{"sweep": name, **row} for row in sec_conc.get("fit", [])]
@@ -330,6 +436,9 @@ def plot_dir(path: Path, out: Path | None = None) -> list[Path]:
         return plot_run(path, out)
     if (path / "results.csv").exists():
         return plot_sweep(path, out)
-    hint = "; it holds sweeps: use cavsumo report" if path.is_dir() and any((p / "results.csv").exists() for p in path.iterdir()) else ""
+    hint = (
+        "; it holds sweeps: use cavsumo report"
+        if path.is_dir() and any((p / "results.csv").exists() for p in path.iterdir())
+        else ""
+    )
     raise CavsumoError(f"{path} is not a run directory (no vehicles.csv) nor a sweep directory (no results.csv){hint}")
-

@@ -32,7 +32,7 @@ class UnsafeStudy(CavsumoError):
 
 
 def resolve_profile(profile: str | Path, scenarios: Path) -> Profile:
-    """"default", "paper" (the sweep directory's profile.toml) or a profile file."""
+    """ "default", "paper" (the sweep directory's profile.toml) or a profile file."""
     if str(profile) == "default":
         return DEFAULT_PROFILE
     path = scenarios / "profile.toml" if str(profile) == "paper" else Path(profile)
@@ -41,10 +41,20 @@ def resolve_profile(profile: str | Path, scenarios: Path) -> Profile:
     return load_profile(path)
 
 
-def reproduce(*, out: Path, workers: int = 2, seeds: tuple[int, ...] | None = None, duration_s: float | None = None,
-              only: tuple[str, ...] | None = None, scenarios: Path | None = None, report: Path | None = None,
-              executor: str = "local", address: str | None = None, progress: bool = True,
-              profile: str | Path = "default") -> dict:
+def reproduce(
+    *,
+    out: Path,
+    workers: int = 2,
+    seeds: tuple[int, ...] | None = None,
+    duration_s: float | None = None,
+    only: tuple[str, ...] | None = None,
+    scenarios: Path | None = None,
+    report: Path | None = None,
+    executor: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+    profile: str | Path = "default",
+) -> dict:
     """Run the paper's sweeps under one profile and build the report; returns the wall time
     per sweep. Raises UnsafeStudy (exit 3) after the report if any run had a collision."""
     scenarios = Path(scenarios) if scenarios else default_scenarios()
@@ -58,8 +68,10 @@ def reproduce(*, out: Path, workers: int = 2, seeds: tuple[int, ...] | None = No
         if not f.exists():
             raise CavsumoError(f"sweep file {f} not found (use --scenarios DIR)")
     # validate everything before running anything
-    plans = {n: load_sweep(f, seeds=seeds if n != "trajectories" else None, duration_s=duration_s, profile=prof)
-             for n, f in files.items()}
+    plans = {
+        n: load_sweep(f, seeds=seeds if n != "trajectories" else None, duration_s=duration_s, profile=prof)
+        for n, f in files.items()
+    }
     record_study(Path(out), prof)
     times: dict[str, float] = {}
     for n, runs in plans.items():
@@ -75,6 +87,8 @@ def reproduce(*, out: Path, workers: int = 2, seeds: tuple[int, ...] | None = No
         print(f"{n:>18}: {s:8.1f} s")
     total = conclusions.get("safety", {}).get("total", {})
     if total.get("collisions", 0):
-        raise UnsafeStudy(f"the study is not safe: {total['collisions']} SUMO collision(s) in {total.get('unsafe_runs', '?')} run(s); "
-                          f"see the report's safety table")
+        raise UnsafeStudy(
+            f"the study is not safe: {total['collisions']} SUMO collision(s) in {total.get('unsafe_runs', '?')} run(s); "
+            f"see the report's safety table"
+        )
     return times

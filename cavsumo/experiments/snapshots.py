@@ -20,7 +20,9 @@ from cavsumo.scheduling.schedule import SchedulingProblem
 from cavsumo.strategies.base import ZoneSnapshot, ZoneVehicle, append_new
 
 
-def draw_snapshot(*, rng: np.random.Generator, n: int, model: IntersectionModel, scenario: Scenario, reason: str = "period") -> ZoneSnapshot:
+def draw_snapshot(
+    *, rng: np.random.Generator, n: int, model: IntersectionModel, scenario: Scenario, reason: str = "period"
+) -> ZoneSnapshot:
     """n CAVs in the control zones of `model`; the last to enter has no plan yet."""
     veh = scenario.vehicle
     conflicts = model.conflict_model(scenario.network.conflict_model_name())
@@ -55,17 +57,37 @@ def draw_snapshot(*, rng: np.random.Generator, n: int, model: IntersectionModel,
     vc = veh.crossing_speed
     earliest, latest, reference, uses, clearance, lane_ids = [], [], [], [], [], []
     for d, k, mi, speed, t_enter in cavs:
-        earliest.append(t + earliest_trackable_arrival(distance=d, speed=speed, crossing_speed=vc, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min))
-        latest.append(t + latest_arrival(distance=d, speed=speed, crossing_speed=vc, v_min=veh.v_min, a_max=veh.a_max, a_min=veh.a_min))
-        reference.append(t_enter + earliest_arrival(distance=lanes[k].zone_length, speed=veh.entry_speed, v_max=veh.v_max, a_max=veh.a_max))
+        earliest.append(
+            t
+            + earliest_trackable_arrival(
+                distance=d, speed=speed, crossing_speed=vc, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min
+            )
+        )
+        latest.append(
+            t
+            + latest_arrival(
+                distance=d, speed=speed, crossing_speed=vc, v_min=veh.v_min, a_max=veh.a_max, a_min=veh.a_min
+            )
+        )
+        reference.append(
+            t_enter
+            + earliest_arrival(distance=lanes[k].zone_length, speed=veh.entry_speed, v_max=veh.v_max, a_max=veh.a_max)
+        )
         uses.append(tuple((z, s / vc) for z, s in conflicts.uses[mi]))
         clearance.append(scenario.headway.lateral(model.movements[mi].turn))
         lane_ids.append(k)
     latest = [hi if math.isfinite(lo) else lo for lo, hi in zip(earliest, latest)]
     free_problem = SchedulingProblem(
-        lane=tuple(lane_ids), earliest=tuple(earliest), latest=tuple(latest), reference=tuple(reference),
-        uses=tuple(uses), clearance=tuple(clearance), rear_headway=scenario.headway.rear_s,
-        fixed=tuple([None] * len(cavs)), counted=tuple([True] * len(cavs)), n_resources=len(conflicts.resources),
+        lane=tuple(lane_ids),
+        earliest=tuple(earliest),
+        latest=tuple(latest),
+        reference=tuple(reference),
+        uses=tuple(uses),
+        clearance=tuple(clearance),
+        rear_headway=scenario.headway.rear_s,
+        fixed=tuple([None] * len(cavs)),
+        counted=tuple([True] * len(cavs)),
+        n_resources=len(conflicts.resources),
     )
     vehicles = tuple(
         ZoneVehicle(f"{APPROACHES[k] if k < 4 else k}.{i}", k, mi, d, speed, te, False, False, None)
@@ -86,12 +108,21 @@ def draw_snapshot(*, rng: np.random.Generator, n: int, model: IntersectionModel,
     earliest2 = tuple(min(e, planned_at[i]) if i in planned_at else e for i, e in enumerate(earliest))
     latest2 = tuple(max(h, planned_at[i]) if i in planned_at else h for i, h in enumerate(latest))
     problem = SchedulingProblem(
-        lane=free_problem.lane, earliest=earliest2, latest=latest2, reference=free_problem.reference,
-        uses=free_problem.uses, clearance=free_problem.clearance, rear_headway=free_problem.rear_headway,
-        fixed=fixed, counted=free_problem.counted, n_resources=free_problem.n_resources,
+        lane=free_problem.lane,
+        earliest=earliest2,
+        latest=latest2,
+        reference=free_problem.reference,
+        uses=free_problem.uses,
+        clearance=free_problem.clearance,
+        rear_headway=free_problem.rear_headway,
+        fixed=fixed,
+        counted=free_problem.counted,
+        n_resources=free_problem.n_resources,
     )
     vehicles = tuple(
-        ZoneVehicle(v.vehicle_id, v.lane, v.movement, v.distance_m, v.speed, v.t_enter, False, i in committed, planned_at.get(i))
+        ZoneVehicle(
+            v.vehicle_id, v.lane, v.movement, v.distance_m, v.speed, v.t_enter, False, i in committed, planned_at.get(i)
+        )
         for i, v in enumerate(vehicles)
     )
     return ZoneSnapshot(t, reason, vehicles, problem, tuple(first.order), tuple(order_new))

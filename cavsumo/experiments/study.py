@@ -29,10 +29,10 @@ def load_study(root: Path) -> dict:
         raise CavsumoError(f"{path}: must be a JSON object")
     study.update({k: data[k] for k in ("delay", "profile", "why") if k in data})
     if study["delay"] not in DELAYS:
-        raise CavsumoError(f"{path}: \"delay\" must be \"stop_line\" or \"exit\", got {study['delay']!r}")
+        raise CavsumoError(f'{path}: "delay" must be "stop_line" or "exit", got {study["delay"]!r}')
     for key in ("profile", "why"):
         if study[key] is not None and not isinstance(study[key], str):
-            raise CavsumoError(f"{path}: \"{key}\" must be a string")
+            raise CavsumoError(f'{path}: "{key}" must be a string')
     return study
 
 

@@ -94,7 +94,9 @@ class Profile:
         return merged
 
 
-DEFAULT_PROFILE = Profile("default", why="the written definition: arrival at the conflict zone (the stop line) minus sigma")
+DEFAULT_PROFILE = Profile(
+    "default", why="the written definition: arrival at the conflict zone (the stop line) minus sigma"
+)
 
 
 def load_profile(path: Path) -> Profile:
@@ -113,11 +115,14 @@ def load_profile(path: Path) -> Profile:
         scenario_from_dict(data)  # every setting must be a valid scenario value on its own
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
-    return Profile(str(meta.get("name", Path(path).stem)), tuple(sorted(data.items())), delay, str(meta.get("why", "")), str(path))
+    return Profile(
+        str(meta.get("name", Path(path).stem)), tuple(sorted(data.items())), delay, str(meta.get("why", "")), str(path)
+    )
 
 
-def load_sweep(path: Path, *, seeds: Iterable[int] | None = None, duration_s: float | None = None,
-               profile: Profile | None = None) -> list[SweepRun]:
+def load_sweep(
+    path: Path, *, seeds: Iterable[int] | None = None, duration_s: float | None = None, profile: Profile | None = None
+) -> list[SweepRun]:
     """Expand a sweep file into its runs (every combination × every seed), validated;
     `profile` settings lie under the file's own."""
     from cavsumo.pipeline import resolve
@@ -161,7 +166,9 @@ def load_sweep(path: Path, *, seeds: Iterable[int] | None = None, duration_s: fl
                 for key, value in combo.items():
                     for part in key.split(","):  # "a,b" = [..]: both keys take each value (tied)
                         sc = override(sc, part.strip(), value, where="sweep")
-                run = dataclasses.replace(sc.run, seed=seed, duration_s=duration_s if duration_s is not None else sc.run.duration_s)
+                run = dataclasses.replace(
+                    sc.run, seed=seed, duration_s=duration_s if duration_s is not None else sc.run.duration_s
+                )
                 sc = resolve(Scenario(**{**{f.name: getattr(sc, f.name) for f in dataclasses.fields(sc)}, "run": run}))
                 values = tuple(sorted({**{k: _label(v) for k, v in combo.items()}, "seed": seed}.items()))
                 runs.append(SweepRun(run_id(sc), sc, values))
@@ -208,8 +215,15 @@ def _write_results(out_dir: Path, runs: list[SweepRun], outcome: dict[str, dict]
         if r.run_id not in outcome:
             continue
         s = outcome[r.run_id]
-        rows.append({"run_id": r.run_id, "status": s.get("status"), "error": s.get("error", ""), **dict(r.values),
-                     **{k: v for k, v in s.items() if k not in ("status", "error", "seed")}})
+        rows.append(
+            {
+                "run_id": r.run_id,
+                "status": s.get("status"),
+                "error": s.get("error", ""),
+                **dict(r.values),
+                **{k: v for k, v in s.items() if k not in ("status", "error", "seed")},
+            }
+        )
     df = pd.DataFrame(rows)
     tmp = out_dir / ".results.csv.tmp"
     df.to_csv(tmp, index=False)
@@ -221,16 +235,33 @@ def _write_results(out_dir: Path, runs: list[SweepRun], outcome: dict[str, dict]
 def _write_index(out_dir: Path, runs: list[SweepRun], outcome: dict[str, dict]) -> None:
     """runs/index.csv: every run of the sweep (done or not) with its folder and swept values,
     so a run folder is found by its parameters (the folder names are hashes)."""
-    index = pd.DataFrame([{"run_id": r.run_id, "folder": f"runs/{r.run_id}", **dict(r.values),
-                           "status": outcome.get(r.run_id, {}).get("status", "pending")} for r in runs],
-                         columns=None if runs else ["run_id", "folder", "status"])
+    index = pd.DataFrame(
+        [
+            {
+                "run_id": r.run_id,
+                "folder": f"runs/{r.run_id}",
+                **dict(r.values),
+                "status": outcome.get(r.run_id, {}).get("status", "pending"),
+            }
+            for r in runs
+        ],
+        columns=None if runs else ["run_id", "folder", "status"],
+    )
     tmp = out_dir / ".index.csv.tmp"
     index.to_csv(tmp, index=False)
     os.replace(tmp, out_dir / "runs" / "index.csv")
 
 
-def run_sweep(runs: list[SweepRun], *, out_dir: Path, workers: int = 1, executor: str = "local", address: str | None = None,
-              progress: bool = True, on_result: Callable[[SweepRun, dict], None] | None = None) -> pd.DataFrame:
+def run_sweep(
+    runs: list[SweepRun],
+    *,
+    out_dir: Path,
+    workers: int = 1,
+    executor: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+    on_result: Callable[[SweepRun, dict], None] | None = None,
+) -> pd.DataFrame:
     """Run every member not yet complete in `out_dir`; returns (and writes) results.csv.
     One sweep at a time per directory: a second one would delete the first's runs in progress."""
     if workers < 1:
@@ -240,8 +271,15 @@ def run_sweep(runs: list[SweepRun], *, out_dir: Path, workers: int = 1, executor
     out_dir = Path(out_dir)
     (out_dir / "runs").mkdir(parents=True, exist_ok=True)
     with _exclusive(out_dir):
-        return _run_sweep(runs, out_dir=out_dir, workers=workers, executor=executor, address=address, progress=progress,
-                          on_result=on_result)
+        return _run_sweep(
+            runs,
+            out_dir=out_dir,
+            workers=workers,
+            executor=executor,
+            address=address,
+            progress=progress,
+            on_result=on_result,
+        )
 
 
 @contextlib.contextmanager
@@ -258,7 +296,9 @@ def _exclusive(out_dir: Path):
         except BlockingIOError:
             fh.seek(0)
             owner = fh.read().strip() or "?"
-            raise ConfigError(f"{out_dir}: another sweep (pid {owner}) is running into this directory; wait for it or use another --out") from None
+            raise ConfigError(
+                f"{out_dir}: another sweep (pid {owner}) is running into this directory; wait for it or use another --out"
+            ) from None
         fh.seek(0)
         fh.truncate()
         fh.write(f"{os.getpid()}\n")
@@ -269,8 +309,16 @@ def _exclusive(out_dir: Path):
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def _run_sweep(runs: list[SweepRun], *, out_dir: Path, workers: int, executor: str, address: str | None, progress: bool,
-               on_result: Callable[[SweepRun, dict], None] | None) -> pd.DataFrame:
+def _run_sweep(
+    runs: list[SweepRun],
+    *,
+    out_dir: Path,
+    workers: int,
+    executor: str,
+    address: str | None,
+    progress: bool,
+    on_result: Callable[[SweepRun, dict], None] | None,
+) -> pd.DataFrame:
     (out_dir / "scenarios").mkdir(exist_ok=True)
     for stale in (out_dir / "runs").glob(".*.partial-*"):  # left by a killed run
         shutil.rmtree(stale, ignore_errors=True)
@@ -298,7 +346,9 @@ def _run_sweep(runs: list[SweepRun], *, out_dir: Path, workers: int, executor: s
         if bar is not None:
             bar.update(1)
             if summary.get("status") == "unsafe":
-                bar.write(f"run {rid} UNSAFE: {summary.get('collisions')} collision(s): {summary.get('collisions_where', '')}")
+                bar.write(
+                    f"run {rid} UNSAFE: {summary.get('collisions')} collision(s): {summary.get('collisions_where', '')}"
+                )
             elif summary.get("status") != "complete":
                 bar.write(f"run {rid} failed: {summary.get('error')}")
         if on_result is not None:
@@ -322,9 +372,12 @@ def _run_sweep(runs: list[SweepRun], *, out_dir: Path, workers: int, executor: s
     return _write_results(out_dir, runs, outcome)
 
 
-def _run_dask(args: dict[str, tuple[str, str]], *, workers: int, address: str | None, record: Callable[[str, dict], None]) -> None:
+def _run_dask(
+    args: dict[str, tuple[str, str]], *, workers: int, address: str | None, record: Callable[[str, dict], None]
+) -> None:
     """Submit every run to a Dask scheduler (an existing one, or a LocalCluster)."""
-    from distributed import Client, LocalCluster, as_completed as dask_completed
+    from distributed import Client, LocalCluster
+    from distributed import as_completed as dask_completed
 
     cluster = None
     if address:

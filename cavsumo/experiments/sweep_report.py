@@ -16,15 +16,31 @@ import pandas as pd
 from cavsumo.errors import CavsumoError
 from cavsumo.experiments.fit import fit_figures, fit_section, fit_table
 from cavsumo.experiments.plots import pyplot, save_figure
-from cavsumo.experiments.stats import STRATEGY_LABEL, ci95, fmt_ci, groups, load_results, read_results, show, unsafe_flag, unsafe_runs
+from cavsumo.experiments.stats import (
+    STRATEGY_LABEL,
+    ci95,
+    fmt_ci,
+    groups,
+    load_results,
+    read_results,
+    show,
+    unsafe_flag,
+    unsafe_runs,
+)
 from cavsumo.experiments.study import load_study
 
 # the measures of a sweep's table and figures: summary column, label, digits
-MEASURES = (("mean_delay_s", "delay at the stop line (s)", 3), ("mean_delay_exit_s", "delay to conflict-zone exit (s)", 3),
-            ("mean_energy", "energy ∫u² dt", 4), ("travel_time_mean_s", "travel time (s)", 2),
-            ("zone_time_mean_s", "time in the control zone (s)", 2), ("vehicles_crossed", "CAVs crossed", 1),
-            ("collisions", "SUMO collisions", 2), ("safety_interventions", "safety interventions", 2),
-            ("decision_ms_mean", "decision time (ms)", 3))
+MEASURES = (
+    ("mean_delay_s", "delay at the stop line (s)", 3),
+    ("mean_delay_exit_s", "delay to conflict-zone exit (s)", 3),
+    ("mean_energy", "energy ∫u² dt", 4),
+    ("travel_time_mean_s", "travel time (s)", 2),
+    ("zone_time_mean_s", "time in the control zone (s)", 2),
+    ("vehicles_crossed", "CAVs crossed", 1),
+    ("collisions", "SUMO collisions", 2),
+    ("safety_interventions", "safety interventions", 2),
+    ("decision_ms_mean", "decision time (ms)", 3),
+)
 MAX_LINES = 10  # lines per sweep figure (combinations of the other parameters); more are left out and said so
 MAX_BARS = 24
 
@@ -42,8 +58,10 @@ def swept_params(sweep_dir: Path, df: pd.DataFrame) -> list[str]:
             names = []
     if not names:
         cols = list(df.columns)
-        rest = cols[cols.index("error") + 1:] if "error" in cols else cols
-        names = [c for c in rest if "." in c or c == "seed" or (c in ("strategy", "controller") and df[c].nunique() > 1)]
+        rest = cols[cols.index("error") + 1 :] if "error" in cols else cols
+        names = [
+            c for c in rest if "." in c or c == "seed" or (c in ("strategy", "controller") and df[c].nunique() > 1)
+        ]
     names = [c for c in names if c in df.columns]
     return sorted(names, key=lambda c: (c not in ("strategy", "controller"), names.index(c)))
 
@@ -69,8 +87,12 @@ def sweep_means(df: pd.DataFrame, params: list[str]) -> pd.DataFrame:
 
 def _line_label(values: dict) -> str:
     """A combination of parameter values as a legend or tick label."""
-    return ", ".join(STRATEGY_LABEL.get(v, v) if k == "strategy" else f"{k.split('.')[-1]}={show(v)}"
-                     for k, v in values.items()) or "all runs"
+    return (
+        ", ".join(
+            STRATEGY_LABEL.get(v, v) if k == "strategy" else f"{k.split('.')[-1]}={show(v)}" for k, v in values.items()
+        )
+        or "all runs"
+    )
 
 
 def _slug(key: str) -> str:
@@ -120,7 +142,7 @@ def plot_sweep_figures(means: pd.DataFrame, params: list[str], out: Path) -> lis
                 ax.errorbar(g["_x"], g[col], yerr=g[f"{col}_ci95"], marker="o", capsize=3, label=_line_label(values))
             ax.set(xlabel=k, ylabel=label)
             ax.grid(alpha=0.3)
-        for ax in list(axes.flat)[len(measures):]:
+        for ax in list(axes.flat)[len(measures) :]:
             ax.set_visible(False)
         axes.flat[0].legend(fontsize=7)
         path = save_figure(fig, out / f"sweep_{_slug(k)}.png", dpi=100)
@@ -131,21 +153,27 @@ def plot_sweep_figures(means: pd.DataFrame, params: list[str], out: Path) -> lis
     if not numeric:
         bars = list(means.head(MAX_BARS).iterrows())
         labels = [_line_label({k: r[k] for k in keys}) for _, r in bars]
-        fig, axes = plt.subplots(nrows, ncols, figsize=(4.8 * ncols, 3.5 * nrows + 0.15 * max(len(s) for s in labels)), squeeze=False)
+        fig, axes = plt.subplots(
+            nrows, ncols, figsize=(4.8 * ncols, 3.5 * nrows + 0.15 * max(len(s) for s in labels)), squeeze=False
+        )
         for ax, (col, label, _) in zip(axes.flat, measures):
             ax.bar(range(len(bars)), [r[col] for _, r in bars], yerr=[r[f"{col}_ci95"] for _, r in bars], capsize=3)
             ax.set_xticks(range(len(bars)), labels, rotation=60, ha="right", fontsize=7)
             ax.set(ylabel=label)
             ax.grid(alpha=0.3, axis="y")
-        for ax in list(axes.flat)[len(measures):]:
+        for ax in list(axes.flat)[len(measures) :]:
             ax.set_visible(False)
         path = save_figure(fig, out / "sweep_measures.png", dpi=100)
-        caption = "the measures per combination" + (f" (the first {len(bars)} of {len(means)})" if len(means) > len(bars) else "")
+        caption = "the measures per combination" + (
+            f" (the first {len(bars)} of {len(means)})" if len(means) > len(bars) else ""
+        )
         written.append((path, caption))
     return written
 
 
-def _sweep_parts(sweep_dir: Path, *, compared: str) -> tuple[pd.DataFrame, list[str], pd.DataFrame, pd.DataFrame | None] | None:
+def _sweep_parts(
+    sweep_dir: Path, *, compared: str
+) -> tuple[pd.DataFrame, list[str], pd.DataFrame, pd.DataFrame | None] | None:
     """A sweep's finished runs, swept parameters, means per combination and fit (None: nothing finished)."""
     raw = read_results(sweep_dir)
     df = load_results(sweep_dir)
@@ -156,7 +184,9 @@ def _sweep_parts(sweep_dir: Path, *, compared: str) -> tuple[pd.DataFrame, list[
     return df, params, means, fit_table(means, params, compared=compared)
 
 
-def sweep_section(sweep_dir: Path, *, name: str, out: Path, link: str, heading: str, compared: str) -> tuple[list[str], dict]:
+def sweep_section(
+    sweep_dir: Path, *, name: str, out: Path, link: str, heading: str, compared: str
+) -> tuple[list[str], dict]:
     """Markdown of one sweep (by-parameter table, figures, fit to Table I) and its conclusions;
     files go to `out`, linked from report.md as `link` + file name."""
     parts = _sweep_parts(sweep_dir, compared=compared)
@@ -169,11 +199,20 @@ def sweep_section(sweep_dir: Path, *, name: str, out: Path, link: str, heading: 
     keys = [p for p in params if p != "seed"]
     seeds = sorted(df["seed"].dropna().unique().tolist()) if "seed" in df.columns else []
     swept = ", ".join(f"`{k}` ({df[k].nunique(dropna=False)} values)" for k in keys) or "nothing but the seed"
-    md += [f"{len(df)} finished runs. Swept: {swept}; seeds {', '.join(show(s) for s in seeds) or '–'} "
-           f"(mean ± 95 % CI over them). Per combination: `{link}by_parameter.csv`. "
-           + (f"Run folders by parameter: `{sweep_dir / 'runs' / 'index.csv'}`." if (sweep_dir / "runs" / "index.csv").exists()
-              else "Run folders by parameter: their config.toml (a sweep written before runs/index.csv)."), "",
-           f"{heading}# Results by parameter", "", sweep_table(means, params), ""]
+    md += [
+        f"{len(df)} finished runs. Swept: {swept}; seeds {', '.join(show(s) for s in seeds) or '–'} "
+        f"(mean ± 95 % CI over them). Per combination: `{link}by_parameter.csv`. "
+        + (
+            f"Run folders by parameter: `{sweep_dir / 'runs' / 'index.csv'}`."
+            if (sweep_dir / "runs" / "index.csv").exists()
+            else "Run folders by parameter: their config.toml (a sweep written before runs/index.csv)."
+        ),
+        "",
+        f"{heading}# Results by parameter",
+        "",
+        sweep_table(means, params),
+        "",
+    ]
     means.to_csv(out / "by_parameter.csv", index=False)
     for path, caption in plot_sweep_figures(means, params, out):
         md += [f"![{caption}]({link}{path.name})", ""]

@@ -19,9 +19,9 @@ import math
 import re
 import shutil
 import xml.etree.ElementTree as ET
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 from cavsumo.errors import CavsumoError
 
@@ -85,8 +85,14 @@ def iter_frames(path: Path) -> Iterator[tuple[float, list[FcdVehicle]]]:
                 continue
             vehicles = [
                 FcdVehicle(
-                    v.get("id", ""), float(v.get("x", "nan")), float(v.get("y", "nan")), float(v.get("speed", "nan")),
-                    v.get("lane", ""), float(v.get("pos", "nan")), v.get("type", ""), float(v.get("angle", "0")),
+                    v.get("id", ""),
+                    float(v.get("x", "nan")),
+                    float(v.get("y", "nan")),
+                    float(v.get("speed", "nan")),
+                    v.get("lane", ""),
+                    float(v.get("pos", "nan")),
+                    v.get("type", ""),
+                    float(v.get("angle", "0")),
                 )
                 for v in elem.iter("vehicle")
             ]
@@ -275,11 +281,20 @@ def gui_settings(center: tuple[float, float], zoom: float) -> ET.Element:
     root = ET.Element("viewsettings")
     scheme = ET.SubElement(root, "scheme", name="cavsumo replay")
     ET.SubElement(scheme, "opengl", antialiase="1", dither="0")
-    ET.SubElement(scheme, "background", backgroundColor="0.93,0.93,0.89", showGrid="1", gridXSize="50.00", gridYSize="50.00")
+    ET.SubElement(
+        scheme, "background", backgroundColor="0.93,0.93,0.89", showGrid="1", gridXSize="50.00", gridYSize="50.00"
+    )
     # vehicleMode 0: "given vehicle/type/route color"; quality 1: filled boxes, so the
     # whole vehicle shows its state colour; exaggerated to stay visible when zoomed out
-    ET.SubElement(scheme, "vehicles", vehicleMode="0", vehicleQuality="1", vehicle_exaggeration="2.00",
-                  vehicle_minSize="1.00", showBlinker="0")
+    ET.SubElement(
+        scheme,
+        "vehicles",
+        vehicleMode="0",
+        vehicleQuality="1",
+        vehicle_exaggeration="2.00",
+        vehicle_minSize="1.00",
+        showBlinker="0",
+    )
     ET.SubElement(scheme, "legend", showSizeLegend="1")
     ET.SubElement(root, "viewport", x=_fmt(center[0]), y=_fmt(center[1]), zoom=_fmt(zoom))
     # 0: libsumo's close() hangs after a sumo-gui delay of ~50 ms or more (SUMO 1.28);
@@ -300,6 +315,7 @@ def _net_zoom(net: Path, center: tuple[float, float]) -> float:
 
 def _dump_meta(meta: dict) -> str:
     """replay.json: one line per top-level key and per vehicle (small, still readable)."""
+
     def line(key: str, value: object, indent: str) -> str:
         return f"{indent}{json.dumps(key)}: {json.dumps(value, allow_nan=False, separators=(', ', ': '))}"
 
@@ -381,9 +397,11 @@ def export_run(run_dir: Path, out_dir: Path, *, color_by: str = "state", overwri
             if edge not in edges:
                 raise CavsumoError(f"vehicle {vid} first appears on lane {v.lane}, which is not on its route")
             # the route from where the vehicle was first recorded (its first edge in cavsumo runs)
-            key = (rid, " ".join(edges[edges.index(edge):]))
+            key = (rid, " ".join(edges[edges.index(edge) :]))
             if key not in used_routes:
-                used_routes[key] = rid if not any(r == rid for r in used_routes.values()) else f"{rid}_{len(used_routes)}"
+                used_routes[key] = (
+                    rid if not any(r == rid for r in used_routes.values()) else f"{rid}_{len(used_routes)}"
+                )
             rows.append((k, order, vid, v, used_routes[key], lane_index))
         for (_, route_edges_text), route_id in used_routes.items():
             ET.SubElement(routes, "route", id=route_id, edges=route_edges_text)
@@ -393,9 +411,17 @@ def export_run(run_dir: Path, out_dir: Path, *, color_by: str = "state", overwri
             sched = _color_schedule(times.get(vid), k, dt, color_by)
             r, g, b, a = sched[0][1]
             ET.SubElement(
-                routes, "vehicle", id=vid, type=v.type or (vtypes[0].get("id", "DEFAULT_VEHTYPE") if vtypes else "DEFAULT_VEHTYPE"),
-                route=route_id, depart=_fmt(k * dt), departLane=lane_index, departPos=_fmt(v.pos),
-                departSpeed=_fmt(v.speed), insertionChecks="none", color=f"{r},{g},{b},{a}",
+                routes,
+                "vehicle",
+                id=vid,
+                type=v.type or (vtypes[0].get("id", "DEFAULT_VEHTYPE") if vtypes else "DEFAULT_VEHTYPE"),
+                route=route_id,
+                depart=_fmt(k * dt),
+                departLane=lane_index,
+                departPos=_fmt(v.pos),
+                departSpeed=_fmt(v.speed),
+                insertionChecks="none",
+                color=f"{r},{g},{b},{a}",
             )
             # last_step < the run's last step: the vehicle left the network after it
             meta: dict = {"depart_step": k, "last_step": last_seen[vid], "colors": sched}
@@ -444,7 +470,14 @@ def export_run(run_dir: Path, out_dir: Path, *, color_by: str = "state", overwri
             "color_by": color_by,
             "state_colors": {k: list(v) for k, v in STATE_COLORS.items()},
             "delay_scale_s": DELAY_SCALE_S,
-            "files": {"sumocfg": SUMOCFG, "net": NET, "vtypes": VTYPES, "routes": ROUTES, "fcd": FCD, "gui_settings": GUI_SETTINGS},
+            "files": {
+                "sumocfg": SUMOCFG,
+                "net": NET,
+                "vtypes": VTYPES,
+                "routes": ROUTES,
+                "fcd": FCD,
+                "gui_settings": GUI_SETTINGS,
+            },
             "view": {"x": center[0], "y": center[1], "zoom": zoom},
             "vehicles": vehicles_meta,
         }

@@ -18,9 +18,9 @@ import math
 import tempfile
 import time
 from collections import defaultdict
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 from cavsumo.errors import CavsumoError, SimulationError
 from cavsumo.export.bundle import FORMAT, REPLAY_JSON, FcdVehicle, iter_frames, step_index
@@ -57,10 +57,14 @@ def load_export(export_dir: Path) -> dict:
     """The export's replay.json, after checking that its files are there."""
     export_dir = Path(export_dir)
     if not export_dir.is_dir():
-        raise CavsumoError(f"export directory {export_dir} does not exist (create it with `cavsumo export RUN_DIR DIR`)")
+        raise CavsumoError(
+            f"export directory {export_dir} does not exist (create it with `cavsumo export RUN_DIR DIR`)"
+        )
     meta_path = export_dir / REPLAY_JSON
     if not meta_path.is_file():
-        raise CavsumoError(f"{export_dir} is not a cavsumo export (no {REPLAY_JSON}): create one with `cavsumo export RUN_DIR DIR`")
+        raise CavsumoError(
+            f"{export_dir} is not a cavsumo export (no {REPLAY_JSON}): create one with `cavsumo export RUN_DIR DIR`"
+        )
     try:
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
@@ -137,8 +141,16 @@ def _hold_before_arrival(V, vid: str, speed: float, dt: float, lane_length: dict
     return speed if speed <= cap else max(0.0, cap)
 
 
-def replay(export_dir: Path, *, gui: bool = False, screenshot: Path | None = None, at: float | None = None,
-           check: bool = False, end: float | None = None, realtime: float = 1.0) -> ReplayResult:
+def replay(
+    export_dir: Path,
+    *,
+    gui: bool = False,
+    screenshot: Path | None = None,
+    at: float | None = None,
+    check: bool = False,
+    end: float | None = None,
+    realtime: float = 1.0,
+) -> ReplayResult:
     """Replay an export (see the module doc).
 
     gui: show it in sumo-gui (needs a display; paced at `realtime` x real time, 0 = as
@@ -202,8 +214,15 @@ def replay(export_dir: Path, *, gui: bool = False, screenshot: Path | None = Non
         tmpdir = Path(tmp)
         # end one step after the last one run: sumo-gui must not reach its end on its own
         # while libsumo still holds it (a very short replay then hung or exited)
-        args = [sumo.binary("sumo-gui" if gui else "sumo"), "-c", str(cfg), "--end", f"{(stop + 2) * dt:g}",
-                "--log", str(tmpdir / "sumo.log")]
+        args = [
+            sumo.binary("sumo-gui" if gui else "sumo"),
+            "-c",
+            str(cfg),
+            "--end",
+            f"{(stop + 2) * dt:g}",
+            "--log",
+            str(tmpdir / "sumo.log"),
+        ]
         if check:
             # more digits than the record: the deviation is then the replay's, not SUMO's rounding
             args += ["--fcd-output", str(tmpdir / "fcd.xml"), "--precision", str(CHECK_PRECISION)]
@@ -211,8 +230,16 @@ def replay(export_dir: Path, *, gui: bool = False, screenshot: Path | None = Non
             args += ["--no-warnings", "true"]  # the original run's log has them (collisions etc.)
         else:
             # a sumo-gui delay of ~50 ms or more makes libsumo's close() hang (1.28): pace here
-            args += ["--start", "--quit-on-end", "--delay", "0", "--window-size", WINDOW_SIZE,
-                     "-g", str(export_dir / files["gui_settings"])]
+            args += [
+                "--start",
+                "--quit-on-end",
+                "--delay",
+                "0",
+                "--window-size",
+                WINDOW_SIZE,
+                "-g",
+                str(export_dir / files["gui_settings"]),
+            ]
         try:
             if gui:
                 _gui_started = True

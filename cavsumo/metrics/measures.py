@@ -13,9 +13,27 @@ from cavsumo.network.model import IntersectionModel
 from cavsumo.sim.runner import RunRecord
 
 VEHICLE_COLUMNS = [
-    "vehicle_id", "approach", "movement", "turn", "t_depart_intended_s", "t_enter_zone_s", "t_arrive_s",
-    "t_exit_s", "sigma_s", "sigma_hat_s", "delay_s", "energy", "fuel_mg", "travel_time_s", "crossed",
-    "t_planned_s", "arrival_error_s", "plan_changes", "delay_exit_s", "zone_time_s", "queue_wait_s",
+    "vehicle_id",
+    "approach",
+    "movement",
+    "turn",
+    "t_depart_intended_s",
+    "t_enter_zone_s",
+    "t_arrive_s",
+    "t_exit_s",
+    "sigma_s",
+    "sigma_hat_s",
+    "delay_s",
+    "energy",
+    "fuel_mg",
+    "travel_time_s",
+    "crossed",
+    "t_planned_s",
+    "arrival_error_s",
+    "plan_changes",
+    "delay_exit_s",
+    "zone_time_s",
+    "queue_wait_s",
 ]
 DECISION_COLUMNS = ["t_s", "reason", "n_vehicles", "wall_ms", "sequences_evaluated", "objective_s"]
 
@@ -33,12 +51,27 @@ def vehicles_table(record: RunRecord, model: IntersectionModel) -> pd.DataFrame:
         planned = r.planned if r.planned is not None else math.nan
         rows.append(
             (
-                r.vid, mv.approach, f"{mv.approach}-{mv.turn}", mv.turn, r.t_intended, r.t_enter, r.t_arrive,
-                r.t_exit, r.sigma, r.sigma_hat, r.t_arrive - r.sigma if crossed else math.nan,
-                r.energy if crossed else math.nan, r.fuel_mg if crossed else math.nan,
-                r.t_arrive - r.t_intended if crossed else math.nan, crossed, planned,
-                r.t_arrive - planned if crossed else math.nan, r.plan_changes, r.t_exit - r.sigma,
-                r.t_arrive - r.t_enter if crossed else math.nan, r.t_enter - r.t_intended,
+                r.vid,
+                mv.approach,
+                f"{mv.approach}-{mv.turn}",
+                mv.turn,
+                r.t_intended,
+                r.t_enter,
+                r.t_arrive,
+                r.t_exit,
+                r.sigma,
+                r.sigma_hat,
+                r.t_arrive - r.sigma if crossed else math.nan,
+                r.energy if crossed else math.nan,
+                r.fuel_mg if crossed else math.nan,
+                r.t_arrive - r.t_intended if crossed else math.nan,
+                crossed,
+                planned,
+                r.t_arrive - planned if crossed else math.nan,
+                r.plan_changes,
+                r.t_exit - r.sigma,
+                r.t_arrive - r.t_enter if crossed else math.nan,
+                r.t_enter - r.t_intended,
             )
         )
     return pd.DataFrame(rows, columns=VEHICLE_COLUMNS)
@@ -70,7 +103,9 @@ def count_collisions(path: Path) -> int:
     try:
         return sum(1 for _ in ET.parse(path).getroot().iter("collision"))
     except ET.ParseError:
-        return sum(1 for line in path.read_text(encoding="utf-8", errors="replace").splitlines() if "<collision " in line)
+        return sum(
+            1 for line in path.read_text(encoding="utf-8", errors="replace").splitlines() if "<collision " in line
+        )
 
 
 def collision_records(path: Path) -> list[dict]:
@@ -85,8 +120,10 @@ def collision_records(path: Path) -> list[dict]:
 
 def collision_places(records: list[dict], limit: int = 3) -> str:
     """A short 'where' for a warning: the lanes and times of the first collisions."""
-    parts = [f"{r.get('lane', '?')} at t={r.get('time', '?')} s ({r.get('collider', '?')} into {r.get('victim', '?')})"
-             for r in records[:limit]]
+    parts = [
+        f"{r.get('lane', '?')} at t={r.get('time', '?')} s ({r.get('collider', '?')} into {r.get('victim', '?')})"
+        for r in records[:limit]
+    ]
     more = f" and {len(records) - limit} more" if len(records) > limit else ""
     return "; ".join(parts) + more
 
@@ -103,7 +140,9 @@ def _f(x: float) -> float | None:
     return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else float(x)
 
 
-def summarise(*, vehicles: pd.DataFrame, decisions: pd.DataFrame, gaps: pd.DataFrame, record: RunRecord, collisions: int) -> dict:
+def summarise(
+    *, vehicles: pd.DataFrame, decisions: pd.DataFrame, gaps: pd.DataFrame, record: RunRecord, collisions: int
+) -> dict:
     """The per-run numbers of summary.json (means over crossed CAVs)."""
     crossed = vehicles[vehicles["crossed"]]
     err = crossed["arrival_error_s"].abs().to_numpy()

@@ -92,12 +92,12 @@ def _conflicts(mi: Movement, mj: Movement, *, length: float, width: float) -> li
     out = []
     runs_j = _stretches(dj < width)
     for i0, i1 in _stretches(di < width):
-        ki = i0 + int(np.argmin(di[i0:i1 + 1]))
+        ki = i0 + int(np.argmin(di[i0 : i1 + 1]))
         point = si[ki]
         # the stretch of j that holds the point closest to i's closest point
         best = None
         for j0, j1 in runs_j:
-            kj = j0 + int(np.argmin(np.linalg.norm(sj[j0:j1 + 1] - point, axis=1)))
+            kj = j0 + int(np.argmin(np.linalg.norm(sj[j0 : j1 + 1] - point, axis=1)))
             dist = float(np.linalg.norm(sj[kj] - point))
             if best is None or dist < best[0]:
                 best = (dist, j0, j1, kj)
@@ -108,14 +108,20 @@ def _conflicts(mi: Movement, mj: Movement, *, length: float, width: float) -> li
     return out
 
 
-def needed_clearance(model: IntersectionModel, *, speeds: Mapping[int, float], length: float, min_gap: float,
-                     width: float = VEHICLE_WIDTH) -> dict[int, float]:
+def needed_clearance(
+    model: IntersectionModel,
+    *,
+    speeds: Mapping[int, float],
+    length: float,
+    min_gap: float,
+    width: float = VEHICLE_WIDTH,
+) -> dict[int, float]:
     """Per movement index: the least time (s) a foe must wait after it at a shared conflict point
     (module doc); 0 for a movement without foes. `speeds` is each movement's crossing speed."""
     need = {m.index: 0.0 for m in model.movements}
     moves = model.movements
     for x, mi in enumerate(moves):
-        for mj in moves[x + 1:]:
+        for mj in moves[x + 1 :]:
             if mi.from_lane == mj.from_lane:
                 continue  # one lane: ordered by the rear-end headway
             vi, vj = speeds[mi.index], speeds[mj.index]

@@ -231,7 +231,7 @@ class ConflictModel:
         pairs = set()
         for r in range(len(self.resources)):
             us = self.users(r)
-            pairs.update((a, b) for k, a in enumerate(us) for b in us[k + 1:])
+            pairs.update((a, b) for k, a in enumerate(us) for b in us[k + 1 :])
         return frozenset(pairs)
 
 
@@ -283,18 +283,22 @@ class IntersectionModel:
         for one that does not exist.
         """
         if name in self.refused:
-            raise NetworkError(f"conflict model {name!r} is not safe at junction {self.junction_id}: {self.refused[name]}")
+            raise NetworkError(
+                f"conflict model {name!r} is not safe at junction {self.junction_id}: {self.refused[name]}"
+            )
         try:
             return self.conflicts[name]
         except KeyError:
             known = ", ".join(sorted(self.conflicts))
             raise ValueError(
-                f"unknown conflict model {name!r} for junction {self.junction_id}; known: {known}") from None
+                f"unknown conflict model {name!r} for junction {self.junction_id}; known: {known}"
+            ) from None
 
 
 # ---------------------------------------------------------------------------
 # Polyline helpers (own code: small inputs, exact control over the tolerances)
 # ---------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class _Path:
@@ -429,10 +433,12 @@ def _quadrant_entries(path: _Path, centre: Point) -> list[tuple[int, float]]:
     return entries
 
 
-def _finish(name: str, resources: list[str], uses: list[dict[int, float]],
-            min_headway: float | None = None) -> ConflictModel:
-    rows = tuple(tuple(sorted(((r, round(s, 6)) for r, s in row.items()), key=lambda rs: (rs[1], rs[0])))
-                 for row in uses)
+def _finish(
+    name: str, resources: list[str], uses: list[dict[int, float]], min_headway: float | None = None
+) -> ConflictModel:
+    rows = tuple(
+        tuple(sorted(((r, round(s, 6)) for r, s in row.items()), key=lambda rs: (rs[1], rs[0]))) for row in uses
+    )
     return ConflictModel(name=name, resources=tuple(resources), uses=rows, min_headway_m=min_headway)
 
 
@@ -474,8 +480,11 @@ def _geometry_points(movements: Sequence[Movement], paths: Sequence[_Path], vehi
             merge = a.to_lane == b.to_lane
             crossings = _crossings(paths[i], paths[j])
             if merge:  # the shared end point is the merge point, not a crossing
-                crossings = [c for c in crossings
-                             if not (a.path_length - c[0] < _SAME_POINT and b.path_length - c[1] < _SAME_POINT)]
+                crossings = [
+                    c
+                    for c in crossings
+                    if not (a.path_length - c[0] < _SAME_POINT and b.path_length - c[1] < _SAME_POINT)
+                ]
                 points.append((i, j, f"merge:{a.to_lane}", a.path_length, b.path_length))
             for k, (sa, sb, _point) in enumerate(crossings):
                 name = f"cross:{labels[i]}|{labels[j]}" + (f"#{k + 1}" if len(crossings) > 1 else "")
@@ -560,8 +569,12 @@ def _delta_range(a: _Segment, b: _Segment, width: float) -> tuple[float, float] 
     ellipse's own extremes.
     """
     (pa, qa, sa0, sa1), (pb, qb, sb0, sb1) = a, b
-    if (min(pa[0], qa[0]) - width > max(pb[0], qb[0]) or min(pb[0], qb[0]) - width > max(pa[0], qa[0])
-            or min(pa[1], qa[1]) - width > max(pb[1], qb[1]) or min(pb[1], qb[1]) - width > max(pa[1], qa[1])):
+    if (
+        min(pa[0], qa[0]) - width > max(pb[0], qb[0])
+        or min(pb[0], qb[0]) - width > max(pa[0], qa[0])
+        or min(pa[1], qa[1]) - width > max(pb[1], qb[1])
+        or min(pb[1], qb[1]) - width > max(pa[1], qa[1])
+    ):
         return None
     la, lb = sa1 - sa0, sb1 - sb0
     ua = ((qa[0] - pa[0]) / la, (qa[1] - pa[1]) / la)
@@ -596,7 +609,9 @@ def _delta_range(a: _Segment, b: _Segment, width: float) -> tuple[float, float] 
     return min(deltas), max(deltas)
 
 
-def _lag_needs(movements: Sequence[Movement], *, width: float, length: float, min_gap: float) -> dict[tuple[int, int], float]:
+def _lag_needs(
+    movements: Sequence[Movement], *, width: float, length: float, min_gap: float
+) -> dict[tuple[int, int], float]:
     """``need[i, j]``: how far (m) i must be ahead of j when both cross at the same speed.
 
     A body covers the centre line from ``length`` behind its front to ``min_gap`` in
@@ -639,8 +654,9 @@ def _guaranteed(movements: Sequence[Movement], uses: Sequence[Mapping[int, float
     return best
 
 
-def _min_headway(movements: Sequence[Movement], uses: Sequence[Mapping[int, float]],
-                 need: Mapping[tuple[int, int], float]) -> float:
+def _min_headway(
+    movements: Sequence[Movement], uses: Sequence[Mapping[int, float]], need: Mapping[tuple[int, int], float]
+) -> float:
     """The smallest headway distance ``Δt·v_c`` (m) at which the model keeps every pair of bodies apart."""
     worst = 0.0
     for (i, j), n in need.items():
@@ -648,8 +664,9 @@ def _min_headway(movements: Sequence[Movement], uses: Sequence[Mapping[int, floa
     return worst
 
 
-def _secure(res: _Resources, need: Mapping[tuple[int, int], float], target: float,
-            points: Sequence[_GeoPoint] = ()) -> str | None:
+def _secure(
+    res: _Resources, need: Mapping[tuple[int, int], float], target: float, points: Sequence[_GeoPoint] = ()
+) -> str | None:
     """Add resources until every pair of bodies stays apart at headway distances >= ``target``.
 
     First, for every pair that is not safe yet, the pair's own geometric conflict
@@ -675,9 +692,11 @@ def _secure(res: _Resources, need: Mapping[tuple[int, int], float], target: floa
         lo = max(0.0, gap)
         hi = min(movements[i].path_length, movements[j].path_length + gap)
         if hi < lo:
-            return (f"{labels[i]} must be {need[i, j]:.1f} m ahead of {labels[j]}, which no resource on their "
-                    f"paths ({movements[i].path_length:.1f} m, {movements[j].path_length:.1f} m) can keep "
-                    f"at headway distances of {target:g} m")
+            return (
+                f"{labels[i]} must be {need[i, j]:.1f} m ahead of {labels[j]}, which no resource on their "
+                f"paths ({movements[i].path_length:.1f} m, {movements[j].path_length:.1f} m) can keep "
+                f"at headway distances of {target:g} m"
+            )
         name = f"clear:{labels[i]}>{labels[j]}"
         res.use(name, i, hi)
         res.use(name, j, hi - gap)
@@ -687,6 +706,7 @@ def _secure(res: _Resources, need: Mapping[tuple[int, int], float], target: floa
 # ---------------------------------------------------------------------------
 # Reading the network
 # ---------------------------------------------------------------------------
+
 
 def _is_normal(edge) -> bool:
     return edge.getFunction() in ("", "normal")
@@ -728,15 +748,16 @@ def _pick_junction(net, junction_id: str | None, net_path: Path):
         known = ", ".join(sorted(node.getID() for _n, node in found)) or "none"
         raise NetworkError(
             f"{net_path}: junction {junction_id!r} is missing or has no usable movements "
-            f"(needs >= 3 incoming edges and car connections); usable junctions: {known}")
+            f"(needs >= 3 incoming edges and car connections); usable junctions: {known}"
+        )
     if not found:
-        raise NetworkError(
-            f"{net_path} has no usable junction (one with >= 3 incoming edges and car connections)")
+        raise NetworkError(f"{net_path} has no usable junction (one with >= 3 incoming edges and car connections)")
     most = max(n for n, _node in found)
     best = sorted(node.getID() for n, node in found if n == most)
     if len(best) > 1:
         raise NetworkError(
-            f"{net_path}: several junctions have {most} connections ({', '.join(best)}); pass junction_id")
+            f"{net_path}: several junctions have {most} connections ({', '.join(best)}); pass junction_id"
+        )
     return next(node for n, node in found if node.getID() == best[0])
 
 
@@ -746,7 +767,8 @@ def _via_chain(net, conn, junction_id: str) -> list:
     if not via_id:
         raise NetworkError(
             f"junction {junction_id} has no internal lanes; build the network with internal links "
-            "(do not pass --no-internal-links)")
+            "(do not pass --no-internal-links)"
+        )
     lanes = [net.getLane(via_id)]
     target = conn.getToLane()
     for _ in range(16):
@@ -776,9 +798,15 @@ def _compass(node, lane) -> str:
     return min(_COMPASS, key=lambda nc: min(abs(angle - nc[1]), 360.0 - abs(angle - nc[1])))[0]
 
 
-def load_intersection(net_path: Path, junction_id: str | None = None, *,
-                      vehicle_width: float = VEHICLE_WIDTH, vehicle_length: float = VEHICLE_LENGTH,
-                      min_gap: float = MIN_GAP, safe_headway_m: float = SAFE_HEADWAY_M) -> IntersectionModel:
+def load_intersection(
+    net_path: Path,
+    junction_id: str | None = None,
+    *,
+    vehicle_width: float = VEHICLE_WIDTH,
+    vehicle_length: float = VEHICLE_LENGTH,
+    min_gap: float = MIN_GAP,
+    safe_headway_m: float = SAFE_HEADWAY_M,
+) -> IntersectionModel:
     """Read one junction of ``net_path`` into an IntersectionModel.
 
     With ``junction_id`` None the junction is the single one with at least three
@@ -828,23 +856,38 @@ def load_intersection(net_path: Path, junction_id: str | None = None, *,
     compass = {eid: _compass(node, lanes[0]) for eid, lanes in edges.items()}
     use_compass = len(set(compass.values())) == len(compass)
     approaches = tuple(
-        Approach(name=compass[eid] if use_compass else eid, edge_id=eid,
-                 lane_ids=tuple(lane.getID() for lane in sorted(lanes, key=lambda ln: ln.getIndex())),
-                 zone_length=min(lane.getLength() for lane in lanes))
-        for eid, lanes in edges.items())
+        Approach(
+            name=compass[eid] if use_compass else eid,
+            edge_id=eid,
+            lane_ids=tuple(lane.getID() for lane in sorted(lanes, key=lambda ln: ln.getIndex())),
+            zone_length=min(lane.getLength() for lane in lanes),
+        )
+        for eid, lanes in edges.items()
+    )
     name_of = {a.edge_id: a.name for a in approaches}
 
     movements: list[Movement] = []
     paths: list[_Path] = []
     for link, c, lanes in records:
         path = _path_of(lanes)
-        movements.append(Movement(
-            index=len(movements), approach=name_of[c.getFrom().getID()],
-            from_lane=c.getFromLane().getID(), to_lane=c.getToLane().getID(),
-            via=tuple(lane.getID() for lane in lanes), turn=_DIRECTION[c.getDirection()],
-            path_length=round(sum(lane.getLength() for lane in lanes), 6),
-            link_index=link, shape=path.pts, shape_s=tuple(round(s, 6) for s in path.s),
-            headings=(_heading(c.getFromLane().getShape(), end=True), _heading(c.getToLane().getShape(), end=False))))
+        movements.append(
+            Movement(
+                index=len(movements),
+                approach=name_of[c.getFrom().getID()],
+                from_lane=c.getFromLane().getID(),
+                to_lane=c.getToLane().getID(),
+                via=tuple(lane.getID() for lane in lanes),
+                turn=_DIRECTION[c.getDirection()],
+                path_length=round(sum(lane.getLength() for lane in lanes), 6),
+                link_index=link,
+                shape=path.pts,
+                shape_s=tuple(round(s, 6) for s in path.s),
+                headings=(
+                    _heading(c.getFromLane().getShape(), end=True),
+                    _heading(c.getToLane().getShape(), end=False),
+                ),
+            )
+        )
         paths.append(path)
 
     points = _geometry_points(movements, paths, vehicle_width)
@@ -867,8 +910,13 @@ def load_intersection(net_path: Path, junction_id: str | None = None, *,
             conflicts[name] = res.finish(name, round(_min_headway(movements, res.uses, need), 3))
         else:
             refused[name] = reason
-    return IntersectionModel(junction_id=jid, approaches=approaches, movements=tuple(movements),
-                             conflicts=MappingProxyType(conflicts), refused=MappingProxyType(refused))
+    return IntersectionModel(
+        junction_id=jid,
+        approaches=approaches,
+        movements=tuple(movements),
+        conflicts=MappingProxyType(conflicts),
+        refused=MappingProxyType(refused),
+    )
 
 
 def check_approach_names(model: IntersectionModel, given: dict, *, field: str) -> dict:
@@ -878,5 +926,7 @@ def check_approach_names(model: IntersectionModel, given: dict, *, field: str) -
     if unknown:
         from cavsumo.errors import ConfigError
 
-        raise ConfigError(f"{field}: no approach {unknown[0]!r} at this junction (approaches: {', '.join(sorted(names))})")
+        raise ConfigError(
+            f"{field}: no approach {unknown[0]!r} at this junction (approaches: {', '.join(sorted(names))})"
+        )
     return given

@@ -31,9 +31,11 @@ OSM_OPTIONS: tuple[str, ...] = (
     "--no-turnarounds",
     "--osm.turn-lanes",
     "--output.original-names",
-    "--keep-edges.by-vclass", "passenger",
+    "--keep-edges.by-vclass",
+    "passenger",
     "--remove-edges.isolated",
-    "--junctions.limit-turn-speed", "-1",
+    "--junctions.limit-turn-speed",
+    "-1",
 )
 
 
@@ -88,12 +90,16 @@ def import_osm(osm_file: Path, out_dir: Path) -> Path:
         except OSError as exc:
             raise NetworkError(f"cannot create {out_dir} ({exc.strerror})") from None
         try:
-            _netconvert(["--osm-files", str(osm_file.resolve()), *OSM_OPTIONS, "--output-file", str(part)], str(osm_file))
+            _netconvert(
+                ["--osm-files", str(osm_file.resolve()), *OSM_OPTIONS, "--output-file", str(part)], str(osm_file)
+            )
         except NetworkError as exc:
             if "No edges loaded" in str(exc):  # what is left after keeping passenger roads only
                 raise NetworkError(f"{osm_file}: the import has no roads for passenger cars ({exc})") from None
             raise
-        if not part.exists() or not any(not e.getID().startswith(":") and e.allows("passenger") for e in _read(part).getEdges()):
+        if not part.exists() or not any(
+            not e.getID().startswith(":") and e.allows("passenger") for e in _read(part).getEdges()
+        ):
             raise NetworkError(f"{osm_file}: the import has no roads for passenger cars")
         os.replace(part, net)
     except BaseException:
@@ -125,13 +131,25 @@ def candidates(net_path: Path) -> list[Candidate]:
     net = _read(Path(net_path))
     nodes = [n for n in net.getNodes() if len(_normal_incoming(n)) >= 3]
     geo = net.hasGeoProj() if hasattr(net, "hasGeoProj") else False
-    lonlat = sumo.xy_to_lonlat(Path(net_path), [n.getCoord()[:2] for n in nodes]) if nodes and geo else [None] * len(nodes)
+    lonlat = (
+        sumo.xy_to_lonlat(Path(net_path), [n.getCoord()[:2] for n in nodes]) if nodes and geo else [None] * len(nodes)
+    )
     out = []
     for node, ll in zip(nodes, lonlat):
         inc = _normal_incoming(node)
         x, y = node.getCoord()[:2]
-        out.append(Candidate(node.getID(), ll[0] if ll else None, ll[1] if ll else None, x, y, len(inc),
-                             tuple(len(e.getLanes()) for e in inc), node.getType()))
+        out.append(
+            Candidate(
+                node.getID(),
+                ll[0] if ll else None,
+                ll[1] if ll else None,
+                x,
+                y,
+                len(inc),
+                tuple(len(e.getLanes()) for e in inc),
+                node.getType(),
+            )
+        )
     return sorted(out, key=lambda c: (-c.arms, c.junction_id))
 
 
@@ -189,7 +207,14 @@ def signal_free(net_path: Path, junction_id: str, out_dir: Path) -> Path:
             if node.get("tl"):
                 tl_ids.add(node.attrib.pop("tl"))
     nodes.write(f"{plain}.nod.xml", encoding="UTF-8", xml_declaration=True)
-    args = ["--node-files", f"{plain}.nod.xml", "--edge-files", f"{plain}.edg.xml", "--connection-files", f"{plain}.con.xml"]
+    args = [
+        "--node-files",
+        f"{plain}.nod.xml",
+        "--edge-files",
+        f"{plain}.edg.xml",
+        "--connection-files",
+        f"{plain}.con.xml",
+    ]
     tll = Path(f"{plain}.tll.xml")
     if tll.exists():
         tree = ET.parse(tll)
@@ -203,8 +228,18 @@ def signal_free(net_path: Path, junction_id: str, out_dir: Path) -> Path:
     if typ.exists():
         args += ["--type-files", str(typ)]
     net = out_dir / "net.xml"
-    _netconvert([*args, "--no-turnarounds", "--offset.disable-normalization", "--junctions.limit-turn-speed", "-1",
-                 "--output-file", str(net)], str(net_path))
+    _netconvert(
+        [
+            *args,
+            "--no-turnarounds",
+            "--offset.disable-normalization",
+            "--junctions.limit-turn-speed",
+            "-1",
+            "--output-file",
+            str(net),
+        ],
+        str(net_path),
+    )
     for part in out_dir.glob("plain.*"):
         part.unlink()
     return net

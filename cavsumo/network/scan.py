@@ -30,14 +30,27 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cavsumo.config import Scenario, load_scenario
-from cavsumo.errors import EXIT_UNSAFE, EXIT_USAGE as EXIT_REFUSED, CavsumoError, ConfigError
+from cavsumo.errors import EXIT_UNSAFE, CavsumoError, ConfigError
+from cavsumo.errors import EXIT_USAGE as EXIT_REFUSED
 from cavsumo.network.osm import Candidate
 from cavsumo.network.zones import ZoneRow
 
 SCAN_ARMS = (3, 5)  # the scan runs junctions with this many arms (inclusive)
 STATUSES = ("ok", "refused", "unsafe", "failed")
-CSV_COLUMNS = ("junction", "arms", "lanes_per_arm", "zone_m", "status", "reason", "collisions", "safety_interventions",
-               "vehicles_crossed", "mean_delay_s", "vehicles_lost", "wall_s")
+CSV_COLUMNS = (
+    "junction",
+    "arms",
+    "lanes_per_arm",
+    "zone_m",
+    "status",
+    "reason",
+    "collisions",
+    "safety_interventions",
+    "vehicles_crossed",
+    "mean_delay_s",
+    "vehicles_lost",
+    "wall_s",
+)
 
 
 def one_line(text: str) -> str:
@@ -48,6 +61,7 @@ def one_line(text: str) -> str:
 # ---------------------------------------------------------------------------
 # Zones of every candidate junction (`cavsumo osm junctions`)
 # ---------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class JunctionZones:
@@ -76,7 +90,11 @@ class JunctionZones:
             return f"error: {self.error}"
         if not self.conflicts:
             return "no conflicts"
-        problems = [f"{what} ({', '.join(names)})" for what, names in (("too slow", self.too_slow), ("too short", self.too_short)) if names]
+        problems = [
+            f"{what} ({', '.join(names)})"
+            for what, names in (("too slow", self.too_slow), ("too short", self.too_short))
+            if names
+        ]
         return "; ".join(problems) or "ok"
 
 
@@ -99,8 +117,12 @@ def junction_zone(net_path: Path, candidate: Candidate, *, scenario: Scenario, r
 
         try:
             with tempfile.TemporaryDirectory(prefix="cavsumo-zones-") as tmp:
-                return junction_zone(signal_free(Path(net_path), candidate.junction_id, Path(tmp)), candidate,
-                                     scenario=scenario, rebuild=False)
+                return junction_zone(
+                    signal_free(Path(net_path), candidate.junction_id, Path(tmp)),
+                    candidate,
+                    scenario=scenario,
+                    rebuild=False,
+                )
         except CavsumoError as exc:
             return JunctionZones(candidate, error=one_line(exc), v_min=scenario.vehicle.v_min)
     from cavsumo.network.model import load_intersection
@@ -110,7 +132,9 @@ def junction_zone(net_path: Path, candidate: Candidate, *, scenario: Scenario, r
         model = load_intersection(Path(net_path), candidate.junction_id)
         lengths = requested_lengths(scenario, [a.name for a in model.approaches])
         zones = control_zones(Path(net_path), model, lengths, warn=False)
-        rows = zone_rows(model, zones, scenario.vehicle, road_speeds=scenario.network.road_speeds, step_s=scenario.run.step_s)
+        rows = zone_rows(
+            model, zones, scenario.vehicle, road_speeds=scenario.network.road_speeds, step_s=scenario.run.step_s
+        )
         conflicts = any(model.conflict_model(scenario.network.conflict_model_name()).uses)
     except CavsumoError as exc:
         return JunctionZones(candidate, error=one_line(exc), v_min=scenario.vehicle.v_min)
@@ -119,8 +143,9 @@ def junction_zone(net_path: Path, candidate: Candidate, *, scenario: Scenario, r
     return JunctionZones(candidate, tuple(rows), conflicts=conflicts, v_min=scenario.vehicle.v_min)
 
 
-def junction_zones(net_path: Path, candidates: Sequence[Candidate], *, scenario: Scenario, rebuild: bool = True,
-                   workers: int = 2) -> list[JunctionZones]:
+def junction_zones(
+    net_path: Path, candidates: Sequence[Candidate], *, scenario: Scenario, rebuild: bool = True, workers: int = 2
+) -> list[JunctionZones]:
     """`junction_zone` of every candidate, in their order (`workers` netconvert rebuilds at a time)."""
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
@@ -128,9 +153,17 @@ def junction_zones(net_path: Path, candidates: Sequence[Candidate], *, scenario:
         return list(pool.map(lambda c: junction_zone(net_path, c, scenario=scenario, rebuild=rebuild), candidates))
 
 
-def scan_scenario(scenario_file: Path | None, *, net: Path, strategy: str | None = None, controller: str | None = None,
-                  duration_s: float | None = None, rate: float | None = None, zone_m: float | None = None,
-                  seed: int | None = None) -> Scenario:
+def scan_scenario(
+    scenario_file: Path | None,
+    *,
+    net: Path,
+    strategy: str | None = None,
+    controller: str | None = None,
+    duration_s: float | None = None,
+    rate: float | None = None,
+    zone_m: float | None = None,
+    seed: int | None = None,
+) -> Scenario:
     """The scenario every run of a scan gets (without a junction), validated once up front:
     a typo fails here, not in every run."""
     from cavsumo.config import PluginConfig
@@ -148,16 +181,25 @@ def scan_scenario(scenario_file: Path | None, *, net: Path, strategy: str | None
     if rate is not None:
         changes["demand"] = dataclasses.replace(sc.demand, rates_veh_h=(rate,) * 4)
     if duration_s is not None or seed is not None:
-        changes["run"] = dataclasses.replace(sc.run, duration_s=sc.run.duration_s if duration_s is None else duration_s,
-                                             seed=sc.run.seed if seed is None else seed)
-    changes["network"] = dataclasses.replace(sc.network, net=str(Path(net).resolve()), junction="", lonlat=(),
-                                             zone_length_m=sc.network.zone_length_m if zone_m is None else zone_m)
+        changes["run"] = dataclasses.replace(
+            sc.run,
+            duration_s=sc.run.duration_s if duration_s is None else duration_s,
+            seed=sc.run.seed if seed is None else seed,
+        )
+    changes["network"] = dataclasses.replace(
+        sc.network,
+        net=str(Path(net).resolve()),
+        junction="",
+        lonlat=(),
+        zone_length_m=sc.network.zone_length_m if zone_m is None else zone_m,
+    )
     return sc.replace(**changes)
 
 
 # ---------------------------------------------------------------------------
 # One run per junction (`cavsumo osm scan`)
 # ---------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class ScanRow:
@@ -188,14 +230,24 @@ class ScanRow:
 
     def record(self) -> dict[str, object]:
         """The row as CSV_COLUMNS (None as empty)."""
+
         def num(v, digits):
             return "" if v is None else round(v, digits)
 
-        return {"junction": self.junction, "arms": self.arms, "lanes_per_arm": ",".join(map(str, self.lanes_per_arm)),
-                "zone_m": self.zones_text, "status": self.status, "reason": self.reason,
-                "collisions": num(self.collisions, 0), "safety_interventions": num(self.safety_interventions, 0),
-                "vehicles_crossed": num(self.vehicles_crossed, 0), "mean_delay_s": num(self.mean_delay_s, 3),
-                "vehicles_lost": num(self.vehicles_lost, 0), "wall_s": round(self.wall_s, 2)}
+        return {
+            "junction": self.junction,
+            "arms": self.arms,
+            "lanes_per_arm": ",".join(map(str, self.lanes_per_arm)),
+            "zone_m": self.zones_text,
+            "status": self.status,
+            "reason": self.reason,
+            "collisions": num(self.collisions, 0),
+            "safety_interventions": num(self.safety_interventions, 0),
+            "vehicles_crossed": num(self.vehicles_crossed, 0),
+            "mean_delay_s": num(self.mean_delay_s, 3),
+            "vehicles_lost": num(self.vehicles_lost, 0),
+            "wall_s": round(self.wall_s, 2),
+        }
 
 
 def scannable(candidates: Sequence[Candidate]) -> list[Candidate]:
@@ -203,14 +255,30 @@ def scannable(candidates: Sequence[Candidate]) -> list[Candidate]:
     return [c for c in candidates if SCAN_ARMS[0] <= c.arms <= SCAN_ARMS[1]]
 
 
-def run_command(*, net: Path, junction: str, out_dir: Path, strategy: str | None = None, controller: str | None = None,
-                scenario_file: Path | None = None, duration_s: float | None = None, rate: float | None = None,
-                zone_m: float | None = None, seed: int | None = None) -> list[str]:
+def run_command(
+    *,
+    net: Path,
+    junction: str,
+    out_dir: Path,
+    strategy: str | None = None,
+    controller: str | None = None,
+    scenario_file: Path | None = None,
+    duration_s: float | None = None,
+    rate: float | None = None,
+    zone_m: float | None = None,
+    seed: int | None = None,
+) -> list[str]:
     """The `python -m cavsumo run` command line of one junction's run."""
     cmd = [sys.executable, "-m", "cavsumo", "run", "--net", str(Path(net).resolve()), "--junction", junction]
-    for flag, value in (("--scenario", None if scenario_file is None else Path(scenario_file).resolve()),
-                        ("--strategy", strategy), ("--controller", controller), ("--duration", duration_s),
-                        ("--rate", rate), ("--zone", zone_m), ("--seed", seed)):
+    for flag, value in (
+        ("--scenario", None if scenario_file is None else Path(scenario_file).resolve()),
+        ("--strategy", strategy),
+        ("--controller", controller),
+        ("--duration", duration_s),
+        ("--rate", rate),
+        ("--zone", zone_m),
+        ("--seed", seed),
+    ):
         if value is not None and value != "":
             cmd += [flag, f"{value:g}" if isinstance(value, float) else str(value)]
     return [*cmd, "--out", str(out_dir), "--force"]
@@ -277,14 +345,26 @@ def scan_one(net: Path, candidate: Candidate, *, scenario: Scenario, cmd: list[s
         else:
             reason = _error_line(err, out, code)
     used = run_dir / "net.xml"
-    zones = junction_zone(used, c, scenario=scenario, rebuild=False) if used.is_file() else \
-        junction_zone(net, c, scenario=scenario, rebuild=True)
+    zones = (
+        junction_zone(used, c, scenario=scenario, rebuild=False)
+        if used.is_file()
+        else junction_zone(net, c, scenario=scenario, rebuild=True)
+    )
     return ScanRow(
-        junction=c.junction_id, arms=c.arms, lanes_per_arm=c.lanes_per_arm,
-        zone_m=tuple((z.approach, z.zone_m) for z in zones.zones), status=status, reason=reason,
-        collisions=collisions, safety_interventions=summary.get("safety_interventions"),
-        vehicles_crossed=summary.get("vehicles_crossed"), mean_delay_s=summary.get("mean_delay_s"),
-        vehicles_lost=summary.get("vehicles_lost"), wall_s=wall, run_dir=str(run_dir) if run_dir.exists() else "")
+        junction=c.junction_id,
+        arms=c.arms,
+        lanes_per_arm=c.lanes_per_arm,
+        zone_m=tuple((z.approach, z.zone_m) for z in zones.zones),
+        status=status,
+        reason=reason,
+        collisions=collisions,
+        safety_interventions=summary.get("safety_interventions"),
+        vehicles_crossed=summary.get("vehicles_crossed"),
+        mean_delay_s=summary.get("mean_delay_s"),
+        vehicles_lost=summary.get("vehicles_lost"),
+        wall_s=wall,
+        run_dir=str(run_dir) if run_dir.exists() else "",
+    )
 
 
 def write_scan_csv(rows: Sequence[ScanRow], path: Path) -> Path:
@@ -305,11 +385,23 @@ def write_scan_csv(rows: Sequence[ScanRow], path: Path) -> Path:
     return path
 
 
-def scan_junctions(net: Path, candidates: Sequence[Candidate], *, strategy: str | None = None,
-                   controller: str | None = None, scenario_file: Path | None = None, duration_s: float | None = None,
-                   rate: float | None = None, zone_m: float | None = None, seed: int | None = None, workers: int = 2,
-                   keep: Path | None = None, out: Path | None = None, progress: bool = True,
-                   on_row: Callable[[ScanRow], None] | None = None) -> list[ScanRow]:
+def scan_junctions(
+    net: Path,
+    candidates: Sequence[Candidate],
+    *,
+    strategy: str | None = None,
+    controller: str | None = None,
+    scenario_file: Path | None = None,
+    duration_s: float | None = None,
+    rate: float | None = None,
+    zone_m: float | None = None,
+    seed: int | None = None,
+    workers: int = 2,
+    keep: Path | None = None,
+    out: Path | None = None,
+    progress: bool = True,
+    on_row: Callable[[ScanRow], None] | None = None,
+) -> list[ScanRow]:
     """Run every junction of `scannable(candidates)` in its own process, `workers` at a time.
 
     The options are handed to every `cavsumo run` as given, after one check here (`scan_scenario`).
@@ -317,8 +409,16 @@ def scan_junctions(net: Path, candidates: Sequence[Candidate], *, strategy: str 
     `out` (CSV) is rewritten after every finished run. Rows come back in `candidates`' order."""
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
-    scenario = scan_scenario(scenario_file, net=net, strategy=strategy, controller=controller, duration_s=duration_s,
-                             rate=rate, zone_m=zone_m, seed=seed)
+    scenario = scan_scenario(
+        scenario_file,
+        net=net,
+        strategy=strategy,
+        controller=controller,
+        duration_s=duration_s,
+        rate=rate,
+        zone_m=zone_m,
+        seed=seed,
+    )
     targets = scannable(candidates)
     if not targets:
         raise CavsumoError(f"{net} has no junction with {SCAN_ARMS[0]} to {SCAN_ARMS[1]} arms")
@@ -344,8 +444,18 @@ def scan_junctions(net: Path, candidates: Sequence[Candidate], *, strategy: str 
             for t in targets:
                 jid = t.junction_id
                 run_dir = root / names[jid]
-                cmd = run_command(net=net, junction=jid, out_dir=run_dir, strategy=strategy, controller=controller,
-                                  scenario_file=scenario_file, duration_s=duration_s, rate=rate, zone_m=zone_m, seed=seed)
+                cmd = run_command(
+                    net=net,
+                    junction=jid,
+                    out_dir=run_dir,
+                    strategy=strategy,
+                    controller=controller,
+                    scenario_file=scenario_file,
+                    duration_s=duration_s,
+                    rate=rate,
+                    zone_m=zone_m,
+                    seed=seed,
+                )
                 futures[pool.submit(scan_one, net, t, scenario=scenario, cmd=cmd, run_dir=run_dir)] = jid
             for fut in as_completed(futures):
                 row = fut.result()
@@ -399,13 +509,48 @@ def format_columns(header: Sequence[str], rows: Sequence[Sequence[str]], *, righ
 
 def scan_table(rows: Sequence[ScanRow]) -> list[str]:
     """The scan's rows as aligned text lines (the CSV's columns, reason last)."""
+
     def num(v, spec="d"):
         return "-" if v is None else format(v, spec)
 
-    header = ("junction", "arms", "lanes_per_arm", "zone_m", "status", "collisions", "safety_interventions",
-              "vehicles_crossed", "mean_delay_s", "vehicles_lost", "wall_s", "reason")
-    cells = [(r.junction, str(r.arms), ",".join(map(str, r.lanes_per_arm)), r.zones_text or "-", r.status,
-              num(r.collisions), num(r.safety_interventions), num(r.vehicles_crossed), num(r.mean_delay_s, ".3f"),
-              num(r.vehicles_lost), f"{r.wall_s:.1f}", r.reason or "-") for r in rows]
-    right = ("arms", "collisions", "safety_interventions", "vehicles_crossed", "mean_delay_s", "vehicles_lost", "wall_s")
+    header = (
+        "junction",
+        "arms",
+        "lanes_per_arm",
+        "zone_m",
+        "status",
+        "collisions",
+        "safety_interventions",
+        "vehicles_crossed",
+        "mean_delay_s",
+        "vehicles_lost",
+        "wall_s",
+        "reason",
+    )
+    cells = [
+        (
+            r.junction,
+            str(r.arms),
+            ",".join(map(str, r.lanes_per_arm)),
+            r.zones_text or "-",
+            r.status,
+            num(r.collisions),
+            num(r.safety_interventions),
+            num(r.vehicles_crossed),
+            num(r.mean_delay_s, ".3f"),
+            num(r.vehicles_lost),
+            f"{r.wall_s:.1f}",
+            r.reason or "-",
+        )
+        for r in rows
+    ]
+    right = (
+        "arms",
+        "collisions",
+        "safety_interventions",
+        "vehicles_crossed",
+        "mean_delay_s",
+        "vehicles_lost",
+        "wall_s",
+    )
     return format_columns(header, cells, right=right)

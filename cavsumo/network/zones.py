@@ -107,7 +107,9 @@ def _step_upstream(net, edge, seen: set[str], limit: float):
     return pred, via_len, ""
 
 
-def control_zones(net_path: Path, model: IntersectionModel, lengths: dict[str, float], *, warn: bool = True) -> dict[str, ControlZone]:
+def control_zones(
+    net_path: Path, model: IntersectionModel, lengths: dict[str, float], *, warn: bool = True
+) -> dict[str, ControlZone]:
     """Zone of every approach of `model` walked upstream to `lengths[approach]` metres (module doc)."""
     net = sumolib.net.readNet(str(net_path), withInternal=True)
     zones: dict[str, ControlZone] = {}
@@ -128,16 +130,29 @@ def control_zones(net_path: Path, model: IntersectionModel, lengths: dict[str, f
             seen.add(pred.getID())
             available += via + pred.getLength()
         length = min(want, available)
-        zone = ControlZone(approach.name, approach.edge_id, length, want, tuple(e.getID() for e in path), available,
-                           speed_limit=limit, stop_reason=reason)
+        zone = ControlZone(
+            approach.name,
+            approach.edge_id,
+            length,
+            want,
+            tuple(e.getID() for e in path),
+            available,
+            speed_limit=limit,
+            stop_reason=reason,
+        )
         if zone.truncated and warn:
-            warnings.warn(f"approach {approach.name}: the zone ends {available:.1f} m upstream ({reason}), "
-                          f"control zone truncated from {want:g} m", stacklevel=2)
+            warnings.warn(
+                f"approach {approach.name}: the zone ends {available:.1f} m upstream ({reason}), "
+                f"control zone truncated from {want:g} m",
+                stacklevel=2,
+            )
         zones[approach.name] = zone
     return zones
 
 
-def approach_speeds(zone: ControlZone, *, v_max: float, crossing_speed: float, road_speeds: bool) -> tuple[float, float]:
+def approach_speeds(
+    zone: ControlZone, *, v_max: float, crossing_speed: float, road_speeds: bool
+) -> tuple[float, float]:
     """(v_max, crossing speed) planned on an approach: the vehicle's, capped by the zone's speed
     limit when `road_speeds` (a CAV is never planned faster than the road allows)."""
     vmax = min(v_max, zone.speed_limit) if road_speeds else v_max
@@ -172,28 +187,47 @@ class ZoneRow:
         return self.zone_m >= self.needed_m - 1e-6
 
 
-def zone_rows(model: IntersectionModel, zones: dict[str, ControlZone], vehicle, *, road_speeds: bool,
-              step_s: float = 0.1) -> list[ZoneRow]:
+def zone_rows(
+    model: IntersectionModel, zones: dict[str, ControlZone], vehicle, *, road_speeds: bool, step_s: float = 0.1
+) -> list[ZoneRow]:
     """The `control_zones` of every approach with the speeds planned there and the length they
     need: a CAV is inserted with its rear at the zone start where the network ends there, and
     is seen inside the zone one step later, so a car length and one step at v_max come on top."""
     rows = []
     for a in model.approaches:
         z = zones[a.name]
-        vmax, vc = approach_speeds(z, v_max=vehicle.v_max, crossing_speed=vehicle.crossing_speed, road_speeds=road_speeds)
+        vmax, vc = approach_speeds(
+            z, v_max=vehicle.v_max, crossing_speed=vehicle.crossing_speed, road_speeds=road_speeds
+        )
         slack = vehicle.length_m + vmax * step_s
         need = required_length(v_max=vmax, crossing_speed=vc, a_max=vehicle.a_max, a_min=vehicle.a_min) + slack
         a_max, dec = vehicle.a_max, -vehicle.a_min
         fit = math.sqrt(2 * max(z.length - slack, 0.0) * a_max * dec / (a_max + dec))
-        rows.append(ZoneRow(a.name, a.edge_id, len(a.lane_ids), z.available, z.length, z.requested, z.truncated,
-                            z.stop_reason, vmax, vc, need, fit))
+        rows.append(
+            ZoneRow(
+                a.name,
+                a.edge_id,
+                len(a.lane_ids),
+                z.available,
+                z.length,
+                z.requested,
+                z.truncated,
+                z.stop_reason,
+                vmax,
+                vc,
+                need,
+                fit,
+            )
+        )
     return rows
 
 
 def refusal(row: ZoneRow, junction_id: str) -> str:
     """The one-line reason a zone is too short, with what the user can change."""
-    return (f"approach {row.approach} of junction {junction_id!r}: the control zone can only be {row.zone_m:.1f} m "
-            f"({row.stop_reason}), but {row.needed_m:.1f} m are needed to stop from v_max {row.v_max:.2f} m/s and reach "
-            f"the crossing speed {row.crossing_speed:.2f} m/s (plus a car length at entry); set [vehicle] v_max and crossing_speed to at most "
-            f"{math.floor(row.fitting_speed * 10) / 10:.1f} m/s, or pick another junction "
-            f"(`cavsumo osm junctions NET` shows every approach's zone)")
+    return (
+        f"approach {row.approach} of junction {junction_id!r}: the control zone can only be {row.zone_m:.1f} m "
+        f"({row.stop_reason}), but {row.needed_m:.1f} m are needed to stop from v_max {row.v_max:.2f} m/s and reach "
+        f"the crossing speed {row.crossing_speed:.2f} m/s (plus a car length at entry); set [vehicle] v_max and crossing_speed to at most "
+        f"{math.floor(row.fitting_speed * 10) / 10:.1f} m/s, or pick another junction "
+        f"(`cavsumo osm junctions NET` shows every approach's zone)"
+    )

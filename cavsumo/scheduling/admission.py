@@ -39,7 +39,9 @@ class Candidate:
     clearance: float
 
 
-def planned_state(*, resource_free: Sequence[float], lane_last: dict[int, float], planned: Iterable[Reservation]) -> ScheduleState:
+def planned_state(
+    *, resource_free: Sequence[float], lane_last: dict[int, float], planned: Iterable[Reservation]
+) -> ScheduleState:
     """Resource free times and last arrival per lane once every planned arrival is made."""
     state = ScheduleState(list(resource_free), dict(lane_last))
     for p in planned:
@@ -47,11 +49,15 @@ def planned_state(*, resource_free: Sequence[float], lane_last: dict[int, float]
     return state
 
 
-def admission_time(state: ScheduleState, candidate: Candidate, *, rear_headway: float, slack_s: float = 0.0) -> float | None:
+def admission_time(
+    state: ScheduleState, candidate: Candidate, *, rear_headway: float, slack_s: float = 0.0
+) -> float | None:
     """The candidate's arrival when appended to the plan, or None if it could not make it
     at least `slack_s` before its latest arrival (a plan right at the bound, on the
     slowest profile, turns infeasible by the millimetres SUMO's stepping leaves)."""
-    a = earliest_after(state, lane=candidate.lane, earliest=candidate.earliest, uses=candidate.uses, rear_headway=rear_headway)
+    a = earliest_after(
+        state, lane=candidate.lane, earliest=candidate.earliest, uses=candidate.uses, rear_headway=rear_headway
+    )
     return a if a <= candidate.latest - slack_s + EPS else None
 
 

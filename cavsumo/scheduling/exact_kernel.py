@@ -73,6 +73,7 @@ MASK63 = 0x7FFFFFFFFFFFFFFF
 
 # ---------------------------------------------------------------- arithmetic shared with the reference
 
+
 @numba.njit(cache=True)
 def _arrive(p, free, last, e, nu, uz, uo, rear):
     """Earliest arrival of lane position p after `free` and its lane's last arrival `last`."""
@@ -122,8 +123,31 @@ def _excess(row, rowp, m, pz, taken, skip):
 
 
 @numba.njit(cache=True)
-def _bound(ptr, free, ll, g, cut, off, e, lat, cnt, ref, nu, uz, uo, rear,
-           pmin, use_res, part, rel, relp, nrel, xs, taken, hint):
+def _bound(
+    ptr,
+    free,
+    ll,
+    g,
+    cut,
+    off,
+    e,
+    lat,
+    cnt,
+    ref,
+    nu,
+    uz,
+    uo,
+    rear,
+    pmin,
+    use_res,
+    part,
+    rel,
+    relp,
+    nrel,
+    xs,
+    taken,
+    hint,
+):
     """Lower bound on every completion of a node (lane bound plus single-resource
     excess), INF when some remaining CAV is late in every completion. Returns a weaker
     (still valid) bound as soon as it reaches `cut`."""
@@ -228,6 +252,7 @@ def _walk(seq, free0, ll0, g0, lane_of, e, lat, cnt, ref, nu, uz, uo, clr, rear,
 
 # ---------------------------------------------------------------- incumbent
 
+
 @numba.njit(cache=True)
 def _xorshift(s):
     """Next state of a 63-bit xorshift generator (never 0 from a non-zero state)."""
@@ -294,8 +319,9 @@ def _moved(best, q, r, trial):
 
 
 @numba.njit(cache=True)
-def _improve(best, best_g, free0, ll0, g0, lane_of, e, lat, cnt, ref, nu, uz, uo, clr, rear, free, ll, trial, passes,
-             work):
+def _improve(
+    best, best_g, free0, ll0, g0, lane_of, e, lat, cnt, ref, nu, uz, uo, clr, rear, free, ll, trial, passes, work
+):
     """Best-reinsertion local search: move one CAV to its best position between its lane
     neighbours, keep improvements, repeat, for at most `work` CAV placements. Returns
     (cost, sequences walked)."""
@@ -339,8 +365,29 @@ def _beam(width, free0, ll0, g0, P, S, W):
     """Beam search guided by the lower bound: keep the `width` partial sequences with the
     least bound at each depth (ties: cost, then vehicle index; equal states once), the
     incumbent prunes. Returns the complete sequences reached."""
-    (off, soff, vid, lane_of, e, lat, cnt, ref, clr, nu, uz, uo, thr, pmin, radix, rear, use_res, part, by_bound,
-     use_memo, floors) = P
+    (
+        off,
+        soff,
+        vid,
+        lane_of,
+        e,
+        lat,
+        cnt,
+        ref,
+        clr,
+        nu,
+        uz,
+        uo,
+        thr,
+        pmin,
+        radix,
+        rear,
+        use_res,
+        part,
+        by_bound,
+        use_memo,
+        floors,
+    ) = P
     fs, ist, seq, best_seq, F_ptr, F_free, F_ll, F_g, F_code, F_nch, F_next, F_chl, F_cha, F_chb = S
     rel, relp, nrel, xs, taken, free2, ll2, ptr2, vec, free, ll, out, trial, hint = W
     n = best_seq.shape[0]
@@ -389,8 +436,31 @@ def _beam(width, free0, ll0, g0, P, S, W):
                         ll2[l] = a
                     ptr2[:] = b_ptr[cur, s_]
                     ptr2[l] += 1
-                    b = _bound(ptr2, free2, ll2, g, fs[0] - TOL, off, e, lat, cnt, ref, nu, uz, uo, rear, pmin,
-                               use_res, part, rel, relp, nrel, xs, taken, hint)
+                    b = _bound(
+                        ptr2,
+                        free2,
+                        ll2,
+                        g,
+                        fs[0] - TOL,
+                        off,
+                        e,
+                        lat,
+                        cnt,
+                        ref,
+                        nu,
+                        uz,
+                        uo,
+                        rear,
+                        pmin,
+                        use_res,
+                        part,
+                        rel,
+                        relp,
+                        nrel,
+                        xs,
+                        taken,
+                        hint,
+                    )
                 if b >= fs[0] - TOL:
                     continue
                 dup = False
@@ -401,15 +471,24 @@ def _beam(width, free0, ll0, g0, P, S, W):
                 if dup:
                     continue
                 j = k
-                while j > 0 and (c_b[j - 1] > b or (c_b[j - 1] == b and (
-                        c_g[j - 1] > g or (c_g[j - 1] == g and c_v[j - 1] > vid[p])))):
+                while j > 0 and (
+                    c_b[j - 1] > b
+                    or (c_b[j - 1] == b and (c_g[j - 1] > g or (c_g[j - 1] == g and c_v[j - 1] > vid[p])))
+                ):
                     j -= 1
                 if j >= width:
                     continue
                 last = k if k < width else width - 1
                 for q in range(last, j, -1):
                     c_b[q], c_g[q], c_v[q], c_src[q], c_l[q], c_a[q], c_code[q] = (
-                        c_b[q - 1], c_g[q - 1], c_v[q - 1], c_src[q - 1], c_l[q - 1], c_a[q - 1], c_code[q - 1])
+                        c_b[q - 1],
+                        c_g[q - 1],
+                        c_v[q - 1],
+                        c_src[q - 1],
+                        c_l[q - 1],
+                        c_a[q - 1],
+                        c_code[q - 1],
+                    )
                 c_b[j], c_g[j], c_v[j], c_src[j], c_l[j], c_a[j], c_code[j] = b, g, vid[p], s_, l, a, code
                 if k < width:
                     k += 1
@@ -442,8 +521,29 @@ def _beam(width, free0, ll0, g0, P, S, W):
 @numba.njit(cache=True)
 def _seed(ref_seq, rollouts, passes, work, free0, ll0, g0, P, S, W):
     """Incumbent: the reference, the greedy sequence, randomised rollouts, local search."""
-    (off, soff, vid, lane_of, e, lat, cnt, ref, clr, nu, uz, uo, thr, pmin, radix, rear, use_res, part, by_bound,
-     use_memo, floors) = P
+    (
+        off,
+        soff,
+        vid,
+        lane_of,
+        e,
+        lat,
+        cnt,
+        ref,
+        clr,
+        nu,
+        uz,
+        uo,
+        thr,
+        pmin,
+        radix,
+        rear,
+        use_res,
+        part,
+        by_bound,
+        use_memo,
+        floors,
+    ) = P
     fs, ist, seq, best_seq, F_ptr, F_free, F_ll, F_g, F_code, F_nch, F_next, F_chl, F_cha, F_chb = S
     rel, relp, nrel, xs, taken, free2, ll2, ptr2, vec, free, ll, out, trial, hint = W
     ptr = ptr2
@@ -459,22 +559,44 @@ def _seed(ref_seq, rollouts, passes, work, free0, ll0, g0, P, S, W):
     state = SEED
     for r in range(rollouts + 1):
         noise = 0.0 if r == 0 else rear * (0.25 + 2.0 * (r % 8) / 7.0)
-        g, ok, state = _rollout(noise, state, free0, ll0, g0, off, vid, e, lat, cnt, ref, nu, uz, uo, clr, rear,
-                                ptr, free, ll, out)
+        g, ok, state = _rollout(
+            noise, state, free0, ll0, g0, off, vid, e, lat, cnt, ref, nu, uz, uo, clr, rear, ptr, free, ll, out
+        )
         evaluated += 1
         if ok and g < fs[0] - TOL:
             fs[0] = g
             best_seq[:] = out
             ist[I_FOUND] = 1
     if passes > 0 and ist[I_FOUND] == 1:
-        g, walks = _improve(best_seq, fs[0], free0, ll0, g0, lane_of, e, lat, cnt, ref, nu, uz, uo, clr, rear, free,
-                            ll, trial, passes, work)
+        g, walks = _improve(
+            best_seq,
+            fs[0],
+            free0,
+            ll0,
+            g0,
+            lane_of,
+            e,
+            lat,
+            cnt,
+            ref,
+            nu,
+            uz,
+            uo,
+            clr,
+            rear,
+            free,
+            ll,
+            trial,
+            passes,
+            work,
+        )
         fs[0] = g
         evaluated += walks
     ist[I_EVAL] += evaluated
 
 
 # ---------------------------------------------------------------- dominance table
+
 
 @numba.njit(cache=True)
 def _slot(code, mask):
@@ -563,10 +685,48 @@ def _rehash(tab_key, tab_head, new_key, new_head):
 
 # ---------------------------------------------------------------- the search
 
+
 @numba.njit(cache=True)
-def _expand(c, off, vid, e, lat, cnt, ref, nu, uz, uo, clr, rear, pmin, use_res, part, by_bound, fs, ist, seq, best_seq,
-            F_ptr, F_free, F_ll, F_g, F_nch, F_next, F_chl, F_cha, F_chb, ptr2, free2, ll2, rel, relp, nrel, xs, taken,
-            hint):
+def _expand(
+    c,
+    off,
+    vid,
+    e,
+    lat,
+    cnt,
+    ref,
+    nu,
+    uz,
+    uo,
+    clr,
+    rear,
+    pmin,
+    use_res,
+    part,
+    by_bound,
+    fs,
+    ist,
+    seq,
+    best_seq,
+    F_ptr,
+    F_free,
+    F_ll,
+    F_g,
+    F_nch,
+    F_next,
+    F_chl,
+    F_cha,
+    F_chb,
+    ptr2,
+    free2,
+    ll2,
+    rel,
+    relp,
+    nrel,
+    xs,
+    taken,
+    hint,
+):
     """List the children of the node in frame c with their bounds, best first; leaves
     (complete sequences) update the incumbent instead."""
     L = F_ptr.shape[1]
@@ -596,8 +756,31 @@ def _expand(c, off, vid, e, lat, cnt, ref, nu, uz, uo, clr, rear, pmin, use_res,
         ptr2[:] = F_ptr[c]
         ptr2[l] += 1
         ist[I_NODES] += 1
-        b = _bound(ptr2, free2, ll2, g, fs[0] - TOL,
-                   off, e, lat, cnt, ref, nu, uz, uo, rear, pmin, use_res, part, rel, relp, nrel, xs, taken, hint)
+        b = _bound(
+            ptr2,
+            free2,
+            ll2,
+            g,
+            fs[0] - TOL,
+            off,
+            e,
+            lat,
+            cnt,
+            ref,
+            nu,
+            uz,
+            uo,
+            rear,
+            pmin,
+            use_res,
+            part,
+            rel,
+            relp,
+            nrel,
+            xs,
+            taken,
+            hint,
+        )
         if b >= fs[0] - TOL:
             continue
         j = nch  # insertion into the sorted child list
@@ -626,8 +809,29 @@ def _expand(c, off, vid, e, lat, cnt, ref, nu, uz, uo, clr, rear, pmin, use_res,
 def _run(limit, P, S, W, M):
     """Continue the depth-first search for at most `limit` more nodes. Returns DONE
     (finished), MORE (limit reached) or GROW (the dominance table needs room first)."""
-    (off, soff, vid, lane_of, e, lat, cnt, ref, clr, nu, uz, uo, thr, pmin, radix, rear, use_res, part, by_bound,
-     use_memo, floors) = P
+    (
+        off,
+        soff,
+        vid,
+        lane_of,
+        e,
+        lat,
+        cnt,
+        ref,
+        clr,
+        nu,
+        uz,
+        uo,
+        thr,
+        pmin,
+        radix,
+        rear,
+        use_res,
+        part,
+        by_bound,
+        use_memo,
+        floors,
+    ) = P
     fs, ist, seq, best_seq, F_ptr, F_free, F_ll, F_g, F_code, F_nch, F_next, F_chl, F_cha, F_chb = S
     rel, relp, nrel, xs, taken, free2, ll2, ptr2, vec, free, ll, out, trial, hint = W
     tab_key, ent_g = M[0], M[2]
@@ -692,9 +896,46 @@ def _run(limit, P, S, W, M):
                     vec[R + l2] = x if x > floor else floor
             if _dominated(F_code[c], g, vec, ist, M):
                 continue
-        _expand(c, off, vid, e, lat, cnt, ref, nu, uz, uo, clr, rear, pmin, use_res, part, by_bound, fs, ist,
-                seq, best_seq, F_ptr, F_free, F_ll, F_g, F_nch, F_next, F_chl, F_cha, F_chb, ptr2, free2, ll2, rel,
-                relp, nrel, xs, taken, hint)
+        _expand(
+            c,
+            off,
+            vid,
+            e,
+            lat,
+            cnt,
+            ref,
+            nu,
+            uz,
+            uo,
+            clr,
+            rear,
+            pmin,
+            use_res,
+            part,
+            by_bound,
+            fs,
+            ist,
+            seq,
+            best_seq,
+            F_ptr,
+            F_free,
+            F_ll,
+            F_g,
+            F_nch,
+            F_next,
+            F_chl,
+            F_cha,
+            F_chb,
+            ptr2,
+            free2,
+            ll2,
+            rel,
+            relp,
+            nrel,
+            xs,
+            taken,
+            hint,
+        )
         ist[I_DEPTH] = c
 
 
@@ -714,8 +955,29 @@ def _open_bound(S):
 def _root(free0, ll0, g0, P, S, W):
     """The root (after the seeds): its bound, and its children when it can beat the
     incumbent. Returns the root bound."""
-    (off, soff, vid, lane_of, e, lat, cnt, ref, clr, nu, uz, uo, thr, pmin, radix, rear, use_res, part, by_bound,
-     use_memo, floors) = P
+    (
+        off,
+        soff,
+        vid,
+        lane_of,
+        e,
+        lat,
+        cnt,
+        ref,
+        clr,
+        nu,
+        uz,
+        uo,
+        thr,
+        pmin,
+        radix,
+        rear,
+        use_res,
+        part,
+        by_bound,
+        use_memo,
+        floors,
+    ) = P
     fs, ist, seq, best_seq, F_ptr, F_free, F_ll, F_g, F_code, F_nch, F_next, F_chl, F_cha, F_chb = S
     rel, relp, nrel, xs, taken, free2, ll2, ptr2, vec, free, ll, out, trial, hint = W
     n = seq.shape[0]
@@ -726,17 +988,78 @@ def _root(free0, ll0, g0, P, S, W):
     F_ll[0] = ll0
     F_g[0] = g0
     ist[I_NODES] = 1
-    root = _bound(F_ptr[0], free0, ll0, g0, fs[0] - TOL,
-                  off, e, lat, cnt, ref, nu, uz, uo, rear, pmin, use_res, part, rel, relp, nrel, xs, taken, hint)
+    root = _bound(
+        F_ptr[0],
+        free0,
+        ll0,
+        g0,
+        fs[0] - TOL,
+        off,
+        e,
+        lat,
+        cnt,
+        ref,
+        nu,
+        uz,
+        uo,
+        rear,
+        pmin,
+        use_res,
+        part,
+        rel,
+        relp,
+        nrel,
+        xs,
+        taken,
+        hint,
+    )
     if root < fs[0] - TOL:
-        _expand(0, off, vid, e, lat, cnt, ref, nu, uz, uo, clr, rear, pmin, use_res, part, by_bound, fs, ist,
-                seq, best_seq, F_ptr, F_free, F_ll, F_g, F_nch, F_next, F_chl, F_cha, F_chb, ptr2, free2, ll2, rel,
-                relp, nrel, xs, taken, hint)
+        _expand(
+            0,
+            off,
+            vid,
+            e,
+            lat,
+            cnt,
+            ref,
+            nu,
+            uz,
+            uo,
+            clr,
+            rear,
+            pmin,
+            use_res,
+            part,
+            by_bound,
+            fs,
+            ist,
+            seq,
+            best_seq,
+            F_ptr,
+            F_free,
+            F_ll,
+            F_g,
+            F_nch,
+            F_next,
+            F_chl,
+            F_cha,
+            F_chb,
+            ptr2,
+            free2,
+            ll2,
+            rel,
+            relp,
+            nrel,
+            xs,
+            taken,
+            hint,
+        )
         ist[I_DEPTH] = 0
     return root
 
 
 # ---------------------------------------------------------------- driver (Python)
+
 
 def _pack(lanes, free0, ll0, rear, n_res, *, mirror, dominance):
     """The problem tuple P (indices as unpacked in the kernels) for lane position data `lanes`."""
@@ -802,13 +1125,51 @@ def _pack(lanes, free0, ll0, rear, n_res, *, mirror, dominance):
         size *= sizes[l] + 1
     use_res = bool(cnt.all())
     use_memo = bool(dominance and size < CODE_LIMIT)
-    return (off, soff, vid, lane_of, e, lat, cnt, ref, clr, nu, uz, uo, thr, np.array(pmin), radix, float(rear),
-            use_res, not mirror, not mirror, use_memo, floor)
+    return (
+        off,
+        soff,
+        vid,
+        lane_of,
+        e,
+        lat,
+        cnt,
+        ref,
+        clr,
+        nu,
+        uz,
+        uo,
+        thr,
+        np.array(pmin),
+        radix,
+        float(rear),
+        use_res,
+        not mirror,
+        not mirror,
+        use_memo,
+        floor,
+    )
 
 
-def search(lanes, free0, ll0, g0, rear, n_res, reference_free, deadline, *, mirror=False, rollouts=ROLLOUTS,
-           passes=PASSES, beam_after=BEAM_AFTER, beam_work=BEAM_WORK, dominance=True, chunk_s=0.002, slots_log2=12,
-           node_limit=0):
+def search(
+    lanes,
+    free0,
+    ll0,
+    g0,
+    rear,
+    n_res,
+    reference_free,
+    deadline,
+    *,
+    mirror=False,
+    rollouts=ROLLOUTS,
+    passes=PASSES,
+    beam_after=BEAM_AFTER,
+    beam_work=BEAM_WORK,
+    dominance=True,
+    chunk_s=0.002,
+    slots_log2=12,
+    node_limit=0,
+):
     """Branch and bound over the lane interleavings of the free CAVs.
 
     `lanes`: per lane, tuples (vehicle, σ̂, latest + EPS, counted, reference, uses,
@@ -839,8 +1200,13 @@ def search(lanes, free0, ll0, g0, rear, n_res, reference_free, deadline, *, mirr
     finished = True
     if ist[I_DEPTH] >= 0:
         slots = 1 << slots_log2
-        M = (np.full(slots, -1, dtype=np.int64), np.full(slots, -1, dtype=np.int64), np.empty(slots // 2),
-             np.empty((slots // 2, R + L)), np.empty(slots // 2, dtype=np.int64))
+        M = (
+            np.full(slots, -1, dtype=np.int64),
+            np.full(slots, -1, dtype=np.int64),
+            np.empty(slots // 2),
+            np.empty((slots // 2, R + L)),
+            np.empty(slots // 2, dtype=np.int64),
+        )
         timed = deadline != INF
         limit = max(16, 4096 // max(n, 1)) if timed else 1 << 40  # first chunk: well under a ms
         if node_limit > 0:
@@ -886,20 +1252,42 @@ def _state(n, L, R):
     ist = np.zeros(8, dtype=np.int64)
     ist[I_FREE] = -1
     ist[I_DEPTH] = -1
-    return (np.array([INF]), ist, np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64),  # seq, best_seq
-            np.zeros((n + 1, L), dtype=np.int64), np.empty((n + 1, R)), np.empty((n + 1, L)),  # F_ptr, F_free, F_ll
-            np.zeros(n + 1), np.zeros(n + 1, dtype=np.int64),  # F_g, F_code
-            np.zeros(n + 1, dtype=np.int64), np.zeros(n + 1, dtype=np.int64),  # F_nch, F_next
-            np.zeros((n + 1, L), dtype=np.int64), np.zeros((n + 1, L)), np.zeros((n + 1, L)))  # F_chl, F_cha, F_chb
+    return (
+        np.array([INF]),
+        ist,
+        np.zeros(n, dtype=np.int64),
+        np.zeros(n, dtype=np.int64),  # seq, best_seq
+        np.zeros((n + 1, L), dtype=np.int64),
+        np.empty((n + 1, R)),
+        np.empty((n + 1, L)),  # F_ptr, F_free, F_ll
+        np.zeros(n + 1),
+        np.zeros(n + 1, dtype=np.int64),  # F_g, F_code
+        np.zeros(n + 1, dtype=np.int64),
+        np.zeros(n + 1, dtype=np.int64),  # F_nch, F_next
+        np.zeros((n + 1, L), dtype=np.int64),
+        np.zeros((n + 1, L)),
+        np.zeros((n + 1, L)),
+    )  # F_chl, F_cha, F_chb
 
 
 def _workspace(n, L, R, U):
     """The scratch tuple W (no state survives between two kernel calls)."""
-    return (np.empty((R, n * U + 1)), np.zeros((R, n * U + 1), dtype=np.int64),  # rel, relp
-            np.zeros(R, dtype=np.int64), np.zeros(R), np.zeros(max(n, 1), dtype=np.bool_),  # nrel, xs, taken
-            np.empty(R), np.empty(L), np.zeros(L, dtype=np.int64), np.empty(R + L),  # free2, ll2, ptr2, vec
-            np.empty(R), np.empty(L), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64),  # free, ll, out, trial
-            np.zeros(1, dtype=np.int64))  # hint: the resource to try first in the next bound
+    return (
+        np.empty((R, n * U + 1)),
+        np.zeros((R, n * U + 1), dtype=np.int64),  # rel, relp
+        np.zeros(R, dtype=np.int64),
+        np.zeros(R),
+        np.zeros(max(n, 1), dtype=np.bool_),  # nrel, xs, taken
+        np.empty(R),
+        np.empty(L),
+        np.zeros(L, dtype=np.int64),
+        np.empty(R + L),  # free2, ll2, ptr2, vec
+        np.empty(R),
+        np.empty(L),
+        np.zeros(n, dtype=np.int64),
+        np.zeros(n, dtype=np.int64),  # free, ll, out, trial
+        np.zeros(1, dtype=np.int64),
+    )  # hint: the resource to try first in the next bound
 
 
 def _grow(M, ist):

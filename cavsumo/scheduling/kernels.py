@@ -146,8 +146,24 @@ def walk(order, free, lane_last, lane, earliest, latest, reference, weight, fixe
 
 
 @numba.njit(cache=True, nogil=True)
-def best_insertion(order, first, new, alpha, free0, lane_last0, lane, earliest, latest, reference, weight, fixed, res, off,
-                   clearance, rear):
+def best_insertion(
+    order,
+    first,
+    new,
+    alpha,
+    free0,
+    lane_last0,
+    lane,
+    earliest,
+    latest,
+    reference,
+    weight,
+    fixed,
+    res,
+    off,
+    clearance,
+    rear,
+):
     """DR's insertion of CAV `new` into `order` at a position >= `first` (paper Algorithm 1).
 
     Positions are tried from the end (FIFO) towards `first`; a feasible position replaces
@@ -157,8 +173,22 @@ def best_insertion(order, first, new, alpha, free0, lane_last0, lane, earliest, 
     lane_last = lane_last0.copy()
     m = order.shape[0]
     scratch = np.empty(m + 1)
-    prefix_cost, _ = walk(order[:first], free, lane_last, lane, earliest, latest, reference, weight, fixed, res, off,
-                          clearance, rear, scratch)
+    prefix_cost, _ = walk(
+        order[:first],
+        free,
+        lane_last,
+        lane,
+        earliest,
+        latest,
+        reference,
+        weight,
+        fixed,
+        res,
+        off,
+        clearance,
+        rear,
+        scratch,
+    )
     suffix = order[first:]
     seq = np.empty(suffix.shape[0] + 1, dtype=np.int64)
     best_pos = -1
@@ -167,7 +197,7 @@ def best_insertion(order, first, new, alpha, free0, lane_last0, lane, earliest, 
     for pos in range(suffix.shape[0], -1, -1):
         seq[:pos] = suffix[:pos]
         seq[pos] = new
-        seq[pos + 1:] = suffix[pos:]
+        seq[pos + 1 :] = suffix[pos:]
         f = free.copy()
         ll = lane_last.copy()
         j, ok = walk(seq, f, ll, lane, earliest, latest, reference, weight, fixed, res, off, clearance, rear, scratch)
@@ -185,19 +215,58 @@ def walk_packed(pp: PackedProblem, order) -> tuple[np.ndarray, float, bool]:
     """Arrival times, objective and feasibility of a whole sequence from the problem's start."""
     order = np.asarray(order, dtype=np.int64)
     arrivals = np.empty(order.shape[0])
-    cost, ok = walk(order, pp.free0.copy(), pp.lane_last0.copy(), pp.lane, pp.earliest, pp.latest, pp.reference, pp.weight,
-                    pp.fixed, pp.res, pp.off, pp.clearance, pp.rear, arrivals)
+    cost, ok = walk(
+        order,
+        pp.free0.copy(),
+        pp.lane_last0.copy(),
+        pp.lane,
+        pp.earliest,
+        pp.latest,
+        pp.reference,
+        pp.weight,
+        pp.fixed,
+        pp.res,
+        pp.off,
+        pp.clearance,
+        pp.rear,
+        arrivals,
+    )
     return arrivals, cost, ok
 
 
 def _compile_all() -> None:
-    problem = SchedulingProblem(lane=(0, 1), earliest=(1.0, 1.0), latest=(9.0, 9.0), reference=(0.5, 0.5),
-                                uses=(((0, 0.1),), ((0, 0.2),)), clearance=(1.0, 1.0), rear_headway=1.0,
-                                fixed=(None, None), counted=(True, True), n_resources=1)
+    problem = SchedulingProblem(
+        lane=(0, 1),
+        earliest=(1.0, 1.0),
+        latest=(9.0, 9.0),
+        reference=(0.5, 0.5),
+        uses=(((0, 0.1),), ((0, 0.2),)),
+        clearance=(1.0, 1.0),
+        rear_headway=1.0,
+        fixed=(None, None),
+        counted=(True, True),
+        n_resources=1,
+    )
     pp = pack(problem)
     walk_packed(pp, [0, 1])
-    best_insertion(np.array([0], dtype=np.int64), 0, 1, 0.0, pp.free0, pp.lane_last0, pp.lane, pp.earliest, pp.latest,
-                   pp.reference, pp.weight, pp.fixed, pp.res, pp.off, pp.clearance, pp.rear)
+    best_insertion(
+        np.array([0], dtype=np.int64),
+        0,
+        1,
+        0.0,
+        pp.free0,
+        pp.lane_last0,
+        pp.lane,
+        pp.earliest,
+        pp.latest,
+        pp.reference,
+        pp.weight,
+        pp.fixed,
+        pp.res,
+        pp.off,
+        pp.clearance,
+        pp.rear,
+    )
 
 
 def warm() -> float:

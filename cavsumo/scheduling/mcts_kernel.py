@@ -33,8 +33,22 @@ F_LO, F_HI, F_BEST = 0, 1, 2
 class Tree:
     """Preallocated node arrays; `grow` doubles the capacity between chunks."""
 
-    FIELDS = ("free", "lane_last", "ptr", "cost", "bad", "diff", "depth", "parent", "vehicle", "child", "untried",
-              "visits", "value_sum", "exhausted")
+    FIELDS = (
+        "free",
+        "lane_last",
+        "ptr",
+        "cost",
+        "bad",
+        "diff",
+        "depth",
+        "parent",
+        "vehicle",
+        "child",
+        "untried",
+        "visits",
+        "value_sum",
+        "exhausted",
+    )
 
     def __init__(self, capacity: int, n_slots: int, n_lanes: int) -> None:
         self.capacity = capacity
@@ -116,8 +130,25 @@ def dense_offsets(res: np.ndarray, off: np.ndarray, n_slots: int) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def init_root(free0, lane_last0, lane_len, t_free, t_ll, t_ptr, t_cost, t_bad, t_diff, t_depth, t_parent, t_vehicle,
-              t_child, t_untried, t_visits, t_vsum, t_exh):
+def init_root(
+    free0,
+    lane_last0,
+    lane_len,
+    t_free,
+    t_ll,
+    t_ptr,
+    t_cost,
+    t_bad,
+    t_diff,
+    t_depth,
+    t_parent,
+    t_vehicle,
+    t_child,
+    t_untried,
+    t_visits,
+    t_vsum,
+    t_exh,
+):
     """Node 0: the state after the committed prefix, nothing of the free CAVs placed."""
     t_free[0, :] = free0
     t_ll[0, :] = lane_last0
@@ -136,8 +167,9 @@ def init_root(free0, lane_last0, lane_len, t_free, t_ll, t_ptr, t_cost, t_bad, t
 
 
 @numba.njit(cache=True, nogil=True)
-def score_sequence(seq, lane_of, free0, lane_last0, lane_mat, lane_len, earliest, latest, reference, weight, res, off,
-                   clearance, rear):
+def score_sequence(
+    seq, lane_of, free0, lane_last0, lane_mat, lane_len, earliest, latest, reference, weight, res, off, clearance, rear
+):
     """Cost plus the late-CAV penalty of a lane-consistent free sequence from the root state."""
     free = free0.copy()
     ll = lane_last0.copy()
@@ -166,9 +198,36 @@ def _prefix_into(node, out, t_depth, t_parent, t_vehicle):
 
 
 @numba.njit(cache=True, nogil=True)
-def _child(node, lane, n_nodes, ref_pos, lane_mat, lane_len, earliest, latest, reference, weight, res, off, clearance, rear,
-           t_free, t_ll, t_ptr, t_cost, t_bad, t_diff, t_depth, t_parent, t_vehicle, t_child, t_untried, t_visits, t_vsum,
-           t_exh):
+def _child(
+    node,
+    lane,
+    n_nodes,
+    ref_pos,
+    lane_mat,
+    lane_len,
+    earliest,
+    latest,
+    reference,
+    weight,
+    res,
+    off,
+    clearance,
+    rear,
+    t_free,
+    t_ll,
+    t_ptr,
+    t_cost,
+    t_bad,
+    t_diff,
+    t_depth,
+    t_parent,
+    t_vehicle,
+    t_child,
+    t_untried,
+    t_visits,
+    t_vsum,
+    t_exh,
+):
     """Expand `node` by the head of `lane` into node index n_nodes."""
     c = n_nodes
     t_free[c, :] = t_free[node]
@@ -193,8 +252,35 @@ def _child(node, lane, n_nodes, ref_pos, lane_mat, lane_len, earliest, latest, r
 
 
 @numba.njit(cache=True, nogil=True)
-def rollouts(node, count, temperature, pool, rng, best_seq, fstate, n_free, dense, lane_mat, lane_len, earliest, latest,
-             reference, weight, res, off, clearance, rear, t_free, t_ll, t_ptr, t_cost, t_bad, t_depth, t_parent, t_vehicle):
+def rollouts(
+    node,
+    count,
+    temperature,
+    pool,
+    rng,
+    best_seq,
+    fstate,
+    n_free,
+    dense,
+    lane_mat,
+    lane_len,
+    earliest,
+    latest,
+    reference,
+    weight,
+    res,
+    off,
+    clearance,
+    rear,
+    t_free,
+    t_ll,
+    t_ptr,
+    t_cost,
+    t_bad,
+    t_depth,
+    t_parent,
+    t_vehicle,
+):
     """Complete `count` sequences from `node` (each position takes the lane head that can arrive
     first, after Gumbel noise of scale `temperature`; 0 = greedy); the batch's best total is
     returned and, when it beats fstate[F_BEST], written to best_seq.
@@ -297,9 +383,45 @@ def rollouts(node, count, temperature, pool, rng, best_seq, fstate, n_free, dens
 
 
 @numba.njit(cache=True, nogil=True)
-def search_chunk(max_iters, n_rollouts, c, beta, temperature, pool, rng, best_seq, fstate, istate, ref_pos, n_free, dense, lane_mat,
-                 lane_len, earliest, latest, reference, weight, res, off, clearance, rear, t_free, t_ll, t_ptr, t_cost,
-                 t_bad, t_diff, t_depth, t_parent, t_vehicle, t_child, t_untried, t_visits, t_vsum, t_exh):
+def search_chunk(
+    max_iters,
+    n_rollouts,
+    c,
+    beta,
+    temperature,
+    pool,
+    rng,
+    best_seq,
+    fstate,
+    istate,
+    ref_pos,
+    n_free,
+    dense,
+    lane_mat,
+    lane_len,
+    earliest,
+    latest,
+    reference,
+    weight,
+    res,
+    off,
+    clearance,
+    rear,
+    t_free,
+    t_ll,
+    t_ptr,
+    t_cost,
+    t_bad,
+    t_diff,
+    t_depth,
+    t_parent,
+    t_vehicle,
+    t_child,
+    t_untried,
+    t_visits,
+    t_vsum,
+    t_exh,
+):
     """Up to `max_iters` MCTS iterations (fewer when the tree is exhausted); returns how many ran.
     The caller guarantees room for max_iters new nodes."""
     n_lanes = lane_mat.shape[0]
@@ -333,9 +455,36 @@ def search_chunk(max_iters, n_rollouts, c, beta, temperature, pool, rng, best_se
                             break
                         j -= 1
                 t_untried[node] = untried & ~(1 << lane_pick)
-                ch = _child(node, lane_pick, istate[I_NODES], ref_pos, lane_mat, lane_len, earliest, latest, reference,
-                            weight, res, off, clearance, rear, t_free, t_ll, t_ptr, t_cost, t_bad, t_diff, t_depth,
-                            t_parent, t_vehicle, t_child, t_untried, t_visits, t_vsum, t_exh)
+                ch = _child(
+                    node,
+                    lane_pick,
+                    istate[I_NODES],
+                    ref_pos,
+                    lane_mat,
+                    lane_len,
+                    earliest,
+                    latest,
+                    reference,
+                    weight,
+                    res,
+                    off,
+                    clearance,
+                    rear,
+                    t_free,
+                    t_ll,
+                    t_ptr,
+                    t_cost,
+                    t_bad,
+                    t_diff,
+                    t_depth,
+                    t_parent,
+                    t_vehicle,
+                    t_child,
+                    t_untried,
+                    t_visits,
+                    t_vsum,
+                    t_exh,
+                )
                 istate[I_NODES] += 1
                 path[plen] = ch
                 plen += 1
@@ -369,9 +518,35 @@ def search_chunk(max_iters, n_rollouts, c, beta, temperature, pool, rng, best_se
                 fstate[F_BEST] = value
                 _prefix_into(leaf, best_seq, t_depth, t_parent, t_vehicle)
         else:
-            value = rollouts(leaf, n_rollouts, temperature, pool, rng, best_seq, fstate, n_free, dense, lane_mat, lane_len,
-                             earliest, latest, reference, weight, res, off, clearance, rear, t_free, t_ll, t_ptr, t_cost,
-                             t_bad, t_depth, t_parent, t_vehicle)
+            value = rollouts(
+                leaf,
+                n_rollouts,
+                temperature,
+                pool,
+                rng,
+                best_seq,
+                fstate,
+                n_free,
+                dense,
+                lane_mat,
+                lane_len,
+                earliest,
+                latest,
+                reference,
+                weight,
+                res,
+                off,
+                clearance,
+                rear,
+                t_free,
+                t_ll,
+                t_ptr,
+                t_cost,
+                t_bad,
+                t_depth,
+                t_parent,
+                t_vehicle,
+            )
             istate[I_EVALUATED] += n_rollouts
         if value < fstate[F_LO]:
             fstate[F_LO] = value

@@ -42,7 +42,9 @@ class SchedulingProblem:
 
     def __post_init__(self) -> None:
         if self.resource_free and len(self.resource_free) != self.n_resources:
-            raise ValueError(f"SchedulingProblem.resource_free has {len(self.resource_free)} entries, expected {self.n_resources}")
+            raise ValueError(
+                f"SchedulingProblem.resource_free has {len(self.resource_free)} entries, expected {self.n_resources}"
+            )
         n = len(self.lane)
         for name in ("earliest", "latest", "reference", "uses", "clearance", "fixed", "counted"):
             if len(getattr(self, name)) != n:
@@ -61,16 +63,18 @@ class ScheduleState:
     lane_last: dict[int, float]
 
     @classmethod
-    def start(cls, problem: SchedulingProblem) -> "ScheduleState":
+    def start(cls, problem: SchedulingProblem) -> ScheduleState:
         """The state before the first CAV of a sequence (earlier reservations included)."""
         free = list(problem.resource_free) if problem.resource_free else [-math.inf] * problem.n_resources
         return cls(free, dict(problem.lane_last))
 
-    def copy(self) -> "ScheduleState":
+    def copy(self) -> ScheduleState:
         return ScheduleState(list(self.free), dict(self.lane_last))
 
 
-def earliest_after(state: ScheduleState, *, lane: int, earliest: float, uses: Sequence[tuple[int, float]], rear_headway: float) -> float:
+def earliest_after(
+    state: ScheduleState, *, lane: int, earliest: float, uses: Sequence[tuple[int, float]], rear_headway: float
+) -> float:
     """Earliest arrival, no sooner than `earliest`, of a CAV on `lane` using `uses` (resource,
     offset s) after everything already in `state`."""
     a = earliest
@@ -85,7 +89,9 @@ def earliest_after(state: ScheduleState, *, lane: int, earliest: float, uses: Se
     return a
 
 
-def reserve(state: ScheduleState, *, lane: int, arrival: float, uses: Sequence[tuple[int, float]], clearance: float) -> None:
+def reserve(
+    state: ScheduleState, *, lane: int, arrival: float, uses: Sequence[tuple[int, float]], clearance: float
+) -> None:
     """Record a CAV arriving at `arrival`: its resources and its lane are busy after it."""
     free = state.free
     for z, off in uses:
@@ -99,8 +105,13 @@ def reserve(state: ScheduleState, *, lane: int, arrival: float, uses: Sequence[t
 
 def earliest_in(problem: SchedulingProblem, state: ScheduleState, i: int) -> float:
     """Earliest arrival of CAV i after everything already in `state`."""
-    return earliest_after(state, lane=problem.lane[i], earliest=problem.earliest[i], uses=problem.uses[i],
-                          rear_headway=problem.rear_headway)
+    return earliest_after(
+        state,
+        lane=problem.lane[i],
+        earliest=problem.earliest[i],
+        uses=problem.uses[i],
+        rear_headway=problem.rear_headway,
+    )
 
 
 def occupy(problem: SchedulingProblem, state: ScheduleState, i: int, a: float) -> None:
@@ -132,7 +143,9 @@ def feasible(problem: SchedulingProblem, order: Sequence[int], arrivals: Sequenc
     return all(problem.fixed[i] is not None or a <= problem.latest[i] + EPS for i, a in zip(order, arrivals))
 
 
-def violations(problem: SchedulingProblem, order: Sequence[int], arrivals: Sequence[float], tol: float = 1e-6) -> list[str]:
+def violations(
+    problem: SchedulingProblem, order: Sequence[int], arrivals: Sequence[float], tol: float = 1e-6
+) -> list[str]:
     """Everything wrong with a plan: used by contract tests and as a run-time check."""
     out: list[str] = []
     if sorted(order) != list(range(problem.size)):
@@ -168,5 +181,7 @@ def violations(problem: SchedulingProblem, order: Sequence[int], arrivals: Seque
         members.sort()
         for (ta, a), (tb, b) in zip(members, members[1:]):
             if tb - ta < problem.clearance[a] - tol:
-                out.append(f"resource {z}: CAV {b} follows CAV {a} after {tb - ta:.3f} s < {problem.clearance[a]:.3f} s")
+                out.append(
+                    f"resource {z}: CAV {b} follows CAV {a} after {tb - ta:.3f} s < {problem.clearance[a]:.3f} s"
+                )
     return out

@@ -18,13 +18,13 @@ from cavsumo.config import Scenario
 from cavsumo.control.analytic import Limits, Trajectory
 from cavsumo.control.base import Controller
 from cavsumo.control.following import LeaderPath, RearEndInfeasible, constant_speed, keeps_distance
-from cavsumo.errors import InfeasibleError, SimulationError
 from cavsumo.demand.poisson import VTYPE_ID, Arrival, Flow, edge_of
+from cavsumo.errors import InfeasibleError, SimulationError
 from cavsumo.network.clearance import needed_clearance
 from cavsumo.network.model import ConflictModel, IntersectionModel
 from cavsumo.network.zones import ControlZone, approach_speeds
-from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival, latest_arrival
 from cavsumo.scheduling.admission import Candidate, Reservation, admission_time, planned_state, room_to_enter
+from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival, latest_arrival
 from cavsumo.scheduling.schedule import SchedulingProblem, feasible, reserve
 from cavsumo.sim import sumo
 from cavsumo.strategies.base import CrossingPlan, Strategy, ZoneSnapshot, ZoneVehicle, append_new
@@ -34,7 +34,9 @@ MONITOR_PHI_S = 1.8  # reaction time of the rear-end barrier monitored for every
 BARRIER_TOL_M = 0.05
 TRACKING_TOL_M = 0.1  # a CAV this far off its planned position gets its plan re-solved
 SPACING_MARGIN_M = 0.5  # planned standstill gap beyond SUMO's min gap (which SUMO's collision check uses)
-SAFETY_MARGIN_M = 0.05  # bumper gap the last line of defence keeps beyond SUMO's min gap (below which SUMO counts a collision)
+SAFETY_MARGIN_M = (
+    0.05  # bumper gap the last line of defence keeps beyond SUMO's min gap (below which SUMO counts a collision)
+)
 SAFETY_LOOKAHEAD_M = 200.0
 FOLLOW_REACTION_S = 0.5  # least delay of a follower's shadow path behind its leader's
 ADMISSION_MARGIN_M = 1.0  # room the feasible point queue leaves beyond SUMO's insertion gap
@@ -128,11 +130,14 @@ class Interrupts:
         self._previous = None
         self._installed = False
 
-    def __enter__(self) -> "Interrupts":
+    def __enter__(self) -> Interrupts:
         import signal
         import threading
 
-        if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        if (
+            threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN
+        ):
             self._previous = signal.signal(signal.SIGINT, self._on_sigint)
             self._installed = True
         return self
@@ -169,8 +174,17 @@ def _interp(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: float
 class Runner:
     """One simulation: owns the strategy, controller and the per-CAV records."""
 
-    def __init__(self, *, scenario: Scenario, model: IntersectionModel, zones: dict[str, ControlZone], routes: dict[str, Flow],
-                 strategy: Strategy, controller: Controller, arrivals: dict[str, list[Arrival]] | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        scenario: Scenario,
+        model: IntersectionModel,
+        zones: dict[str, ControlZone],
+        routes: dict[str, Flow],
+        strategy: Strategy,
+        controller: Controller,
+        arrivals: dict[str, list[Arrival]] | None = None,
+    ) -> None:
         self.sc = scenario
         # feasible admission: the runner's own point queue per approach (None: SUMO inserts the flows)
         self.point_queue = {a: list(reversed(q)) for a, q in arrivals.items()} if arrivals is not None else None
@@ -192,11 +206,18 @@ class Runner:
         self.speeds: dict[str, tuple[Limits, float]] = {}
         for name, zone in zones.items():
             vmax, vc = approach_speeds(zone, v_max=veh.v_max, crossing_speed=veh.crossing_speed, road_speeds=road)
-            self.speeds[name] = (Limits(v_min=min(veh.v_min, vmax / 2), v_max=vmax, a_min=veh.a_min, a_max=veh.a_max), vc)
+            self.speeds[name] = (
+                Limits(v_min=min(veh.v_min, vmax / 2), v_max=vmax, a_min=veh.a_min, a_max=veh.a_max),
+                vc,
+            )
         self.spacing = veh.length_m + veh.min_gap_m + SPACING_MARGIN_M  # the paper's rear-end distance l
         # a lateral headway never shorter than the time a body blocks the conflict (docs/model.md)
-        self.body_clearance = needed_clearance(model, speeds={m.index: self.speeds[m.approach][1] for m in model.movements},
-                                               length=veh.length_m, min_gap=veh.min_gap_m + SPACING_MARGIN_M)
+        self.body_clearance = needed_clearance(
+            model,
+            speeds={m.index: self.speeds[m.approach][1] for m in model.movements},
+            length=veh.length_m,
+            min_gap=veh.min_gap_m + SPACING_MARGIN_M,
+        )
         self.conflicts: ConflictModel = model.conflict_model(scenario.network.conflict_model_name())
         lanes = [lane for a in model.approaches for lane in a.lane_ids]
         self.lane_index = {lane: i for i, lane in enumerate(lanes)}
@@ -210,7 +231,9 @@ class Runner:
         self.order: list[str] = []  # current plan order (vehicle ids)
         self.done: list[Tracked] = []
         self.decisions: list[tuple[float, str, int, float, int, float]] = []
-        self.trajectory_rows: list[tuple[float, str, int, float, float]] | None = [] if scenario.run.trajectories else None
+        self.trajectory_rows: list[tuple[float, str, int, float, float]] | None = (
+            [] if scenario.run.trajectories else None
+        )
         self.passages: list[tuple[int, float, str, float]] = []
         self.infeasible_plans = 0
         # reservations left by CAVs that exited: resource free times and last arrival per lane
@@ -353,9 +376,13 @@ class Runner:
         mv = self.movement_of[(self.lanes_of[zone.edge_id][0], flow.to_edge)]
         lim, vc = self.speeds[flow.approach]
         v0 = self.sc.vehicle.entry_speed
-        lo = t + earliest_trackable_arrival(distance=zone.length, speed=v0, crossing_speed=vc, v_max=lim.v_max, a_max=lim.a_max, a_min=lim.a_min)
+        lo = t + earliest_trackable_arrival(
+            distance=zone.length, speed=v0, crossing_speed=vc, v_max=lim.v_max, a_max=lim.a_max, a_min=lim.a_min
+        )
         lo = max(lo, self._floor(t, zone.length, v0))
-        hi = t + latest_arrival(distance=zone.length, speed=v0, crossing_speed=vc, v_min=lim.v_min, a_max=lim.a_max, a_min=lim.a_min)
+        hi = t + latest_arrival(
+            distance=zone.length, speed=v0, crossing_speed=vc, v_min=lim.v_min, a_max=lim.a_max, a_min=lim.a_min
+        )
         uses = tuple((z, s / vc) for z, s in sorted(self.conflicts.uses[mv.index], key=lambda p: p[1]))
         clearance = max(self.sc.headway.lateral(mv.turn), self.body_clearance[mv.index])
         return Candidate(self.lane_index[mv.from_lane], lo, hi, uses, clearance)
@@ -373,16 +400,28 @@ class Runner:
             if not self._room(cand.lane, dt):
                 continue
             if state is None:
-                planned = [Reservation(r.lane, r.t_arrive if not math.isnan(r.t_arrive) else r.planned, r.time_uses(), r.clearance)
-                           for r in self.active.values() if not math.isnan(r.t_arrive) or r.planned is not None]
+                planned = [
+                    Reservation(
+                        r.lane, r.t_arrive if not math.isnan(r.t_arrive) else r.planned, r.time_uses(), r.clearance
+                    )
+                    for r in self.active.values()
+                    if not math.isnan(r.t_arrive) or r.planned is not None
+                ]
                 planned += [res for _, res, _ in self.admitting.values()]
                 state = planned_state(resource_free=self.resource_free, lane_last=self.lane_last, planned=planned)
             a = admission_time(state, cand, rear_headway=self.rear_headway, slack_s=ADMISSION_SLACK_S)
             if a is None or not self._can_follow(flow, cand.lane, t + dt, a):
                 continue  # it waits: nothing it could do in the zone would keep every headway and its distance
             queue.pop()
-            sumo.vehicle.add(arrival.vid, arrival.route_id, typeID=VTYPE_ID, depart="now", departLane="first", departPos="0",
-                             departSpeed=f"{self.sc.vehicle.entry_speed:g}")
+            sumo.vehicle.add(
+                arrival.vid,
+                arrival.route_id,
+                typeID=VTYPE_ID,
+                depart="now",
+                departLane="first",
+                departPos="0",
+                departSpeed=f"{self.sc.vehicle.entry_speed:g}",
+            )
             self.intended[arrival.vid] = arrival.t
             res = Reservation(cand.lane, a, cand.uses, cand.clearance)
             self.admitting[approach] = (arrival.vid, res, t + dt)
@@ -398,8 +437,16 @@ class Runner:
         path = self._path_of(self.active[queue[-1]], t, base=length)
         limits, vc = self.speeds[flow.approach]
         try:
-            self.controller.plan(t0=t, distance=length, speed=self.sc.vehicle.entry_speed, final_speed=vc, limits=limits,
-                                 leader=path, spacing=self.spacing, arrival_time=a)
+            self.controller.plan(
+                t0=t,
+                distance=length,
+                speed=self.sc.vehicle.entry_speed,
+                final_speed=vc,
+                limits=limits,
+                leader=path,
+                spacing=self.spacing,
+                arrival_time=a,
+            )
         except InfeasibleError:  # RearEndInfeasible included
             return False
         return True
@@ -412,7 +459,9 @@ class Runner:
         last = self.active[queue[-1]]
         veh = self.sc.vehicle
         gap = last.travelled + last.speed * dt - veh.length_m - veh.min_gap_m - ADMISSION_MARGIN_M
-        return room_to_enter(gap=gap, leader_speed=last.speed, speed=veh.entry_speed, tau=self.insert_tau, decel=-veh.a_min)
+        return room_to_enter(
+            gap=gap, leader_speed=last.speed, speed=veh.entry_speed, tau=self.insert_tau, decel=-veh.a_min
+        )
 
     def waiting(self, t: float) -> int:
         """CAVs in the runner's point queue that had arrived by `t`."""
@@ -423,7 +472,17 @@ class Runner:
         brake = -self.sc.vehicle.a_min
         recs = [self.active[v] for v in self.order if v in self.active] + [self.active[v] for v in new]
         committed = self._committed(recs, brake)
-        vehicles, lane, earliest, latest, reference, uses, clearance, fixed, counted = [], [], [], [], [], [], [], [], []
+        vehicles, lane, earliest, latest, reference, uses, clearance, fixed, counted = (
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+        )
         for r in recs:
             dist = r.zone_length - r.travelled
             in_junction = r.phase != APPROACH
@@ -507,7 +566,11 @@ class Runner:
             r = recs[i]
             if r.phase != APPROACH:
                 continue
-            if r.planned is None or abs(a - r.planned) > 1e-9 or (self._leader_changed(r, changed) and not self._keeps_distance(r, t)):
+            if (
+                r.planned is None
+                or abs(a - r.planned) > 1e-9
+                or (self._leader_changed(r, changed) and not self._keeps_distance(r, t))
+            ):
                 if r.planned is not None and abs(a - r.planned) > 1e-9:
                     r.plan_changes += 1
                 self._retarget(r, t, a)
@@ -550,7 +613,7 @@ class Runner:
     def _cascade(self, r: Tracked, t: float) -> None:
         """Re-plan the CAVs behind r on its lane after r's plan changed outside a decision."""
         queue = self.lane_queue[r.lane]
-        for vid in queue[queue.index(r.vid) + 1:]:
+        for vid in queue[queue.index(r.vid) + 1 :]:
             f = self.active[vid]
             if f.phase != APPROACH or f.planned is None or self._keeps_distance(f, t):
                 return
@@ -560,8 +623,12 @@ class Runner:
         """Earliest and latest stop-line arrival at the crossing speed from the current state."""
         lim = r.limits
         dist = r.zone_length - r.travelled
-        lo = t + earliest_trackable_arrival(distance=dist, speed=r.speed, crossing_speed=r.vc, v_max=lim.v_max, a_max=lim.a_max, a_min=lim.a_min)
-        hi = t + latest_arrival(distance=dist, speed=r.speed, crossing_speed=r.vc, v_min=lim.v_min, a_max=lim.a_max, a_min=lim.a_min)
+        lo = t + earliest_trackable_arrival(
+            distance=dist, speed=r.speed, crossing_speed=r.vc, v_max=lim.v_max, a_max=lim.a_max, a_min=lim.a_min
+        )
+        hi = t + latest_arrival(
+            distance=dist, speed=r.speed, crossing_speed=r.vc, v_min=lim.v_min, a_max=lim.a_max, a_min=lim.a_min
+        )
         return lo, hi
 
     def _earliest_behind(self, r: Tracked, a: float, kw: dict) -> float:
@@ -591,7 +658,9 @@ class Runner:
         dist = r.zone_length - r.travelled
         leader = self._leader_path(r, t)
         plan = self.controller.plan
-        kw = dict(t0=t, distance=dist, speed=r.speed, final_speed=r.vc, limits=r.limits, leader=leader, spacing=self.spacing)
+        kw = dict(
+            t0=t, distance=dist, speed=r.speed, final_speed=r.vc, limits=r.limits, leader=leader, spacing=self.spacing
+        )
         same = r.trajectory is not None and abs(r.trajectory.end - a) <= 1e-9  # a re-plan to the time it has
         try:
             traj = plan(arrival_time=a, **kw)
@@ -622,7 +691,9 @@ class Runner:
                 pass
         if r.trajectory is not None:
             return r.trajectory
-        raise SimulationError(f"no feasible trajectory for {r.vid} at t={t:.1f} s ({dist:.2f} m left at {r.speed:.2f} m/s)")
+        raise SimulationError(
+            f"no feasible trajectory for {r.vid} at t={t:.1f} s ({dist:.2f} m left at {r.speed:.2f} m/s)"
+        )
 
     # ---- the loop -----------------------------------------------------------------
     def run(self, out_dir: Path, *, net: Path, route_file: Path, interrupts: Interrupts | None = None) -> RunRecord:
@@ -638,7 +709,15 @@ class Runner:
         vlen = sc.vehicle.length_m
         period = self.strategy.period_s
         next_period = period if period else math.inf
-        sumo.start(net=net, routes=route_file, out_dir=out_dir, step_s=dt, seed=sc.run.seed, duration_s=sc.run.duration_s, fcd=sc.run.fcd)
+        sumo.start(
+            net=net,
+            routes=route_file,
+            out_dir=out_dir,
+            step_s=dt,
+            seed=sc.run.seed,
+            duration_s=sc.run.duration_s,
+            fcd=sc.run.fcd,
+        )
         if interrupts.hit:  # Ctrl-C while SUMO started: nothing measured, nothing to keep
             sumo.close()
             raise KeyboardInterrupt
@@ -695,7 +774,9 @@ class Runner:
                     for vid in vanished:
                         self._finish(vid)
                         self.lost += 1
-                    for vid in finished:  # out of the junction: measured; it keeps its crossing speed to its route's end
+                    for (
+                        vid
+                    ) in finished:  # out of the junction: measured; it keeps its crossing speed to its route's end
                         self.exiting[vid] = self._finish(vid)
                     if finished and not crossed:
                         crossed = True
@@ -728,13 +809,29 @@ class Runner:
             status, error = "partial", INTERRUPTED
         tracked = self.done + list(self.active.values())
         return RunRecord(
-            tracked, self.decisions, self.passages, not_inserted, steps, wall, self.infeasible_plans,
-            min_rear_gap_m=self.min_rear_gap, min_rear_barrier_m=self.min_barrier,
-            barrier_violations=self.barrier_violations, tracking_replans=self.tracking_replans,
-            controller_fallbacks=self.controller.fallbacks, trajectories=self.trajectory_rows, uncontrolled=self.uncontrolled,
-            safety_interventions=self.safety_interventions, safety_log=self.safety_log, rear_end_plans=self.rear_end_plans,
-            rear_end_unresolved=self.rear_end_unresolved, lost=self.lost, status=status, error=error,
-            admission="feasible" if self.point_queue is not None else "insertion", admission_late=self.admission_late,
+            tracked,
+            self.decisions,
+            self.passages,
+            not_inserted,
+            steps,
+            wall,
+            self.infeasible_plans,
+            min_rear_gap_m=self.min_rear_gap,
+            min_rear_barrier_m=self.min_barrier,
+            barrier_violations=self.barrier_violations,
+            tracking_replans=self.tracking_replans,
+            controller_fallbacks=self.controller.fallbacks,
+            trajectories=self.trajectory_rows,
+            uncontrolled=self.uncontrolled,
+            safety_interventions=self.safety_interventions,
+            safety_log=self.safety_log,
+            rear_end_plans=self.rear_end_plans,
+            rear_end_unresolved=self.rear_end_unresolved,
+            lost=self.lost,
+            status=status,
+            error=error,
+            admission="feasible" if self.point_queue is not None else "insertion",
+            admission_late=self.admission_late,
             plans_rejected=self.plans_rejected,
         )
 
@@ -842,7 +939,15 @@ class Runner:
                     self._retarget(r, t, r.planned)
                     self._cascade(r, t)
                     traj = r.trajectory
-                u = command(t=t, dt=dt, distance=dist, speed=r.speed, trajectory=traj, leader_gap=gap, leader_speed=lead_v,
-                            limits=r.limits)
+                u = command(
+                    t=t,
+                    dt=dt,
+                    distance=dist,
+                    speed=r.speed,
+                    trajectory=traj,
+                    leader_gap=gap,
+                    leader_speed=lead_v,
+                    limits=r.limits,
+                )
                 set_speed(vid, self._safe_speed(vid, r.speed, max(0.0, r.speed + u * dt), dt, t))
                 prev = r

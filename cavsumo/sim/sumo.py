@@ -9,9 +9,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import libsumo
 import sumo  # noqa: F401  (sets SUMO_HOME for the wheel's binaries)
 import sumolib
-import libsumo
 
 from cavsumo.checkpoints import checkpoint
 
@@ -42,28 +42,54 @@ def version() -> str:
         return "unknown"
 
 
-def start(*, net: Path, routes: Path, out_dir: Path, step_s: float, seed: int, duration_s: float, extra: tuple[str, ...] = (),
-          fcd: bool = False) -> None:
+def start(
+    *,
+    net: Path,
+    routes: Path,
+    out_dir: Path,
+    step_s: float,
+    seed: int,
+    duration_s: float,
+    extra: tuple[str, ...] = (),
+    fcd: bool = False,
+) -> None:
     """Start headless SUMO with ballistic stepping, junction collision checks and outputs."""
     args = [
         binary("sumo"),
-        "--net-file", str(net),
-        "--route-files", str(routes),
-        "--begin", "0",
-        "--end", f"{duration_s:g}",
-        "--step-length", f"{step_s:g}",
-        "--step-method.ballistic", "true",
-        "--seed", str(seed),
-        "--collision.check-junctions", "true",
-        "--collision.action", "warn",
-        "--collision-output", str(out_dir / "collisions.xml"),
-        "--tripinfo-output", str(out_dir / "tripinfo.xml"),
-        "--tripinfo-output.write-unfinished", "true",
-        "--device.emissions.probability", "1",
-        "--time-to-teleport", "-1",
-        "--no-step-log", "true",
-        "--log", str(out_dir / "sumo.log"),
-        "--duration-log.disable", "true",
+        "--net-file",
+        str(net),
+        "--route-files",
+        str(routes),
+        "--begin",
+        "0",
+        "--end",
+        f"{duration_s:g}",
+        "--step-length",
+        f"{step_s:g}",
+        "--step-method.ballistic",
+        "true",
+        "--seed",
+        str(seed),
+        "--collision.check-junctions",
+        "true",
+        "--collision.action",
+        "warn",
+        "--collision-output",
+        str(out_dir / "collisions.xml"),
+        "--tripinfo-output",
+        str(out_dir / "tripinfo.xml"),
+        "--tripinfo-output.write-unfinished",
+        "true",
+        "--device.emissions.probability",
+        "1",
+        "--time-to-teleport",
+        "-1",
+        "--no-step-log",
+        "true",
+        "--log",
+        str(out_dir / "sumo.log"),
+        "--duration-log.disable",
+        "true",
         *(("--fcd-output", str(out_dir / "fcd.xml")) if fcd else ()),
         *extra,
     ]

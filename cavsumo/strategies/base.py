@@ -11,7 +11,15 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from cavsumo.registry import Registry
-from cavsumo.scheduling.schedule import SchedulingProblem, ScheduleState, arrival_times, feasible, objective, occupy, place
+from cavsumo.scheduling.schedule import (
+    ScheduleState,
+    SchedulingProblem,
+    arrival_times,
+    feasible,
+    objective,
+    occupy,
+    place,
+)
 
 
 @dataclass(frozen=True)

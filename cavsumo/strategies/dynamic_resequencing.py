@@ -24,8 +24,10 @@ from cavsumo.strategies.base import STRATEGIES, CrossingPlan, Strategy, ZoneSnap
 class DynamicResequencing(Strategy):
     """Event-driven insertion of each new CAV at its best position."""
 
-    parameter_docs = {"alpha": "balancing factor: a position must beat the best by alpha*J_new (paper §V)",
-                      "kernel": "compiled (numba, default) or python (the reference implementation); same plans"}
+    parameter_docs = {
+        "alpha": "balancing factor: a position must beat the best by alpha*J_new (paper §V)",
+        "kernel": "compiled (numba, default) or python (the reference implementation); same plans",
+    }
 
     def __init__(self, *, alpha: float = 0.0, kernel: str = "compiled") -> None:
         if not alpha >= 0:
@@ -68,9 +70,24 @@ class DynamicResequencing(Strategy):
         for new in snapshot.new:
             first = self._first_position(problem, order, new)
             arr = np.array(order, dtype=np.int64)
-            pos, n = kernels.best_insertion(arr, first, new, self.alpha, pp.free0, pp.lane_last0, pp.lane, pp.earliest,
-                                            pp.latest, pp.reference, pp.weight, pp.fixed, pp.res, pp.off, pp.clearance,
-                                            pp.rear)
+            pos, n = kernels.best_insertion(
+                arr,
+                first,
+                new,
+                self.alpha,
+                pp.free0,
+                pp.lane_last0,
+                pp.lane,
+                pp.earliest,
+                pp.latest,
+                pp.reference,
+                pp.weight,
+                pp.fixed,
+                pp.res,
+                pp.off,
+                pp.clearance,
+                pp.rear,
+            )
             evaluated += n
             order.insert(pos if pos >= 0 else len(order), new)
         arrivals, cost, _ = kernels.walk_packed(pp, order)

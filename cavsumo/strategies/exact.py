@@ -77,7 +77,7 @@ import time
 from dataclasses import dataclass
 
 from cavsumo.scheduling.compiled import check_kernel, warm_up
-from cavsumo.scheduling.schedule import EPS, SchedulingProblem, ScheduleState, place
+from cavsumo.scheduling.schedule import EPS, ScheduleState, SchedulingProblem, place
 from cavsumo.strategies.base import (
     STRATEGIES,
     CrossingPlan,
@@ -117,8 +117,9 @@ def _compiled_module():
     return exact_kernel
 
 
-def search(snapshot: ZoneSnapshot, *, budget_ms: float = 1000.0, kernel: str = "compiled",
-           node_limit: int = 0) -> ExactResult:
+def search(
+    snapshot: ZoneSnapshot, *, budget_ms: float = 1000.0, kernel: str = "compiled", node_limit: int = 0
+) -> ExactResult:
     """Branch and bound over the lane-head tree of `snapshot` (see the module docstring).
     `node_limit` > 0 also stops the search after about that many nodes (a budget that
     does not depend on the machine, for tests)."""
@@ -133,8 +134,17 @@ def search(snapshot: ZoneSnapshot, *, budget_ms: float = 1000.0, kernel: str = "
     deadline = t_start + budget_ms / 1000.0 if budget_ms > 0 else INF
     g0, free0, ll0, V = _prepare(problem, prefix, lanes)
     if module is not None:
-        out = module.search(V, free0, ll0, g0, problem.rear_headway, problem.n_resources, reference_free, deadline,
-                            node_limit=node_limit)
+        out = module.search(
+            V,
+            free0,
+            ll0,
+            g0,
+            problem.rear_headway,
+            problem.n_resources,
+            reference_free,
+            deadline,
+            node_limit=node_limit,
+        )
     else:
         out = _search(problem, lanes, V, g0, free0, ll0, reference_free, deadline, node_limit)
     best_seq, best_g, finished, evaluated, nodes, bound = out
@@ -168,8 +178,18 @@ def _prepare(problem: SchedulingProblem, prefix: tuple[int, ...], lanes: list[li
     free0 = [float(x) for x in st.free]
     ll0 = [st.lane_last.get(problem.lane[v[0]], NEG_INF) for v in lanes]
     V = [
-        [(i, problem.earliest[i], problem.latest[i] + EPS, problem.counted[i], problem.reference[i], problem.uses[i],
-          problem.clearance[i]) for i in lane]
+        [
+            (
+                i,
+                problem.earliest[i],
+                problem.latest[i] + EPS,
+                problem.counted[i],
+                problem.reference[i],
+                problem.uses[i],
+                problem.clearance[i],
+            )
+            for i in lane
+        ]
         for lane in lanes
     ]
     return g0, free0, ll0, V

@@ -64,7 +64,7 @@ class _Node:
     prefix: list[int]
     diff: int
     depth: int
-    children: dict[int, "_Node"] = field(default_factory=dict)
+    children: dict[int, _Node] = field(default_factory=dict)
     untried: list[int] = field(default_factory=list)
     visits: int = 0
     value_sum: float = 0.0
@@ -254,8 +254,16 @@ class Mcts(Strategy):
         ptr[lane] += 1
         depth = node.depth + 1
         diff = node.diff + (self._ref_pos.get(i, -1) != node.depth)
-        child = _Node(free, lane_last, ptr, node.cost + ar.weight[i] * (a - ar.ref[i]),
-                      node.bad + int(a > ar.latest[i] + 1e-9), node.prefix + [i], diff, depth)
+        child = _Node(
+            free,
+            lane_last,
+            ptr,
+            node.cost + ar.weight[i] * (a - ar.ref[i]),
+            node.bad + int(a > ar.latest[i] + 1e-9),
+            node.prefix + [i],
+            diff,
+            depth,
+        )
         child.untried = self._eligible(ar, child)
         return child
 

@@ -48,8 +48,22 @@ def _root_state(pp: PackedProblem, prefix: tuple[int, ...]) -> tuple[np.ndarray,
     free = pp.free0.copy()
     ll = pp.lane_last0.copy()
     order = np.array(prefix, dtype=np.int64)
-    walk(order, free, ll, pp.lane, pp.earliest, pp.latest, pp.reference, pp.weight, pp.fixed, pp.res, pp.off,
-         pp.clearance, pp.rear, np.empty(len(order)))
+    walk(
+        order,
+        free,
+        ll,
+        pp.lane,
+        pp.earliest,
+        pp.latest,
+        pp.reference,
+        pp.weight,
+        pp.fixed,
+        pp.res,
+        pp.off,
+        pp.clearance,
+        pp.rear,
+        np.empty(len(order)),
+    )
     free[-1] = -np.inf
     return free, ll
 
@@ -73,7 +87,18 @@ def _run(strategy, pp: PackedProblem, lanes: _Lanes, prefix, reference, t_start:
     free0, ll0 = _root_state(pp, prefix)
     ref_pos = np.full(n + 1, -1, dtype=np.int64)
     ref_pos[np.array(reference, dtype=np.int64)] = np.arange(len(reference))
-    common = (lanes.mat, lanes.len, pp.earliest, pp.latest, pp.reference, pp.weight, pp.res, pp.off, pp.clearance, pp.rear)
+    common = (
+        lanes.mat,
+        lanes.len,
+        pp.earliest,
+        pp.latest,
+        pp.reference,
+        pp.weight,
+        pp.res,
+        pp.off,
+        pp.clearance,
+        pp.rear,
+    )
     seed = np.array([strategy.rng.integers(1, 2**63 - 1)], dtype=np.uint64)
     best_seq = np.array(reference, dtype=np.int64)
     ref_cost = mk.score_sequence(best_seq, pp.lane, free0, ll0, *common)
@@ -83,8 +108,9 @@ def _run(strategy, pp: PackedProblem, lanes: _Lanes, prefix, reference, t_start:
     mk.init_root(free0, ll0, lanes.len, *tree.arrays())
     # the greedy rollout (no noise) from the root
     dense = mk.dense_offsets(pp.res, pp.off, free0.shape[0])
-    greedy = mk.rollouts(0, 1, 0.0, strategy._pool, seed, best_seq, fstate, lanes.n_free, dense, *common,
-                         *tree.rollout_arrays())
+    greedy = mk.rollouts(
+        0, 1, 0.0, strategy._pool, seed, best_seq, fstate, lanes.n_free, dense, *common, *tree.rollout_arrays()
+    )
     fstate[mk.F_LO] = fstate[mk.F_HI] = min(ref_cost, greedy)
     istate = np.array([1, 2, 0], dtype=np.int64)  # nodes, sequences evaluated, iterations
     deadline = t_start + strategy.budget_ms / 1000.0
@@ -108,8 +134,23 @@ def _run(strategy, pp: PackedProblem, lanes: _Lanes, prefix, reference, t_start:
             elif left <= 0.0:
                 break
         t0 = time.perf_counter()
-        done = mk.search_chunk(chunk, strategy.rollouts, strategy.c, strategy.beta, strategy.temperature_s, strategy._pool,
-                               seed, best_seq, fstate, istate, ref_pos, lanes.n_free, dense, *common, *tree.arrays())
+        done = mk.search_chunk(
+            chunk,
+            strategy.rollouts,
+            strategy.c,
+            strategy.beta,
+            strategy.temperature_s,
+            strategy._pool,
+            seed,
+            best_seq,
+            fstate,
+            istate,
+            ref_pos,
+            lanes.n_free,
+            dense,
+            *common,
+            *tree.arrays(),
+        )
         if done == 0:  # the tree is exhausted: every sequence was seen
             break
         per_iter = max(per_iter * 0.5, (time.perf_counter() - t0) / done)  # a slow chunk raises the estimate at once
@@ -118,16 +159,26 @@ def _run(strategy, pp: PackedProblem, lanes: _Lanes, prefix, reference, t_start:
     return best_seq, int(istate[mk.I_EVALUATED])
 
 
-
 def _compile_all() -> None:
     from cavsumo.scheduling import kernels
     from cavsumo.strategies.base import ZoneSnapshot, ZoneVehicle
 
     kernels.warm()
-    problem = SchedulingProblem(lane=(0, 1, 1), earliest=(1.0, 1.0, 2.0), latest=(9.0, 9.0, 9.0), reference=(0.5, 0.5, 1.0),
-                                uses=(((0, 0.1),), ((0, 0.2),), ((0, 0.2),)), clearance=(1.0, 1.0, 1.0), rear_headway=1.0,
-                                fixed=(None, None, None), counted=(True, True, True), n_resources=1)
-    vehicles = tuple(ZoneVehicle(f"v{i}", problem.lane[i], 0, 10.0 + i, 10.0, 0.0, False, False, None) for i in range(3))
+    problem = SchedulingProblem(
+        lane=(0, 1, 1),
+        earliest=(1.0, 1.0, 2.0),
+        latest=(9.0, 9.0, 9.0),
+        reference=(0.5, 0.5, 1.0),
+        uses=(((0, 0.1),), ((0, 0.2),), ((0, 0.2),)),
+        clearance=(1.0, 1.0, 1.0),
+        rear_headway=1.0,
+        fixed=(None, None, None),
+        counted=(True, True, True),
+        n_resources=1,
+    )
+    vehicles = tuple(
+        ZoneVehicle(f"v{i}", problem.lane[i], 0, 10.0 + i, 10.0, 0.0, False, False, None) for i in range(3)
+    )
     snapshot = ZoneSnapshot(0.0, "period", vehicles, problem, (), (0, 1, 2))
 
     class _Warm:

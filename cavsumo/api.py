@@ -1,4 +1,5 @@
-"""The Python API for notebooks and scripts: run, sweep and load without the command line.
+"""The Python API for notebooks and scripts: run, sweep and load without the command line, and
+the types a plug-in strategy or controller is written against (`from cavsumo.api import Strategy`).
 
     import cavsumo
     res = cavsumo.run(strategy="dr", demand__rate=450, run__duration_s=600)
@@ -22,7 +23,41 @@ from typing import Any
 import pandas as pd
 
 from cavsumo.config import Scenario, load_scenario
-from cavsumo.errors import CavsumoError, ConfigError
+from cavsumo.control.analytic import Limits, Piece, Trajectory
+from cavsumo.control.base import CONTROLLERS, Controller
+from cavsumo.control.following import LeaderPath
+from cavsumo.errors import CavsumoError, ConfigError, InfeasibleError
+from cavsumo.scheduling.schedule import SchedulingProblem, arrival_times
+from cavsumo.strategies.base import (
+    STRATEGIES,
+    CrossingPlan,
+    Strategy,
+    ZoneSnapshot,
+    ZoneVehicle,
+    append_new,
+    fixed_prefix,
+    free_lanes,
+    plan_of,
+)
+
+__all__ = [
+    # running
+    "run", "sweep", "load", "RunResult", "Scenario",  # noqa: F822  (RunResult: module __getattr__)
+    # writing a strategy (docs/writing-a-strategy.md)
+    "Strategy", "ZoneSnapshot", "ZoneVehicle", "CrossingPlan", "SchedulingProblem", "STRATEGIES",
+    "arrival_times", "append_new", "fixed_prefix", "free_lanes", "plan_of",
+    # writing a controller (docs/controllers.md)
+    "Controller", "CONTROLLERS", "Limits", "Trajectory", "Piece", "LeaderPath", "InfeasibleError",
+]  # fmt: skip
+
+
+def __getattr__(name: str):
+    """`RunResult` lives with the run pipeline, which loads libsumo: imported on first use."""
+    if name == "RunResult":
+        from cavsumo.pipeline import RunResult
+
+        return RunResult
+    raise AttributeError(f"module 'cavsumo.api' has no attribute {name!r}")
 
 
 def _default_dir(kind: str) -> Path:

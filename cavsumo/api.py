@@ -27,7 +27,7 @@ from cavsumo.control.analytic import Limits, Piece, Trajectory
 from cavsumo.control.base import CONTROLLERS, Controller
 from cavsumo.control.following import LeaderPath
 from cavsumo.errors import CavsumoError, ConfigError, InfeasibleError
-from cavsumo.scheduling.schedule import SchedulingProblem, arrival_times
+from cavsumo.scheduling.schedule import SchedulingProblem, arrival_times, feasible, objective
 from cavsumo.strategies.base import (
     STRATEGIES,
     CrossingPlan,
@@ -45,7 +45,7 @@ __all__ = [
     "run", "sweep", "load", "RunResult", "Scenario",  # noqa: F822  (RunResult: module __getattr__)
     # writing a strategy (docs/writing-a-strategy.md)
     "Strategy", "ZoneSnapshot", "ZoneVehicle", "CrossingPlan", "SchedulingProblem", "STRATEGIES",
-    "arrival_times", "append_new", "fixed_prefix", "free_lanes", "plan_of",
+    "arrival_times", "feasible", "objective", "append_new", "fixed_prefix", "free_lanes", "plan_of",
     # writing a controller (docs/controllers.md)
     "Controller", "CONTROLLERS", "Limits", "Trajectory", "Piece", "LeaderPath", "InfeasibleError",
 ]  # fmt: skip

@@ -23,9 +23,9 @@ from typing import Any
 import pandas as pd
 
 from cavsumo.config import Scenario, load_scenario
-from cavsumo.control.analytic import Limits, Piece, Trajectory
 from cavsumo.control.base import CONTROLLERS, Controller
 from cavsumo.control.following import LeaderPath
+from cavsumo.control.trajectory import Limits, Piece, Trajectory
 from cavsumo.errors import CavsumoError, ConfigError, InfeasibleError
 from cavsumo.scheduling.schedule import SchedulingProblem, arrival_times, feasible, objective
 from cavsumo.strategies.base import (

@@ -168,8 +168,8 @@ def check_controller(controller, *, params: dict[str, Any] | None = None, cases:
     within the limits, the speed stays in [0, v_max], the CAV arrives within 0.2 s of its plan,
     and the same inputs give the same commands."""
     from cavsumo.config import VehicleConfig
-    from cavsumo.control.analytic import Limits
     from cavsumo.control.base import CONTROLLERS
+    from cavsumo.control.trajectory import Limits
     from cavsumo.scheduling.bounds import earliest_trackable_arrival, latest_arrival
 
     vehicle = VehicleConfig()

@@ -7,7 +7,8 @@ import pytest
 import quadprog
 
 from cavsumo.config import VehicleConfig
-from cavsumo.control.analytic import Limits, energy_optimal
+from cavsumo.control.analytic import energy_optimal
+from cavsumo.control.trajectory import Limits
 from cavsumo.control.base import CONTROLLERS
 from cavsumo.control.cbf_qp import CbfQpController, solve_cbf_qp
 

@@ -7,7 +7,7 @@ import pytest
 from cavsumo.config import RunConfig, Scenario
 from cavsumo.errors import SimulationError
 from cavsumo.pipeline import run_scenario
-from cavsumo.sim import runner as runner_mod
+from cavsumo.sim import planning
 from cavsumo.sim import sumo
 from tests.helpers import interrupt_at
 
@@ -15,16 +15,16 @@ pytestmark = pytest.mark.sumo
 
 
 def test_vehicle_removed_externally_is_counted_and_the_run_goes_on(tmp_path, monkeypatch):
-    original = runner_mod.Runner._control
+    original = planning.Planner.control
     removed = []
 
     def sabotage(self, t, dt):
         original(self, t, dt)
-        if 30.0 <= t < 30.05 and self.active:  # someone else removes a controlled CAV from SUMO
-            removed.append(next(iter(self.active)))
+        if 30.0 <= t < 30.05 and self.tracker.active:  # someone else removes a controlled CAV from SUMO
+            removed.append(next(iter(self.tracker.active)))
             sumo.vehicle.remove(removed[-1])
 
-    monkeypatch.setattr(runner_mod.Runner, "_control", sabotage)
+    monkeypatch.setattr(planning.Planner, "control", sabotage)
     out = tmp_path / "run"
     summary = run_scenario(Scenario(run=RunConfig(duration_s=120.0)), out_dir=out).summary
     assert len(removed) == 1
@@ -33,14 +33,14 @@ def test_vehicle_removed_externally_is_counted_and_the_run_goes_on(tmp_path, mon
 
 
 def test_a_sumo_error_mid_run_marks_the_run_failed(tmp_path, monkeypatch):
-    original = runner_mod.Runner._control
+    original = planning.Planner.control
 
     def sabotage(self, t, dt):
         original(self, t, dt)
         if 30.0 <= t < 30.05:
             sumo.vehicle.getSpeed("no-such-vehicle")  # SUMO raises mid-run
 
-    monkeypatch.setattr(runner_mod.Runner, "_control", sabotage)
+    monkeypatch.setattr(planning.Planner, "control", sabotage)
     out = tmp_path / "run"
     with pytest.raises(SimulationError, match="SUMO failed at t=30"):
         run_scenario(Scenario(run=RunConfig(duration_s=120.0)), out_dir=out)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cavsumo.control.analytic import Limits, energy_optimal
+from cavsumo.control.analytic import energy_optimal
+from cavsumo.control.trajectory import Limits
 from cavsumo.control.following import LeaderPath, RearEndInfeasible, constant_speed, follow_plan, keeps_distance
 from cavsumo.errors import InfeasibleError
 

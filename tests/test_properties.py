@@ -6,7 +6,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cavsumo.control.analytic import Limits, energy_optimal
+from cavsumo.control.analytic import energy_optimal
+from cavsumo.control.trajectory import Limits
 from cavsumo.scheduling.bounds import earliest_trackable_arrival, latest_arrival
 from cavsumo.scheduling.schedule import arrival_times, feasible, objective, violations
 from cavsumo.strategies import STRATEGIES

@@ -34,10 +34,11 @@ Without active bounds this is the closed form of Malikopoulos et al.:
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
-from dataclasses import dataclass
-from functools import cached_property
 
+from cavsumo import kinematics
+from cavsumo.control.base import CONTROLLERS, Controller
+from cavsumo.control.following import LeaderPath, follow_plan
+from cavsumo.control.trajectory import Limits, Piece, Trajectory, from_pieces
 from cavsumo.errors import InfeasibleError
 from cavsumo.scheduling.bounds import DIST_TOL, SPEED_TOL, earliest_trackable_arrival, latest_arrival
 
@@ -46,113 +47,6 @@ _TIME_ATOL = 1e-6
 _TIME_RTOL = 1e-9
 # relative slack when checking which saturation case applies
 _EPS = 1e-12
-
-Piece = tuple[float, float, float]  # (duration, u at start, jerk)
-
-
-@dataclass(frozen=True)
-class Limits:
-    """Vehicle bounds for planning: speed in [v_min, v_max], acceleration in [a_min, a_max]."""
-
-    v_min: float = 0.0
-    v_max: float = 15.0
-    a_min: float = -3.0
-    a_max: float = 3.0
-
-    def __post_init__(self) -> None:
-        for name in ("v_min", "v_max", "a_min", "a_max"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"Limits.{name} must be a finite number, got {value!r}")
-        if self.v_min < 0:
-            raise ValueError(f"Limits.v_min must be >= 0, got {self.v_min}")
-        if not self.v_max > self.v_min:
-            raise ValueError(f"Limits.v_max ({self.v_max}) must exceed v_min ({self.v_min})")
-        if not self.a_min < 0:
-            raise ValueError(f"Limits.a_min must be < 0 (a deceleration bound), got {self.a_min}")
-        if not self.a_max > 0:
-            raise ValueError(f"Limits.a_max must be > 0, got {self.a_max}")
-
-
-@dataclass(frozen=True)
-class Trajectory:
-    """Piecewise constant-jerk plan starting at absolute time t0 from position 0 (distance travelled).
-
-    Piece ``i`` runs from ``times[i]`` to ``times[i+1]`` with initial position
-    ``x[i]``, speed ``v[i]``, acceleration ``u[i]`` and constant ``jerk[i]``.  Before
-    ``t0`` the plan reads as at ``t0``; after its end the vehicle keeps the final
-    speed with zero acceleration.
-    """
-
-    t0: float
-    times: tuple[float, ...]
-    x: tuple[float, ...]
-    v: tuple[float, ...]
-    u: tuple[float, ...]
-    jerk: tuple[float, ...]
-    following: bool = False  # True: (partly) on the constrained arc behind a leader (cavsumo.control.following)
-
-    def __post_init__(self) -> None:
-        k = len(self.x)
-        if k < 1 or len(self.times) != k + 1 or len(self.v) != k or len(self.u) != k or len(self.jerk) != k:
-            raise ValueError("Trajectory needs k >= 1 pieces: len(times) == k + 1 and x, v, u, jerk of length k")
-
-    @property
-    def end(self) -> float:
-        """Absolute time of the end of the plan (arrival at the stop line)."""
-        return self.times[-1]
-
-    @cached_property
-    def _final(self) -> tuple[float, float]:
-        h = self.times[-1] - self.times[-2]
-        x, v, u, j = self.x[-1], self.v[-1], self.u[-1], self.jerk[-1]
-        return x + h * (v + h * (u / 2 + h * j / 6)), v + h * (u + h * j / 2)
-
-    @property
-    def final_position(self) -> float:
-        return self._final[0]
-
-    @property
-    def final_speed(self) -> float:
-        return self._final[1]
-
-    def _piece(self, t: float) -> tuple[int, float]:
-        if t <= self.t0:
-            return 0, 0.0
-        i = bisect_right(self.times, t) - 1
-        i = min(i, len(self.x) - 1)
-        return i, t - self.times[i]
-
-    def position(self, t: float) -> float:
-        """Distance travelled since t0 at absolute time t."""
-        if t >= self.times[-1]:
-            xe, ve = self._final
-            return xe + ve * (t - self.times[-1])
-        i, s = self._piece(t)
-        return self.x[i] + s * (self.v[i] + s * (self.u[i] / 2 + s * self.jerk[i] / 6))
-
-    def velocity(self, t: float) -> float:
-        """Planned speed at absolute time t."""
-        if t >= self.times[-1]:
-            return self._final[1]
-        i, s = self._piece(t)
-        return self.v[i] + s * (self.u[i] + s * self.jerk[i] / 2)
-
-    def acceleration(self, t: float) -> float:
-        """Planned acceleration at absolute time t (0 after the end)."""
-        if t >= self.times[-1]:
-            return 0.0
-        i, s = self._piece(t)
-        return self.u[i] + s * self.jerk[i]
-
-    def energy(self) -> float:
-        """Exact ``int u^2 dt`` over the plan (not halved)."""
-        total = 0.0
-        for i in range(len(self.x)):
-            h = self.times[i + 1] - self.times[i]
-            u, j = self.u[i], self.jerk[i]
-            total += h * (u * u + h * (u * j + h * j * j / 3))
-        return total
 
 
 def energy_unconstrained(*, distance: float, speed: float, duration: float, final_speed: float) -> float:
@@ -182,8 +76,7 @@ def unconstrained_coefficients(
 def _distance(v0: float, pieces: list[Piece]) -> float:
     x, v = 0.0, v0
     for h, u, j in pieces:
-        x += h * (v + h * (u / 2 + h * j / 6))
-        v += h * (u + h * j / 2)
+        x, v = kinematics.advance(x, v, u, j, h)
     return x
 
 
@@ -313,30 +206,11 @@ def _solve(T: float, L: float, v0: float, vc: float, vmin: float, vmax: float, a
     return [(h, -u, -j) for h, u, j in mirrored]
 
 
-def _trajectory(t0: float, v0: float, pieces: list[Piece], end: float, *, following: bool = False) -> Trajectory:
-    span = max(end - t0, 0.0)
-    keep = [p for p in pieces if p[0] > 1e-13 * span] or [(0.0, 0.0, 0.0)]
-    times, xs, vs, us, js = [t0], [], [], [], []
-    x, v, t = 0.0, v0, t0
-    for h, u, j in keep:
-        xs.append(x)
-        vs.append(v)
-        us.append(u)
-        js.append(j)
-        x += h * (v + h * (u / 2 + h * j / 6))
-        v += h * (u + h * j / 2)
-        t += h
-        times.append(t)
-    times[-1] = end
-    return Trajectory(
-        t0=t0, times=tuple(times), x=tuple(xs), v=tuple(vs), u=tuple(us), jerk=tuple(js), following=following
-    )
-
-
 def energy_optimal(
     *, t0: float, distance: float, speed: float, arrival_time: float, final_speed: float, limits: Limits
 ) -> Trajectory:
-    """Minimum-energy plan from (position 0, ``speed``) at ``t0`` to ``distance`` at ``arrival_time`` with ``final_speed``.
+    """Minimum-energy plan from (position 0, ``speed``) at ``t0`` to ``distance`` at ``arrival_time``
+    with ``final_speed``.
 
     Raises :class:`InfeasibleError` when the arrival is earlier than the earliest
     trackable arrival or later than the latest (beyond a tolerance of
@@ -353,7 +227,7 @@ def energy_optimal(
         raise ValueError(f"speed must be >= 0, got {v0}")
     v0 = max(v0, 0.0)
     if abs(L) <= DIST_TOL and abs(T) <= DIST_TOL:
-        return _trajectory(t0, v0, [], t0)
+        return from_pieces(t0, v0, [], t0)
     if vc > vmax + SPEED_TOL or vc < vmin - SPEED_TOL:
         raise InfeasibleError(f"final speed {vc:.6g} m/s is outside [{vmin:.6g}, {vmax:.6g}] m/s")
     vc = min(max(vc, vmin), vmax)
@@ -373,20 +247,17 @@ def energy_optimal(
     L = max(L, 0.0)
     pieces: list[Piece] = []
     if v0 > vmax + SPEED_TOL:
-        t_pre = min((v0 - vmax) / d, T)
+        t_brake, braked = kinematics.braking(v0, vmax, d)
+        t_pre = min(t_brake, T)
         pieces.append((t_pre, -d, 0.0))
         T -= t_pre
-        L = max(L - (v0 * v0 - vmax * vmax) / (2.0 * d), 0.0)
+        L = max(L - braked, 0.0)
         v_start = vmax
     else:
         v_start = min(v0, vmax)
     if T > 1e-12 * (1.0 + end - t0):
         pieces += _solve(T, L, v_start, vc, min(vmin, v_start, vc), vmax, a, d)
-    return _trajectory(t0, v0, pieces, end)
-
-
-from cavsumo.control.base import CONTROLLERS, Controller  # noqa: E402  (base only type-imports this module)
-from cavsumo.control.following import LeaderPath, follow_plan  # noqa: E402  (following imports the solver above)
+    return from_pieces(t0, v0, pieces, end)
 
 
 @CONTROLLERS.register("analytic")

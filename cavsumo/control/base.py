@@ -12,8 +12,8 @@ from typing import TYPE_CHECKING, ClassVar
 from cavsumo.registry import Registry
 
 if TYPE_CHECKING:
-    from cavsumo.control.analytic import Limits, Trajectory
     from cavsumo.control.following import LeaderPath
+    from cavsumo.control.trajectory import Limits, Trajectory
 
 
 class Controller:

@@ -26,9 +26,10 @@ from __future__ import annotations
 import math
 
 from cavsumo.config import VehicleConfig
-from cavsumo.control.analytic import Limits, Trajectory, energy_optimal
+from cavsumo.control.analytic import energy_optimal
 from cavsumo.control.base import CONTROLLERS, Controller
 from cavsumo.control.following import LeaderPath, follow_plan
+from cavsumo.control.trajectory import Limits, Trajectory
 
 
 def solve_cbf_qp(*, u_ref: float, e: float, lo: float, hi: float, eps: float, p: float) -> float:

@@ -28,10 +28,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cavsumo.control.analytic import Limits, Piece, Trajectory, _trajectory
+from cavsumo import kinematics
+from cavsumo.control.trajectory import Limits, Piece, Trajectory, from_pieces
 from cavsumo.errors import InfeasibleError
 
-CHECK_STEP_S = 0.2  # time grid on which a plan is checked against its leader (the 0.5 m standstill margin covers what falls between)
+# time grid on which a plan is checked against its leader (the 0.5 m standstill margin covers what falls between)
+CHECK_STEP_S = 0.2
 JOIN_COARSE_S = 1.0  # candidate join times of the constrained arc: every second, then
 JOIN_STEP_S = 0.25  # every quarter second around the best one
 TOL_M = 0.01  # positions closer than this to the constraint still count as satisfying it (m)
@@ -75,8 +77,8 @@ def _eval(traj: Trajectory, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, k - 1)
     s = np.clip(t - times[i], 0.0, None)
     x, v, u, j = (np.asarray(a)[i] for a in (traj.x, traj.v, traj.u, traj.jerk))
-    pos = x + s * (v + s * (u / 2 + s * j / 6))
-    vel = v + s * (u + s * j / 2)
+    pos = kinematics.position(x, v, u, j, s)
+    vel = kinematics.speed(v, u, j, s)
     end = traj.times[-1]
     xe, ve = traj.final_position, traj.final_speed
     after = t >= end
@@ -214,7 +216,7 @@ def follow_plan(
         if not bound.holds(arc):
             return None
         pieces = [(h, u, j) for h, u, j in zip(np.diff(arc.times), arc.u, arc.jerk)] + _cut(lead, t1 - tau, s_star)
-        joined = _trajectory(t0, speed, pieces, arrival_time, following=True)
+        joined = from_pieces(t0, speed, pieces, arrival_time, following=True)
         return joined.energy(), joined
 
     # coarse candidates first, then finer ones around the best

@@ -2,13 +2,14 @@
 
 Each lane holds Poisson-spaced CAVs (never closer than the rear headway at the entry
 speed), the newest at the zone entry; the others were planned by FIFO when they
-entered, CAVs within braking distance (and everything planned before them) are
-committed, exactly as the step loop does. Movements follow the turning shares and the
+entered; the committed prefix and the problem come from cavsumo.scheduling.problem, as
+in the step loop. Movements follow the turning shares and the
 conflict resources come from a real SUMO network's IntersectionModel.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -16,7 +17,7 @@ import numpy as np
 from cavsumo.config import APPROACHES, Scenario
 from cavsumo.network.model import IntersectionModel
 from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival, latest_arrival
-from cavsumo.scheduling.schedule import SchedulingProblem
+from cavsumo.scheduling.problem import ZoneCav, build_problem, committed_prefix
 from cavsumo.strategies.base import ZoneSnapshot, ZoneVehicle, append_new
 
 
@@ -55,70 +56,41 @@ def draw_snapshot(
     cavs.sort(key=lambda c: (c[4], c[1]))  # entry order: the last one has just entered
     order_new = [len(cavs) - 1]
     vc = veh.crossing_speed
-    earliest, latest, reference, uses, clearance, lane_ids = [], [], [], [], [], []
+    zone_cavs = []
     for d, k, mi, speed, t_enter in cavs:
-        earliest.append(
-            t
-            + earliest_trackable_arrival(
-                distance=d, speed=speed, crossing_speed=vc, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min
+        lo = t + earliest_trackable_arrival(
+            distance=d, speed=speed, crossing_speed=vc, v_max=veh.v_max, a_max=veh.a_max, a_min=veh.a_min
+        )
+        hi = t + latest_arrival(
+            distance=d, speed=speed, crossing_speed=vc, v_min=veh.v_min, a_max=veh.a_max, a_min=veh.a_min
+        )
+        reference = t_enter + earliest_arrival(
+            distance=lanes[k].zone_length, speed=veh.entry_speed, v_max=veh.v_max, a_max=veh.a_max
+        )
+        zone_cavs.append(
+            ZoneCav(
+                lane=k,
+                distance_m=d,
+                speed=speed,
+                earliest=lo,
+                latest=hi if math.isfinite(lo) else lo,
+                reference=reference,
+                uses=tuple((z, s / vc) for z, s in conflicts.uses[mi]),
+                clearance=scenario.headway.lateral(model.movements[mi].turn),
             )
         )
-        latest.append(
-            t
-            + latest_arrival(
-                distance=d, speed=speed, crossing_speed=vc, v_min=veh.v_min, a_max=veh.a_max, a_min=veh.a_min
-            )
-        )
-        reference.append(
-            t_enter
-            + earliest_arrival(distance=lanes[k].zone_length, speed=veh.entry_speed, v_max=veh.v_max, a_max=veh.a_max)
-        )
-        uses.append(tuple((z, s / vc) for z, s in conflicts.uses[mi]))
-        clearance.append(scenario.headway.lateral(model.movements[mi].turn))
-        lane_ids.append(k)
-    latest = [hi if math.isfinite(lo) else lo for lo, hi in zip(earliest, latest)]
-    free_problem = SchedulingProblem(
-        lane=tuple(lane_ids),
-        earliest=tuple(earliest),
-        latest=tuple(latest),
-        reference=tuple(reference),
-        uses=tuple(uses),
-        clearance=tuple(clearance),
-        rear_headway=scenario.headway.rear_s,
-        fixed=tuple([None] * len(cavs)),
-        counted=tuple([True] * len(cavs)),
-        n_resources=len(conflicts.resources),
-    )
+    common = dict(rear_headway=scenario.headway.rear_s, n_resources=len(conflicts.resources))
     vehicles = tuple(
         ZoneVehicle(f"{APPROACHES[k] if k < 4 else k}.{i}", k, mi, d, speed, te, False, False, None)
         for i, (d, k, mi, speed, te) in enumerate(cavs)
     )
-    planned_ids = list(range(len(cavs) - 1))
     # the earlier CAVs were planned FIFO in entry order
-    first = append_new(ZoneSnapshot(t, "arrival", vehicles, free_problem, (), tuple(planned_ids)))
+    free_problem = build_problem(zone_cavs, committed=frozenset(), **common)
+    first = append_new(ZoneSnapshot(t, "arrival", vehicles, free_problem, (), tuple(range(len(cavs) - 1))))
     planned_at = dict(zip(first.order, first.arrivals))
-    brake = -veh.a_min
-    last = -1
-    for pos, i in enumerate(first.order):
-        d, speed = cavs[i][0], cavs[i][3]
-        if d <= speed * speed / (2 * brake):
-            last = pos
-    committed = set(first.order[: last + 1])
-    fixed = tuple(planned_at[i] if i in committed else None for i in range(len(cavs)))
-    earliest2 = tuple(min(e, planned_at[i]) if i in planned_at else e for i, e in enumerate(earliest))
-    latest2 = tuple(max(h, planned_at[i]) if i in planned_at else h for i, h in enumerate(latest))
-    problem = SchedulingProblem(
-        lane=free_problem.lane,
-        earliest=earliest2,
-        latest=latest2,
-        reference=free_problem.reference,
-        uses=free_problem.uses,
-        clearance=free_problem.clearance,
-        rear_headway=free_problem.rear_headway,
-        fixed=fixed,
-        counted=free_problem.counted,
-        n_resources=free_problem.n_resources,
-    )
+    zone_cavs = [dataclasses.replace(c, planned=planned_at.get(i)) for i, c in enumerate(zone_cavs)]
+    committed = committed_prefix(zone_cavs, first.order, brake=-veh.a_min)
+    problem = build_problem(zone_cavs, committed=committed, **common)
     vehicles = tuple(
         ZoneVehicle(
             v.vehicle_id, v.lane, v.movement, v.distance_m, v.speed, v.t_enter, False, i in committed, planned_at.get(i)

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import math
 
+from cavsumo import kinematics
+
 # speeds within this of a bound are treated as on the bound (floating noise)
 SPEED_TOL = 1e-9
 # distances within this of zero are treated as zero
@@ -110,8 +112,8 @@ def earliest_trackable_arrival(
     t_pre = 0.0
     if v0 > vm + SPEED_TOL:
         # forced braking down to v_max; fits before the line since v_c <= v_max
-        t_pre = (v0 - vm) / d
-        L = max(L - (v0 * v0 - vm * vm) / (2.0 * d), 0.0)
+        t_pre, braked = kinematics.braking(v0, vm, d)
+        L = max(L - braked, 0.0)
     v0 = min(v0, vm)
     d1 = (vm * vm - v0 * v0) / (2.0 * a)
     d3 = (vm * vm - vc * vc) / (2.0 * d)

@@ -1,0 +1,143 @@
+"""What the step loop keeps per CAV and per event, and the record of a whole run.
+
+`Tracked` is the mutable per-CAV record (state, plan and measurements); the events are named
+tuples, so the measures (cavsumo.metrics.measures) build their tables from them directly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from cavsumo.control.trajectory import Limits, Trajectory
+from cavsumo.demand.poisson import Flow
+from cavsumo.scheduling.admission import Reservation
+
+APPROACH, JUNCTION, DONE = 0, 1, 2  # Tracked.phase: before the stop line, in the junction, measured
+
+
+@dataclass
+class Tracked:
+    """Mutable per-CAV record kept by the loop (the measurements come from here)."""
+
+    vid: str
+    movement: int
+    lane: int
+    zone_length: float
+    path_length: float
+    odo0: float
+    t_intended: float
+    t_enter: float
+    sigma: float
+    sigma_hat: float
+    uses: tuple[tuple[int, float], ...]  # (resource, offset m) sorted by offset
+    clearance: float
+    limits: Limits
+    vc: float  # crossing speed of this CAV's approach
+    phase: int = APPROACH
+    planned: float | None = None
+    trajectory: Trajectory | None = None
+    plan_changes: int = 0
+    travelled: float = 0.0
+    speed: float = 0.0
+    t_arrive: float = math.nan
+    t_exit: float = math.nan
+    energy: float = 0.0
+    fuel_mg: float = 0.0
+    passed: int = 0  # resources already passed
+    fallbacks: int = 0
+    traj_x0: float = 0.0  # distance travelled when the current trajectory was planned
+    behind: float = -math.inf  # earliest arrival found to keep the distance behind its leader
+    floor: float = -math.inf  # vehicle.earliest_arrival = "entry_speed": no sooner than at the entry speed
+
+    def time_uses(self) -> tuple[tuple[int, float], ...]:
+        """`uses` as (resource, time offset s from the stop line) at the crossing speed."""
+        return tuple((z, s / self.vc) for z, s in self.uses)
+
+
+class Pending(NamedTuple):
+    """A CAV SUMO inserted that has not reached its control zone yet."""
+
+    flow: Flow
+    distance0: float  # to its approach's stop line at insertion (m)
+    odometer0: float  # SUMO's odometer at insertion (m)
+    t_intended: float  # when it wanted to enter (its departure, or its point-queue arrival)
+
+
+class Admitted(NamedTuple):
+    """The CAV feasible admission added to SUMO on an approach, not yet in the zone."""
+
+    vid: str
+    reservation: Reservation
+    t_step: float  # the step it was added for
+
+
+class Decision(NamedTuple):
+    """One strategy call (a row of decisions.csv)."""
+
+    t: float
+    reason: str
+    n_vehicles: int
+    wall_ms: float
+    sequences_evaluated: int
+    objective_s: float
+
+
+class Passage(NamedTuple):
+    """A CAV passing a conflict resource, and the clearance it leaves after it."""
+
+    resource: int
+    t: float
+    vehicle: str
+    clearance: float
+
+
+class TrajectoryRow(NamedTuple):
+    """One CAV's state at one step (trajectories.csv.gz)."""
+
+    t: float
+    vehicle: str
+    lane: int
+    distance_m: float
+    speed: float
+
+
+class SafetyCut(NamedTuple):
+    """The last line of defence cut a CAV's speed behind a vehicle ahead."""
+
+    t: float
+    vehicle: str
+    leader: str
+    gap_m: float
+    cut_mps: float
+
+
+@dataclass
+class RunRecord:
+    """Everything the loop measured; cavsumo.metrics.measures turns it into the run's tables."""
+
+    tracked: list[Tracked]
+    decisions: list[Decision]
+    passages: list[Passage]
+    not_inserted: int
+    steps: int
+    wall_s: float
+    infeasible_plans: int
+    min_rear_gap_m: float = math.inf
+    min_rear_barrier_m: float = math.inf
+    barrier_violations: int = 0
+    tracking_replans: int = 0
+    controller_fallbacks: int = 0
+    trajectories: list[TrajectoryRow] | None = None
+    uncontrolled: int = 0
+    safety_interventions: int = 0
+    safety_log: list[SafetyCut] | None = None
+    rear_end_plans: int = 0  # plans that needed the constrained (leader-following) arc
+    rear_end_unresolved: int = 0  # plans left unconstrained because no arc behind the leader met the arrival
+    lost: int = 0  # CAVs that left SUMO while controlled (teleport, removal)
+    admission: str = "insertion"  # the point queue: SUMO's insertion, or the runner's feasible admission
+    admission_late: int = 0  # feasible admission: CAVs SUMO inserted later than the step they were admitted for
+    plans_rejected: int = 0  # strategy plans with a CAV past its latest arrival (the current plan was kept)
+    status: str = "complete"  # or "partial" (interrupted) / "failed" (SUMO error): what was measured until then
+    error: str = ""

@@ -1,0 +1,241 @@
+"""The zone tracker: which CAVs are where, and what each one measured.
+
+It takes control of a CAV when it reaches its control zone (insertion at the zone start),
+reads every controlled CAV's odometer and speed each step, detects stop-line arrival,
+resource passages and junction exit by interpolating within the ballistic step, and ends
+the tracking of CAVs that crossed or vanished. What a CAV still blocks after it left (each
+resource for the headway after its passage) is kept as reservations for the scheduler.
+"""
+
+from __future__ import annotations
+
+import math
+
+from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival
+from cavsumo.sim import sumo
+from cavsumo.sim.context import LoopSetup
+from cavsumo.sim.records import APPROACH, DONE, JUNCTION, Passage, Pending, Tracked, TrajectoryRow
+
+
+def interpolate(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: float, target: float) -> float:
+    """Time within a ballistic step at which position reaches `target`."""
+    u = (v_now - v_prev) / dt
+    dx = target - x_prev
+    if abs(u) < 1e-12:
+        tau = dx / v_prev if v_prev > 0 else dt
+    else:
+        disc = v_prev * v_prev + 2 * u * dx
+        tau = (-v_prev + math.sqrt(max(disc, 0.0))) / u
+    return t_prev + min(max(tau, 0.0), dt)
+
+
+class ZoneTracker:
+    """The CAVs of one run: pending (inserted, not in the zone), active (controlled), exiting
+    (past the junction, holding the crossing speed) and done (measured)."""
+
+    def __init__(self, setup: LoopSetup) -> None:
+        self.setup = setup
+        self.pending: dict[str, Pending] = {}
+        self.active: dict[str, Tracked] = {}
+        # CAVs past the junction hold their crossing speed until their route ends there (the
+        # outgoing edge): no SUMO car-following with other time gaps closes in on the junction
+        self.exiting: dict[str, Tracked] = {}
+        self.done: list[Tracked] = []
+        self.lane_queue: dict[int, list[str]] = {}  # CAVs per lane in physical order
+        self.order: list[str] = []  # current plan order (vehicle ids)
+        self.intended: dict[str, float] = {}  # point-queue arrival time of the CAVs the runner added
+        self.lane_length: dict[str, float] = {}  # filled from SUMO on first use
+        self.passages: list[Passage] = []
+        self.trajectory_rows: list[TrajectoryRow] | None = [] if setup.sc.run.trajectories else None
+        # reservations left by CAVs that exited: resource free times and last arrival per lane
+        self.resource_free = [-math.inf] * len(setup.conflicts.resources)
+        self.lane_last: dict[int, float] = {}
+        self.uncontrolled = 0  # CAVs that left the network without ever being controlled
+        self.lost = 0  # CAVs that left SUMO while controlled (teleport, removal)
+
+    # ---- entry --------------------------------------------------------------------
+    def _depart(self, vid: str) -> None:
+        """A CAV was inserted: remember how far it has to its approach's stop line."""
+        V = sumo.vehicle
+        flow = self.setup.routes[V.getRouteID(vid)]
+        zone = self.setup.zones[flow.approach]
+        d0 = V.getDrivingDistance(vid, zone.edge_id, self.setup.edge_length[zone.edge_id])
+        intended = self.intended.pop(vid, None)
+        if intended is None:
+            intended = V.getDeparture(vid) - V.getDepartDelay(vid)
+        self.pending[vid] = Pending(flow, d0, V.getDistance(vid), intended)
+
+    @staticmethod
+    def _incoming_lane(vid: str, edge_id: str) -> str | None:
+        """The lane at the stop line the CAV will use without changing lanes (None: it still must)."""
+        V = sumo.vehicle
+        lane = V.getLaneID(vid)
+        if lane.rsplit("_", 1)[0] == edge_id:
+            return lane
+        for entry in V.getBestLanes(vid):
+            if entry[0] == lane:
+                if entry[3] != 0:  # SUMO still wants to change lanes before the junction
+                    return None
+                return next((nl for nl in entry[5] if nl.rsplit("_", 1)[0] == edge_id), None)
+        return None
+
+    def _enter(self, vid: str, t: float) -> Tracked | None:
+        """Take control of a CAV that reached its control zone (None: not yet on a usable lane)."""
+        V = sumo.vehicle
+        setup = self.setup
+        flow, _, _, t_intended = self.pending[vid]
+        zone = setup.zones[flow.approach]
+        lane_id = self._incoming_lane(vid, zone.edge_id)
+        mv = setup.movement_of.get((lane_id, flow.to_edge)) if lane_id else None
+        if mv is None:
+            return None
+        del self.pending[vid]
+        V.setSpeedMode(vid, sumo.SPEED_MODE_CONTROLLED)
+        if len(setup.lanes_of[zone.edge_id]) > 1:
+            V.setLaneChangeMode(vid, 0)  # lane-level order: no lane changes inside the zone
+        length = self.lane_length.get(lane_id)
+        if length is None:
+            length = self.lane_length[lane_id] = sumo.lane.getLength(lane_id)
+        dist = V.getDrivingDistance(vid, zone.edge_id, length, int(lane_id.rsplit("_", 1)[1]))
+        speed = V.getSpeed(vid)
+        veh = setup.sc.vehicle
+        limits, vc = setup.speeds[flow.approach]
+        sigma = t + earliest_arrival(distance=dist, speed=speed, v_max=limits.v_max, a_max=veh.a_max)
+        sigma_hat = t + earliest_trackable_arrival(
+            distance=dist, speed=speed, crossing_speed=vc, v_max=limits.v_max, a_max=veh.a_max, a_min=veh.a_min
+        )
+        rec = Tracked(
+            vid=vid,
+            movement=mv.index,
+            lane=setup.lane_index[mv.from_lane],
+            zone_length=dist,
+            path_length=mv.path_length,
+            odo0=V.getDistance(vid),
+            t_intended=t_intended,
+            t_enter=t,
+            sigma=sigma,
+            sigma_hat=sigma_hat,
+            uses=tuple(sorted(setup.conflicts.uses[mv.index], key=lambda p: p[1])),
+            clearance=setup.clearance(mv),
+            limits=limits,
+            vc=vc,
+            speed=speed,
+            floor=setup.floor(t, dist, speed),
+        )
+        self.active[vid] = rec
+        self.lane_queue.setdefault(rec.lane, []).append(vid)
+        return rec
+
+    def arrivals(self, t: float) -> list[str]:
+        """Note new insertions and take control of the CAVs that reached their zone this step."""
+        for vid in sumo.simulation.getDepartedIDList():
+            self._depart(vid)
+        if not self.pending:
+            return []
+        get_distance = sumo.vehicle.getDistance
+        entered = []
+        gone = []
+        for vid, (flow, d0, odo0, _) in self.pending.items():
+            try:
+                d = d0 - (get_distance(vid) - odo0)
+            except sumo.TraCIException:  # left the network uncontrolled (never found a usable lane)
+                gone.append(vid)
+                continue
+            if d <= self.setup.zones[flow.approach].length + 1e-6:
+                entered.append(vid)
+        for vid in gone:
+            del self.pending[vid]
+            self.uncontrolled += 1
+        return [vid for vid in entered if self._enter(vid, t) is not None]
+
+    # ---- each step ----------------------------------------------------------------
+    def measure(self, t: float, dt: float, new: list[str]) -> bool:
+        """Read every controlled CAV's state at `t` and update its measurements; True when a CAV
+        left the junction this step (it keeps its crossing speed to its route's end)."""
+        V = sumo.vehicle
+        get_distance, get_speed, get_fuel = V.getDistance, V.getSpeed, V.getFuelConsumption
+        vlen = self.setup.sc.vehicle.length_m
+        finished: list[str] = []
+        rows = self.trajectory_rows
+        vanished: list[str] = []
+        for vid, r in self.active.items():
+            x_prev, v_prev = r.travelled, r.speed
+            try:
+                x = get_distance(vid) - r.odo0
+                v = get_speed(vid)
+            except sumo.TraCIException:  # removed by someone else since the last step
+                vanished.append(vid)
+                continue
+            r.travelled, r.speed = x, v
+            if rows is not None:
+                rows.append(TrajectoryRow(t, vid, r.lane, r.zone_length - x, v))
+            if r.phase == APPROACH:
+                if vid not in new:
+                    u = (v - v_prev) / dt
+                    r.energy += u * u * dt
+                    r.fuel_mg += get_fuel(vid) * dt
+                if x >= r.zone_length:
+                    r.t_arrive = interpolate(t - dt, x_prev, v_prev, v, dt, r.zone_length)
+                    r.phase = JUNCTION
+            if r.phase == JUNCTION:
+                while r.passed < len(r.uses) and x >= r.zone_length + r.uses[r.passed][1]:
+                    z, s = r.uses[r.passed]
+                    tz = r.t_arrive if s <= 0 else interpolate(t - dt, x_prev, v_prev, v, dt, r.zone_length + s)
+                    self.passages.append(Passage(z, tz, vid, r.clearance))
+                    r.passed += 1
+                end = r.zone_length + r.path_length
+                if math.isnan(r.t_exit) and x >= end:
+                    r.t_exit = interpolate(t - dt, x_prev, v_prev, v, dt, end)
+                if x >= end + vlen:
+                    finished.append(vid)
+        for vid in vanished:
+            self.finish(vid)
+            self.lost += 1
+        for vid in finished:
+            self.exiting[vid] = self.finish(vid)
+        return bool(finished)
+
+    def finish(self, vid: str) -> Tracked:
+        """End the tracking of a CAV (crossed, or gone from SUMO)."""
+        r = self.active.pop(vid)
+        self.lane_queue[r.lane].remove(vid)
+        if not math.isnan(r.t_arrive):
+            self._release_reservations(r)
+        r.phase = DONE
+        self.done.append(r)
+        self.order = [v for v in self.order if v != vid]
+        return r
+
+    def drop_vanished(self) -> None:
+        """CAVs that SUMO removed while controlled (route end, teleport, another client) end their
+        tracking here and are counted, instead of failing the run at the next getter."""
+        gone = set(sumo.simulation.getArrivedIDList()) | set(sumo.simulation.getStartingTeleportIDList())
+        for vid in gone:
+            if vid in self.active:
+                r = self.finish(vid)
+                if r.passed < len(r.uses) or math.isnan(r.t_arrive):
+                    self.lost += 1
+            self.pending.pop(vid, None)
+            self.exiting.pop(vid, None)
+
+    def _release_reservations(self, r: Tracked) -> None:
+        """Keep what a leaving CAV still blocks: each resource for the headway after its passage."""
+        for z, s in r.uses:
+            self.resource_free[z] = max(self.resource_free[z], r.t_arrive + s / r.vc + r.clearance)
+        self.lane_last[r.lane] = max(self.lane_last.get(r.lane, -math.inf), r.t_arrive)
+
+    # ---- queries ------------------------------------------------------------------
+    def leader(self, r: Tracked) -> Tracked | None:
+        """The controlled CAV physically ahead on r's lane (None: r is first)."""
+        queue = self.lane_queue[r.lane]
+        k = queue.index(r.vid)
+        return self.active[queue[k - 1]] if k > 0 else None
+
+    def on_my_path(self, vid: str, leader: str) -> bool:
+        """Whether `leader` is on vid's own lanes (SUMO also reports foes approaching a merge on
+        other internal lanes of the junction as leaders; those are kept apart by the schedule)."""
+        lane = sumo.vehicle.getLaneID(leader)
+        if lane not in self.setup.junction_lanes:
+            return True
+        r = self.active.get(vid) or self.exiting.get(vid)
+        return r is not None and lane in self.setup.model.movements[r.movement].via

@@ -1,6 +1,12 @@
-"""Command line: `cavsumo run`, `cavsumo network`, `cavsumo strategies`, `cavsumo controllers`, `cavsumo bench`.
+"""Command line: `cavsumo COMMAND` (`cavsumo --help` lists them with a line each).
 
-Bad input is reported on one line (`cavsumo: error: ...`) with exit code 2.
+- one run: `run`, `plot` (its figures), `export` and `replay` (a sumo-gui replay folder);
+- many runs: `sweep` (local processes or a Dask cluster), `report`, `reproduce` (the paper's study);
+- networks: `network` (the generated cross), `osm import | junctions | scan` (a user's map);
+- plug-ins and figures: `strategies`, `controllers`, `bench`.
+
+Bad input is reported on one line (`cavsumo: error: ...`) with exit code 2; the scenario
+options of `run` go through cavsumo.config.override, as sweeps and the Python API do.
 """
 
 from __future__ import annotations
@@ -45,19 +51,16 @@ def _ints(text: str) -> tuple[int, ...]:
 
 
 def _param(text: str) -> tuple[str, Any]:
+    """KEY=VALUE with the value read as TOML (2, 2.5, true, [250, 200], "text"), else as text."""
+    import tomllib
+
     if "=" not in text:
-        raise argparse.ArgumentTypeError(f"--param must look like key=value, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected key=value, got {text!r}")
     key, raw = text.split("=", 1)
-    value: Any = raw
-    if raw.lower() in ("true", "false"):
-        value = raw.lower() == "true"
-    else:
-        for cast in (int, float):
-            try:
-                value = cast(raw)
-                break
-            except ValueError:
-                continue
+    try:
+        value: Any = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
     return key.strip(), value
 
 
@@ -86,6 +89,15 @@ def _parser() -> argparse.ArgumentParser:
         help="strategy parameter, repeatable (e.g. --param period_s=2)",
     )
     run.add_argument("--controller", help="lower-level controller (see `cavsumo controllers`)")
+    run.add_argument(
+        "--set",
+        type=_param,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any scenario field, repeatable: section.field (vehicle.v_max=12), strategy.<param>, "
+        "controller.<param>, demand.rate (applied after the other options)",
+    )
     run.add_argument("--rate", type=float, metavar="VEH_H", help="the same arrival rate on every approach lane (veh/h)")
     run.add_argument("--rates", type=_rates, metavar="N,E,S,W", help="arrival rate per approach lane (veh/h)")
     run.add_argument("--lengths", type=_lengths, metavar="N,E,S,W", help="control-zone length per approach (m)")
@@ -104,7 +116,8 @@ def _parser() -> argparse.ArgumentParser:
         "--conflict-zone",
         type=float,
         metavar="M",
-        help="generated cross: length of the straight path through the junction (m, up to 100; default 0: netconvert's, 14.4 m)",
+        help="generated cross: length of the straight path through the junction "
+        "(m, up to 100; default 0: netconvert's, 14.4 m)",
     )
     run.add_argument("--duration", type=float, metavar="S", help="simulated time (s)")
     run.add_argument("--seed", type=int, help="root seed for SUMO, demand and strategies")
@@ -363,46 +376,45 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _scenario_from_args(args: argparse.Namespace):
-    from cavsumo.config import PluginConfig, Scenario, load_scenario
+    """The scenario file (or the built-in one) with the command line's changes, each applied by
+    the override function sweeps and the Python API use (cavsumo.config.override): a new
+    --strategy or --controller drops the scenario's parameters for the old one, the same name
+    keeps them."""
+    from cavsumo.config import Scenario, load_scenario, override
 
     sc = load_scenario(args.scenario) if args.scenario else Scenario()
-    changes: dict[str, Any] = {}
-    if args.strategy or args.param:
-        name = args.strategy or sc.strategy.name
-        params = dict(sc.strategy.params) if name == sc.strategy.name else {}
-        params.update(dict(args.param))
-        changes["strategy"] = PluginConfig(name, tuple(sorted(params.items())))
-    if args.controller:
-        changes["controller"] = PluginConfig(args.controller)
     if args.rate is not None and args.rates is not None:
         raise ConfigError("give either --rate or --rates, not both")
-    import dataclasses
-
-    if args.rate is not None or args.rates is not None:
-        rates = (args.rate,) * 4 if args.rate is not None else args.rates
-        changes["demand"] = dataclasses.replace(sc.demand, rates_veh_h=tuple(rates))
-    network = sc.network
+    changes: list[tuple[str, str, Any]] = []  # (flag, key, value)
+    if args.strategy:
+        changes.append(("--strategy", "strategy", args.strategy))
+    changes += [("--param", f"strategy.{key}", value) for key, value in args.param]
+    if args.controller:
+        changes.append(("--controller", "controller", args.controller))
+    if args.rate is not None:
+        changes.append(("--rate", "demand.rate", args.rate))
+    if args.rates is not None:
+        changes.append(("--rates", "demand.rates_veh_h", list(args.rates)))
     if args.lengths is not None:
-        network = dataclasses.replace(network, lengths_m=tuple(args.lengths))
-    if args.net is not None or args.junction or args.lonlat or args.zone is not None:
-        network = dataclasses.replace(
-            network,
-            net=str(args.net.resolve()) if args.net is not None else network.net,
-            junction=args.junction if args.junction else ("" if args.lonlat else network.junction),
-            lonlat=tuple(args.lonlat) if args.lonlat else (() if args.junction else network.lonlat),
-            zone_length_m=args.zone if args.zone is not None else network.zone_length_m,
-        )
+        changes.append(("--lengths", "network.lengths_m", list(args.lengths)))
+    if args.net is not None:
+        changes.append(("--net", "network.net", str(args.net.resolve())))
+    if args.junction:  # a junction id replaces the scenario's point, and the other way round
+        changes += [("--junction", "network.lonlat", []), ("--junction", "network.junction", args.junction)]
+    if args.lonlat:
+        changes += [("--lonlat", "network.junction", ""), ("--lonlat", "network.lonlat", list(args.lonlat))]
+    if args.zone is not None:
+        changes.append(("--zone", "network.zone_length_m", args.zone))
     if args.conflict_zone is not None:
-        network = dataclasses.replace(network, conflict_zone_m=args.conflict_zone)
-    if network != sc.network:
-        changes["network"] = network
-    if args.duration is not None or args.seed is not None:
-        changes["run"] = dataclasses.replace(
-            sc.run,
-            duration_s=args.duration if args.duration is not None else sc.run.duration_s,
-            seed=args.seed if args.seed is not None else sc.run.seed,
-        )
-    return sc.replace(**changes) if changes else sc
+        changes.append(("--conflict-zone", "network.conflict_zone_m", args.conflict_zone))
+    if args.duration is not None:
+        changes.append(("--duration", "run.duration_s", args.duration))
+    if args.seed is not None:
+        changes.append(("--seed", "run.seed", args.seed))
+    changes += [("--set", key, value) for key, value in args.set]
+    for flag, key, value in changes:
+        sc = override(sc, key, value, where=flag)
+    return sc
 
 
 def _print_summary(s: dict, out_dir: Path) -> None:
@@ -470,7 +482,8 @@ def _unsafe_exit(s: dict) -> int:
     bar = "!" * 78
     print(
         f"{bar}\ncavsumo: UNSAFE RUN: SUMO detected {s['collisions']} collision(s): {s.get('collisions_where', '')}\n"
-        f'these results are not a clean run (summary.json status "unsafe"); please report it with the run\'s config.toml\n{bar}',
+        'these results are not a clean run (summary.json status "unsafe"); '
+        f"please report it with the run's config.toml\n{bar}",
         file=sys.stderr,
     )
     return EXIT_UNSAFE
@@ -536,7 +549,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     unsafe = int((df["status"] == "unsafe").sum()) if len(df) else 0
     failed = int((~df["status"].isin(["complete", "unsafe"])).sum()) if len(df) else 0
     print(
-        f"{len(df)} runs, {len(df) - failed - unsafe} complete, {unsafe} unsafe (collisions), {failed} failed: {args.out / 'results.csv'}"
+        f"{len(df)} runs, {len(df) - failed - unsafe} complete, {unsafe} unsafe (collisions), {failed} failed: "
+        f"{args.out / 'results.csv'}"
     )
     return 1 if failed or unsafe else 0
 
@@ -602,7 +616,8 @@ def cmd_osm(args: argparse.Namespace) -> int:
 
 
 def _junction_table(junctions) -> list[str]:
-    """`cavsumo osm junctions`: one row per junction (zones compact, * truncated), then one indented line per approach."""
+    """`cavsumo osm junctions`: one row per junction (zones compact, * truncated), then one indented
+    line per approach."""
     from cavsumo.network.scan import format_columns
 
     header = ("junction", "lon", "lat", "arms", "lanes per arm", "type", "zones (m, * truncated)", "verdict")
@@ -814,8 +829,9 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - SUMO's own errors outside a run's step loop: one line, never a traceback
         if type(exc).__module__.split(".")[0] not in ("libsumo", "traci"):
             raise
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         print(
-            f"cavsumo: error: SUMO failed: {str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__}",
+            f"cavsumo: error: SUMO failed: {first}",
             file=sys.stderr,
         )
         return 1

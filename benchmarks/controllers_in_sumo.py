@@ -49,9 +49,10 @@ def main() -> None:
                     err = v[v["crossed"]]["arrival_error_s"].abs().to_numpy()
                     print(
                         f"{ctrl},{name},{seed},{s['collisions']},{s['vehicles_crossed']},{np.percentile(err, 50):.1e},"
-                        f"{np.percentile(err, 99):.1e},{err.max():.1e},{(err <= 0.1).mean():.4f},{s['min_rear_gap_m']:.2f},"
-                        f"{s['min_rear_barrier_m']:.3f},{s['rear_barrier_violations']},{s['cbf_infeasible']},{s['tracking_replans']},"
-                        f"{s['emergency_brakes']},{s['mean_delay_s']:.3f},{s['mean_energy']:.4f},{s['mean_fuel_mg']:.0f},{s['wall_s']:.1f}",
+                        f"{np.percentile(err, 99):.1e},{err.max():.1e},{(err <= 0.1).mean():.4f},"
+                        f"{s['min_rear_gap_m']:.2f},{s['min_rear_barrier_m']:.3f},{s['rear_barrier_violations']},"
+                        f"{s['cbf_infeasible']},{s['tracking_replans']},{s['emergency_brakes']},"
+                        f"{s['mean_delay_s']:.3f},{s['mean_energy']:.4f},{s['mean_fuel_mg']:.0f},{s['wall_s']:.1f}",
                         flush=True,
                     )
 

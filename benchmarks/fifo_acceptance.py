@@ -42,8 +42,9 @@ def main() -> None:
             err = crossed["arrival_error_s"].abs().to_numpy()
             late = int((~v[v["t_enter_zone_s"] < args.duration - 100]["crossed"]).sum())
             print(
-                f"{seed},{len(crossed)},{s['collisions']},{late},{np.percentile(err, 50):.2e},{np.percentile(err, 99):.2e},"
-                f"{err.max():.2e},{(err <= 0.1).mean():.4f},{s['min_headway_s']:.4f},{s['min_headway_margin_s']:.2e},"
+                f"{seed},{len(crossed)},{s['collisions']},{late},{np.percentile(err, 50):.2e},"
+                f"{np.percentile(err, 99):.2e},{err.max():.2e},{(err <= 0.1).mean():.4f},{s['min_headway_s']:.4f},"
+                f"{s['min_headway_margin_s']:.2e},"
                 f"{s['mean_delay_s']:.3f},{s['mean_energy']:.4f},{s['wall_s']:.2f}"
             )
 

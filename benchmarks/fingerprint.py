@@ -18,7 +18,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from cavsumo.config import DemandConfig, NetworkConfig, PluginConfig, RunConfig, Scenario
+from cavsumo.config import DemandConfig, NetworkConfig, PluginConfig, RunConfig, Scenario, VehicleConfig
 from cavsumo.pipeline import run_scenario
 
 PARAMS = {"mcts": (("iterations", 20),), "exact": (("budget_ms", 0.0),)}
@@ -28,6 +28,8 @@ CASES = [
     for c in ("analytic", "cbf-qp")
     for r in (450.0, 900.0)
 ]
+# feasible admission (the runner's point queue, v_min > 0), also with the entry-speed earliest arrival
+ADMISSION_CASES = [("fifo", "analytic", 900.0), ("dr", "cbf-qp", 900.0), ("mcts", "analytic", 700.0)]
 
 
 def _digest(data: bytes) -> str:
@@ -62,6 +64,15 @@ def main() -> None:
             res = run_scenario(sc, out_dir=Path(tmp) / str(i))
             result[f"{strategy}/{controller}/{rate:g}/{'sym' if i % 2 == 0 else 'asym'}"] = fingerprint(res.out_dir)
             print(i, file=sys.stderr, end=" ", flush=True)
+        for i, (strategy, controller, rate) in enumerate(ADMISSION_CASES):
+            sc = Scenario(
+                run=RunConfig(duration_s=240.0, seed=5),
+                demand=DemandConfig(rates_veh_h=(rate,) * 4),
+                vehicle=VehicleConfig(v_min=2.0, earliest_arrival="entry_speed" if i % 2 else "fastest"),
+            )
+            sc = sc.replace(strategy=PluginConfig(strategy, PARAMS.get(strategy, ())), controller=controller)
+            res = run_scenario(sc, out_dir=Path(tmp) / f"adm{i}")
+            result[f"{strategy}/{controller}/{rate:g}/admission"] = fingerprint(res.out_dir)
     json.dump(result, sys.stdout, indent=1, sort_keys=True)
     print()
 

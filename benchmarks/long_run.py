@@ -26,7 +26,9 @@ from pathlib import Path
 from cavsumo.config import DemandConfig, RunConfig, Scenario
 from cavsumo.pipeline import run_scenario
 name, duration, out = sys.argv[1], float(sys.argv[2]), Path(sys.argv[3])
-sc = Scenario(run=RunConfig(duration_s=duration, seed=1), demand=DemandConfig(rates_veh_h=(450.0,) * 4)).replace(strategy=name)
+sc = Scenario(run=RunConfig(duration_s=duration, seed=1), demand=DemandConfig(rates_veh_h=(450.0,) * 4)).replace(
+    strategy=name
+)
 res = run_scenario(sc, out_dir=out)
 print(json.dumps({"peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
 """

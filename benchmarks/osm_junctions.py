@@ -22,7 +22,7 @@ import sumolib  # noqa: E402
 
 from cavsumo.config import DemandConfig, NetworkConfig, PluginConfig, RunConfig, Scenario  # noqa: E402
 from cavsumo.network import osm  # noqa: E402
-from cavsumo.network.model import load_intersection  # noqa: E402
+from cavsumo.network.reader import load_intersection  # noqa: E402
 from cavsumo.pipeline import run_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,7 +80,8 @@ def main() -> None:
                 ).replace(strategy=PluginConfig(name))
                 s = run_scenario(sc, out_dir=Path(tmp) / f"{junction}-{name}").summary
                 print(
-                    f"{title.split(' (')[0]},{name},{s['vehicles_crossed']},{s['collisions']},{s['arrival_within_0_1s_share']:.4f},"
+                    f"{title.split(' (')[0]},{name},{s['vehicles_crossed']},{s['collisions']},"
+                    f"{s['arrival_within_0_1s_share']:.4f},"
                     f"{s['mean_delay_s']:.3f},{s['mean_energy']:.4f},{s['decision_ms_mean']:.3f}",
                     flush=True,
                 )

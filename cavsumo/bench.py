@@ -118,7 +118,7 @@ def _emit(fig: dict, out: Path | None) -> dict:
 
 def _bench_model(scenario: Scenario):
     from cavsumo.network.build import build_cross
-    from cavsumo.network.model import load_intersection
+    from cavsumo.network.reader import load_intersection
 
     with tempfile.TemporaryDirectory() as tmp:
         return load_intersection(build_cross(lengths=scenario.network.lengths_m, out_dir=Path(tmp)))
@@ -167,7 +167,7 @@ def strategies(
     model = _bench_model(sc)
     rng = np.random.default_rng(seed)
     variants = {label: parse_variant(label) for label in names}
-    for label, (name, params) in variants.items():  # compile (or load) every kernel before timing
+    for _label, (name, params) in variants.items():  # compile (or load) every kernel before timing
         STRATEGIES.create(name, params | ({"budget_ms": exact_budget_ms} if name == "exact" else {}), seed=seed)
     warm = warmup_seconds()
     if warm:
@@ -200,8 +200,8 @@ def strategies(
                 }
             )
             print(
-                f"{label:>14} n={n:>2}  wall_ms mean {rows[-1]['wall_ms_mean']:9.3f}  max {rows[-1]['wall_ms_max']:9.3f}  "
-                f"sequences {rows[-1]['sequences_mean']:10.1f}",
+                f"{label:>14} n={n:>2}  wall_ms mean {rows[-1]['wall_ms_mean']:9.3f}  "
+                f"max {rows[-1]['wall_ms_max']:9.3f}  sequences {rows[-1]['sequences_mean']:10.1f}",
                 flush=True,
             )
     for name in dict.fromkeys(name for name, _ in variants.values()):
@@ -348,7 +348,8 @@ def optimality(
         )
         if by_size:
             print(
-                f"{label:>14} n={n:>2}  gap mean {rows[-1]['gap_mean_pct']:7.3f} %  max {rows[-1]['gap_max_pct']:7.3f} %  "
+                f"{label:>14} n={n:>2}  gap mean {rows[-1]['gap_mean_pct']:7.3f} %  "
+                f"max {rows[-1]['gap_max_pct']:7.3f} %  "
                 f"to the bound {rows[-1]['gap_to_bound_mean_pct']:7.3f} %  ({len(g)} snapshots)",
                 flush=True,
             )
@@ -383,13 +384,14 @@ def optimality(
         rows.append(row)
         print(
             f"         exact n={n:>2}  proven within 100 ms {100 * row['proven_100ms_share']:5.1f} %  within "
-            f"{exact_budget_s:g} s {100 * row['proven_share']:5.1f} %  time to prove median {row['prove_ms_median']:.1f} ms "
-            f"max {row['prove_ms_max']:.1f} ms",
+            f"{exact_budget_s:g} s {100 * row['proven_share']:5.1f} %  "
+            f"time to prove median {row['prove_ms_median']:.1f} ms max {row['prove_ms_max']:.1f} ms",
             flush=True,
         )
     if milp_checked:
         print(
-            f"exact vs HiGHS MILP: max |difference| {milp_diff:.2e} s over {milp_checked} snapshots with n <= {milp_max_n}"
+            f"exact vs HiGHS MILP: max |difference| {milp_diff:.2e} s over {milp_checked} snapshots "
+            f"with n <= {milp_max_n}"
         )
     if "dr" in names:
         print(f"DR worse than FIFO on the same insertion: {dr_worse_than_fifo} of {len(plan_sizes)}")
@@ -418,8 +420,9 @@ def controllers(
     import numpy as np
 
     from cavsumo.config import VehicleConfig
-    from cavsumo.control.analytic import Limits, energy_optimal
+    from cavsumo.control.analytic import energy_optimal
     from cavsumo.control.base import CONTROLLERS
+    from cavsumo.control.trajectory import Limits
     from cavsumo.pipeline import run_scenario
 
     limits = Limits()

@@ -376,45 +376,43 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _scenario_from_args(args: argparse.Namespace):
-    """The scenario file (or the built-in one) with the command line's changes, each applied by
-    the override function sweeps and the Python API use (cavsumo.config.override): a new
+    """The scenario file (or the built-in one) with the command line's changes, applied together
+    by the override function sweeps and the Python API use (cavsumo.config.overrides): a new
     --strategy or --controller drops the scenario's parameters for the old one, the same name
     keeps them."""
-    from cavsumo.config import Scenario, load_scenario, override
+    from cavsumo.config import Scenario, load_scenario, overrides
 
     sc = load_scenario(args.scenario) if args.scenario else Scenario()
     if args.rate is not None and args.rates is not None:
         raise ConfigError("give either --rate or --rates, not both")
-    changes: list[tuple[str, str, Any]] = []  # (flag, key, value)
+    changes: list[tuple[str, Any]] = []  # (key, value), applied in this order
     if args.strategy:
-        changes.append(("--strategy", "strategy", args.strategy))
-    changes += [("--param", f"strategy.{key}", value) for key, value in args.param]
+        changes.append(("strategy", args.strategy))
+    changes += [(f"strategy.{key}", value) for key, value in args.param]
     if args.controller:
-        changes.append(("--controller", "controller", args.controller))
+        changes.append(("controller", args.controller))
     if args.rate is not None:
-        changes.append(("--rate", "demand.rate", args.rate))
+        changes.append(("demand.rate", args.rate))
     if args.rates is not None:
-        changes.append(("--rates", "demand.rates_veh_h", list(args.rates)))
+        changes.append(("demand.rates_veh_h", list(args.rates)))
     if args.lengths is not None:
-        changes.append(("--lengths", "network.lengths_m", list(args.lengths)))
+        changes.append(("network.lengths_m", list(args.lengths)))
     if args.net is not None:
-        changes.append(("--net", "network.net", str(args.net.resolve())))
+        changes.append(("network.net", str(args.net.resolve())))
     if args.junction:  # a junction id replaces the scenario's point, and the other way round
-        changes += [("--junction", "network.lonlat", []), ("--junction", "network.junction", args.junction)]
+        changes += [("network.lonlat", []), ("network.junction", args.junction)]
     if args.lonlat:
-        changes += [("--lonlat", "network.junction", ""), ("--lonlat", "network.lonlat", list(args.lonlat))]
+        changes += [("network.junction", ""), ("network.lonlat", list(args.lonlat))]
     if args.zone is not None:
-        changes.append(("--zone", "network.zone_length_m", args.zone))
+        changes.append(("network.zone_length_m", args.zone))
     if args.conflict_zone is not None:
-        changes.append(("--conflict-zone", "network.conflict_zone_m", args.conflict_zone))
+        changes.append(("network.conflict_zone_m", args.conflict_zone))
     if args.duration is not None:
-        changes.append(("--duration", "run.duration_s", args.duration))
+        changes.append(("run.duration_s", args.duration))
     if args.seed is not None:
-        changes.append(("--seed", "run.seed", args.seed))
-    changes += [("--set", key, value) for key, value in args.set]
-    for flag, key, value in changes:
-        sc = override(sc, key, value, where=flag)
-    return sc
+        changes.append(("run.seed", args.seed))
+    changes += [(key, value) for key, value in args.set]
+    return overrides(sc, changes, where="--set")
 
 
 def _print_summary(s: dict, out_dir: Path) -> None:
@@ -428,8 +426,8 @@ def _print_summary(s: dict, out_dir: Path) -> None:
             "CAVs crossed / in zone at end / never inserted",
             f"{s['vehicles_crossed']} / {s['vehicles_uncrossed']} / {s['vehicles_not_inserted']}",
         ),
-        ("mean delay (s)", fmt(s["mean_delay_s"])),
-        ("mean energy (m^2/s^3)", fmt(s["mean_energy"], ".4f")),
+        ("mean delay at the stop line (s)", fmt(s["mean_delay_s"])),
+        ("mean energy ∫u² dt (m^2/s^3)", fmt(s["mean_energy"], ".4f")),
         ("travel time mean / std (s)", f"{fmt(s['travel_time_mean_s'], '.2f')} / {fmt(s['travel_time_std_s'], '.2f')}"),
         ("collisions / safety interventions", f"{s['collisions']} / {s.get('safety_interventions', 0)}"),
         ("min headway at a resource (s)", fmt(s["min_headway_s"])),
@@ -451,7 +449,7 @@ def _print_summary(s: dict, out_dir: Path) -> None:
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"{k:<{width}}  {v}")
-    print(f"results: {out_dir}")
+    print(f"results: {out_dir}  (each number defined, with its unit, in measures.json)")
 
 
 def cmd_run(args: argparse.Namespace) -> int:

@@ -1,6 +1,6 @@
 """Scenario configuration: frozen dataclasses, strict TOML loading and dumping.
 
-Every parameter of a run lives here with its default (DESIGN §4). Loading is strict:
+Every parameter of a run lives here with its default (docs/model.md "Defaults"). Loading is strict:
 an unknown key, a wrong type or an impossible value raises `ConfigError` naming the
 field, so a typo never silently falls back to a default.
 """
@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_type_hints
@@ -139,7 +140,10 @@ class NetworkConfig:
             "network.conflict_zone_m",
             "applies to the generated cross only"
             if self.custom and self.conflict_zone_m
-            else f"must be 0 (netconvert's default junction) or a straight path length of at most 100 m, got {self.conflict_zone_m}",
+            else (
+                "must be 0 (netconvert's default junction) or a straight path length of at most 100 m, "
+                f"got {self.conflict_zone_m}"
+            ),
         )
 
     def conflict_model_name(self) -> str:
@@ -336,13 +340,15 @@ class Scenario:
         _check(
             step <= headway / refuse * (1 + 1e-9),
             "run.step_s",
-            f"{step:g} s is too coarse for the {headway:g} s headway (headway.{field_name}): SUMO resolves a crossing only "
-            f"to within a step; use <= {math.floor(round(headway / refuse * 1000, 6)) / 1000:g} s (1/{refuse} of the smallest headway)",
+            f"{step:g} s is too coarse for the {headway:g} s headway (headway.{field_name}): "
+            "SUMO resolves a crossing only to within a step; "
+            f"use <= {math.floor(round(headway / refuse * 1000, 6)) / 1000:g} s (1/{refuse} of the smallest headway)",
         )
         if step > headway / warn * (1 + 1e-9):
             warnings.warn(
                 f"run.step_s {step:g} s is coarse for the {headway:g} s headway (headway.{field_name}): headways and "
-                f"arrival times are resolved only to a step; <= {math.floor(round(headway / warn * 1000, 6)) / 1000:g} s is recommended",
+                "arrival times are resolved only to a step; "
+                f"<= {math.floor(round(headway / warn * 1000, 6)) / 1000:g} s is recommended",
                 stacklevel=3,
             )
 
@@ -362,9 +368,7 @@ class Scenario:
             if isinstance(sections.get(key), str):
                 sections[key] = PluginConfig(sections[key])
         out = dataclasses.replace(self, **sections)
-        for key, value in fields.items():
-            out = override(out, key.replace("__", "."), value, where="Scenario.replace")
-        return out
+        return overrides(out, [(k.replace("__", "."), v) for k, v in fields.items()], where="Scenario.replace")
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Scenario:
@@ -501,32 +505,44 @@ def dump_scenario(scenario: Scenario) -> str:
 
 
 def override(scenario: Scenario, key: str, value: Any, *, where: str = "override") -> Scenario:
-    """The scenario with one key set, validated by the dataclasses: `strategy`, `controller`
-    (names), `strategy.<param>`, `controller.<param>`, `<section>.<field>`, `demand.rate`
-    (all four approaches). Shared by sweeps and the Python API; `where` prefixes errors."""
-    if key in ("strategy", "controller"):
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}.{key}: values must be names, got {value!r}")
-        current: PluginConfig = getattr(scenario, key)
-        params = current.params if current.name == value else ()
-        return scenario.replace(**{key: PluginConfig(value, params)})
-    section, _, name = key.partition(".")
-    if section in ("strategy", "controller") and name:
-        current = getattr(scenario, section)
-        params = dict(current.params)
-        params[name] = value
-        return scenario.replace(**{section: PluginConfig(current.name, tuple(sorted(params.items())))})
-    if key == "demand.rate":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}.demand.rate: values must be numbers, got {value!r}")
-        return scenario.replace(demand=dataclasses.replace(scenario.demand, rates_veh_h=(float(value),) * 4))
-    if section in _SECTIONS and name:
-        part = getattr(scenario, section)
-        hints = get_type_hints(type(part))
-        if name not in hints:
-            raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(sorted(hints))})")
-        coerced = _coerce(value, hints[name], f"{where}.{key}")
-        return scenario.replace(**{section: dataclasses.replace(part, **{name: coerced})})
-    raise ConfigError(
-        f"{where}: unknown key {key!r} (use strategy, controller, strategy.<param>, <section>.<field>, demand.rate)"
-    )
+    """The scenario with one key set (see `overrides`)."""
+    return overrides(scenario, [(key, value)], where=where)
+
+
+def overrides(scenario: Scenario, items: Iterable[tuple[str, Any]], *, where: str = "override") -> Scenario:
+    """The scenario with every (key, value) of `items` set, in order, validated by the dataclasses:
+    `strategy`, `controller` (names; a new name drops the old one's parameters, the same name
+    keeps them), `strategy.<param>`, `controller.<param>`, `<section>.<field>`, `demand.rate`
+    (all four approaches). A section is validated once with all its new fields, so fields that
+    constrain each other (vehicle.v_max and vehicle.entry_speed) change together. The one
+    override function of the CLI, sweeps and the Python API; `where` prefixes errors."""
+    plugins = {"strategy": scenario.strategy, "controller": scenario.controller}
+    fields: dict[str, dict[str, Any]] = {}
+    for key, value in items:
+        section, _, name = key.partition(".")
+        if key in plugins:
+            if not isinstance(value, str):
+                raise ConfigError(f"{where}.{key}: values must be names, got {value!r}")
+            current = plugins[key]
+            plugins[key] = PluginConfig(value, current.params if current.name == value else ())
+        elif section in plugins and name:
+            params = dict(plugins[section].params)
+            params[name] = value
+            plugins[section] = PluginConfig(plugins[section].name, tuple(sorted(params.items())))
+        elif key == "demand.rate":
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"{where}.demand.rate: values must be numbers, got {value!r}")
+            fields.setdefault("demand", {})["rates_veh_h"] = (float(value),) * 4
+        elif section in _SECTIONS and name:
+            hints = get_type_hints(_SECTIONS[section])
+            if name not in hints:
+                raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(sorted(hints))})")
+            fields.setdefault(section, {})[name] = _coerce(value, hints[name], f"{where}.{key}")
+        else:
+            raise ConfigError(
+                f"{where}: unknown key {key!r} (use strategy, controller, strategy.<param>, <section>.<field>, "
+                "demand.rate)"
+            )
+    changes: dict[str, Any] = {s: dataclasses.replace(getattr(scenario, s), **f) for s, f in fields.items()}
+    changes.update({k: v for k, v in plugins.items() if v != getattr(scenario, k)})
+    return dataclasses.replace(scenario, **changes) if changes else scenario

@@ -1,7 +1,9 @@
-"""Run one scenario end to end and write its run directory (DESIGN §6).
+"""Run one scenario end to end and write its run directory (docs/design.md "Output formats").
 
 The directory is assembled in a hidden sibling folder and renamed into place only when
-complete, so a failed or interrupted run never leaves half-written results behind.
+complete, so no half-written run directory is left: an error before the simulation leaves
+nothing (the staging folder is removed), a SUMO error or a Ctrl-C during it leaves the whole
+directory with what was measured, marked "failed" or "partial" (docs/reliability.md).
 """
 
 from __future__ import annotations
@@ -41,7 +43,8 @@ from cavsumo.metrics.measures import (
 )
 from cavsumo.network import osm
 from cavsumo.network.build import build_cross
-from cavsumo.network.model import IntersectionModel, check_approach_names, load_intersection
+from cavsumo.network.model import IntersectionModel, check_approach_names
+from cavsumo.network.reader import load_intersection
 from cavsumo.network.zones import control_zones, refusal, zone_rows
 from cavsumo.scheduling.compiled import warmup_seconds
 from cavsumo.sim import sumo
@@ -269,6 +272,11 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
             if interrupts.hit and summary["status"] != "partial":  # Ctrl-C after the loop: still marked
                 summary = _mark_interrupted(summary)
             (staging / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+            from cavsumo.metrics.definitions import measures_json  # what each number means (docs/measures.md)
+
+            (staging / "measures.json").write_text(
+                json.dumps(measures_json(), indent=2, ensure_ascii=False) + "\n", encoding="utf-8"
+            )
             commit_out_dir(staging, out_dir)
             if interrupts.hit and summary["status"] != "partial":  # ... even during the last write or the rename
                 summary = _mark_interrupted(summary)

@@ -1,4 +1,7 @@
-"""Small builders shared by the tests: pure (SUMO-free) snapshots, `wait_for`, and `interrupt_at` (Ctrl-C at a moment of a real run)."""
+"""Small builders shared by the tests.
+
+Pure (SUMO-free) snapshots, `wait_for`, and `interrupt_at` (Ctrl-C at a moment of a real run).
+"""
 
 from __future__ import annotations
 

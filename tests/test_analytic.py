@@ -1,4 +1,4 @@
-"""Energy-optimal fixed-time trajectory with speed and acceleration bounds (DESIGN §3.4)."""
+"""Energy-optimal fixed-time trajectory with speed and acceleration bounds (docs/model.md "Controller")."""
 
 from __future__ import annotations
 

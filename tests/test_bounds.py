@@ -1,4 +1,4 @@
-"""Arrival-time bounds sigma, sigma-hat and latest (DESIGN §3.3), checked against hand computations."""
+"""Arrival-time bounds sigma, sigma-hat and latest (docs/model.md "Bounds"), checked against hand computations."""
 
 from __future__ import annotations
 

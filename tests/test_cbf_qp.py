@@ -8,9 +8,9 @@ import quadprog
 
 from cavsumo.config import VehicleConfig
 from cavsumo.control.analytic import energy_optimal
-from cavsumo.control.trajectory import Limits
 from cavsumo.control.base import CONTROLLERS
 from cavsumo.control.cbf_qp import CbfQpController, solve_cbf_qp
+from cavsumo.control.trajectory import Limits
 
 
 def general_qp(u_ref, e, lo, hi, eps, p):

@@ -6,7 +6,7 @@ import pytest
 
 from cavsumo.network.build import build_cross
 from cavsumo.network.clearance import needed_clearance
-from cavsumo.network.model import load_intersection
+from cavsumo.network.reader import load_intersection
 
 
 @pytest.fixture(scope="module")

@@ -85,3 +85,11 @@ def test_bad_overrides_are_one_line_errors(tmp_path, capsys, argv, message):
 def test_override_errors_are_config_errors():
     with pytest.raises(ConfigError, match="vehicle.v_max"):
         _scenario_from_args(_parser().parse_args(["run", "--set", "vehicle.v_max=-1"]))
+
+
+def test_fields_that_constrain_each_other_change_together():
+    argv = ["run", "--set", "vehicle.v_max=12", "--set", "vehicle.entry_speed=12", "--set", "vehicle.crossing_speed=12"]
+    sc = _scenario_from_args(_parser().parse_args(argv))
+    assert (sc.vehicle.v_max, sc.vehicle.entry_speed, sc.vehicle.crossing_speed) == (12.0, 12.0, 12.0)
+    same = Scenario().replace(vehicle__v_max=12, vehicle__entry_speed=12, vehicle__crossing_speed=12)
+    assert same == sc

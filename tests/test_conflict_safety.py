@@ -25,7 +25,8 @@ pytest.importorskip("sumolib")
 
 from cavsumo.errors import NetworkError  # noqa: E402
 from cavsumo.network.build import build_cross  # noqa: E402
-from cavsumo.network.model import QUADRANTS, SAFE_HEADWAY_M, ConflictModel, load_intersection  # noqa: E402
+from cavsumo.network.model import QUADRANTS, SAFE_HEADWAY_M, ConflictModel  # noqa: E402
+from cavsumo.network.reader import load_intersection  # noqa: E402
 from cavsumo.scheduling.schedule import SchedulingProblem, arrival_times, violations  # noqa: E402
 
 pytestmark = pytest.mark.sumo  # builds networks with netconvert

@@ -13,7 +13,7 @@ from cavsumo.cli import main  # noqa: E402
 from cavsumo.config import DemandConfig, NetworkConfig, RunConfig, Scenario, load_scenario  # noqa: E402
 from cavsumo.errors import ConfigError, NetworkError  # noqa: E402
 from cavsumo.network.build import APPROACHES, build_cross  # noqa: E402
-from cavsumo.network.model import load_intersection  # noqa: E402
+from cavsumo.network.reader import load_intersection  # noqa: E402
 
 pytestmark = pytest.mark.sumo
 
@@ -69,7 +69,7 @@ def test_too_small_a_junction_is_a_one_line_network_error(tmp_path):
 
 @pytest.mark.parametrize("bad", [-1.0, 100.5, math.nan, math.inf, "x"])
 def test_bad_conflict_zone_values_are_rejected(tmp_path, bad):
-    with pytest.raises(ValueError, match="conflict_zone"):
+    with pytest.raises(ConfigError, match="conflict_zone"):
         build_cross(lengths=LENGTHS, out_dir=tmp_path, conflict_zone=bad)
 
 

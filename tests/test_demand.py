@@ -8,7 +8,7 @@ import pytest
 from cavsumo.config import DemandConfig, VehicleConfig
 from cavsumo.demand.poisson import approach_rates, edge_of, flow_rates, make_flows, write_routes
 from cavsumo.network.build import build_cross
-from cavsumo.network.model import load_intersection
+from cavsumo.network.reader import load_intersection
 from cavsumo.sim import sumo
 
 pytestmark = pytest.mark.sumo

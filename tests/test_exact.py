@@ -319,7 +319,7 @@ def test_registered_with_parameters():
     strategy = STRATEGIES.create("exact", {"budget_ms": 50.0})
     assert strategy.period_s == 2.0 and strategy.budget_ms == 50.0 and strategy.kernel == "compiled"
     assert STRATEGIES.create("exact", {"kernel": "python"}).kernel == "python"
-    with pytest.raises(Exception):
+    with pytest.raises(ConfigError, match="period_s must be > 0"):
         STRATEGIES.create("exact", {"period_s": 0.0})
 
 

@@ -1,4 +1,4 @@
-"""sumo-gui export and replay (DESIGN §5.5): real runs, real SUMO, real files."""
+"""sumo-gui export and replay (docs/replay.md): real runs, real SUMO, real files."""
 
 import json
 import os
@@ -178,7 +178,7 @@ def _gui_run(cmd: list[str], *, env: dict, timeout_s: float = 120.0, tries: int 
     """Run a sumo-gui command in its own process group. sumo-gui 1.28 under Xvfb now and then
     hangs at start-up or close (seen once in ~10 suite runs, never in the replay itself): such
     a try is killed with its whole group and run again; a second hang fails the test."""
-    for attempt in range(tries):
+    for _attempt in range(tries):
         proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True
         )

@@ -7,8 +7,7 @@ import pytest
 from cavsumo.config import RunConfig, Scenario
 from cavsumo.errors import SimulationError
 from cavsumo.pipeline import run_scenario
-from cavsumo.sim import planning
-from cavsumo.sim import sumo
+from cavsumo.sim import planning, sumo
 from tests.helpers import interrupt_at
 
 pytestmark = pytest.mark.sumo

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from cavsumo.control.analytic import energy_optimal
-from cavsumo.control.trajectory import Limits
 from cavsumo.control.following import LeaderPath, RearEndInfeasible, constant_speed, follow_plan, keeps_distance
+from cavsumo.control.trajectory import Limits
 from cavsumo.errors import InfeasibleError
 
 LIM = Limits(v_min=0.0, v_max=15.0, a_min=-3.0, a_max=3.0)

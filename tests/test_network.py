@@ -12,10 +12,11 @@ import pytest
 
 sumolib = pytest.importorskip("sumolib")
 
-from cavsumo.errors import NetworkError  # noqa: E402
+from cavsumo.errors import ConfigError, NetworkError  # noqa: E402
 from cavsumo.network import build  # noqa: E402
 from cavsumo.network.build import PAPER_GEOMETRIES, build_cross, build_paper_networks  # noqa: E402
-from cavsumo.network.model import QUADRANTS, load_intersection  # noqa: E402
+from cavsumo.network.model import QUADRANTS  # noqa: E402
+from cavsumo.network.reader import load_intersection  # noqa: E402
 
 pytestmark = pytest.mark.sumo
 
@@ -125,16 +126,16 @@ def test_junction_type_and_connections(paper_nets):
     ],
 )
 def test_bad_lengths_rejected(tmp_path, bad):
-    with pytest.raises(ValueError):
+    with pytest.raises(ConfigError):
         build_cross(lengths=bad, out_dir=tmp_path)
 
 
 def test_bad_other_arguments_rejected(tmp_path):
-    with pytest.raises(ValueError):
+    with pytest.raises(ConfigError):
         build_cross(lengths=(250,) * 4, out_dir=tmp_path, exit_length=0.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ConfigError):
         build_cross(lengths=(250,) * 4, out_dir=tmp_path, lane_width=0.5)
-    with pytest.raises(ValueError):
+    with pytest.raises(ConfigError):
         build_cross(lengths=(250,) * 4, out_dir=tmp_path, speed=-1.0)
 
 
@@ -162,7 +163,7 @@ def test_approaches_and_movements(model):
     assert model.movement("W_in_0", "N_out_0") == model.movement_for("W", "left")
     with pytest.raises(ValueError, match="known"):
         model.movement("N_in_0", "N_out_0")  # no U-turn
-    with pytest.raises(ValueError, match="known"):
+    with pytest.raises(ConfigError, match="unknown conflict model 'grid'.*known: subzones, geometry"):
         model.conflict_model("grid")
 
 
@@ -361,5 +362,5 @@ def test_junction_without_subzones_is_geometry_only(tmp_path):
     assert len(m.movements) == 6 and list(m.conflicts) == ["geometry"]
     node = sumolib.net.readNet(str(tmp_path / "net.xml"), withInternal=True).getNode("C")
     assert m.conflict_model("geometry").conflicting_pairs() == sumo_foes(m, node)
-    with pytest.raises(ValueError, match="geometry"):
+    with pytest.raises(ConfigError, match="'subzones' does not apply at junction C.*available here: geometry"):
         m.conflict_model("subzones")

@@ -12,12 +12,16 @@ pytestmark = pytest.mark.sumo
 
 SMALL = {
     # MCTS with a fixed iteration count (reproducible; its 100 ms wall budget made every run ~3x slower)
-    "table1": '[sweep]\nseeds = [1, 2]\n[sweep.grid]\nstrategy = ["fifo", "modified-fifo", "dr", "mcts"]\n"demand.rate" = [270, 450]\n'
-    '[strategy]\nname = "mcts"\niterations = 30\n',
-    "table2": '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "modified-fifo"]\n"demand.rate" = [450]\n[network]\nlengths_m = [150.0, 250.0, 250.0, 250.0]\n',
-    "computation_time": '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n[demand]\nrates_veh_h = [450.0, 450.0, 450.0, 450.0]\n',
-    "fairness": '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n[demand]\nrates_veh_h = [1800.0, 1800.0, 1800.0, 1800.0]\n[headway]\nleft_s = 2.5\n',
-    "dr_alpha": '[sweep]\nseeds = [1]\n[sweep.grid]\n"strategy.alpha" = [0.0, 0.01, 0.03]\n[strategy]\nname = "dr"\n[demand]\nrates_veh_h = [1800.0, 1800.0, 1800.0, 1800.0]\n',
+    "table1": '[sweep]\nseeds = [1, 2]\n[sweep.grid]\nstrategy = ["fifo", "modified-fifo", "dr", "mcts"]\n'
+    '"demand.rate" = [270, 450]\n[strategy]\nname = "mcts"\niterations = 30\n',
+    "table2": '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "modified-fifo"]\n"demand.rate" = [450]\n'
+    "[network]\nlengths_m = [150.0, 250.0, 250.0, 250.0]\n",
+    "computation_time": '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n'
+    "[demand]\nrates_veh_h = [450.0, 450.0, 450.0, 450.0]\n",
+    "fairness": '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n'
+    "[demand]\nrates_veh_h = [1800.0, 1800.0, 1800.0, 1800.0]\n[headway]\nleft_s = 2.5\n",
+    "dr_alpha": '[sweep]\nseeds = [1]\n[sweep.grid]\n"strategy.alpha" = [0.0, 0.01, 0.03]\n[strategy]\nname = "dr"\n'
+    "[demand]\nrates_veh_h = [1800.0, 1800.0, 1800.0, 1800.0]\n",
     "trajectories": '[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo", "dr"]\n[run]\ntrajectories = true\n',
 }
 

@@ -111,7 +111,7 @@ def test_report_on_a_sweep_tables_every_combination(sweep, report):
         for col, label in (
             ("mean_delay_s", "delay at the stop line (s)"),
             ("mean_delay_exit_s", "delay to conflict-zone exit (s)"),
-            ("mean_energy", "energy ∫u² dt"),
+            ("mean_energy", "energy ∫u² dt (m²/s³)"),
             ("vehicles_crossed", "CAVs crossed"),
         ):
             mean, half = mean_half(cells[cols.index(label)])
@@ -340,7 +340,10 @@ def test_paper_tables_carry_relative_errors_checked_by_hand(tmp_path):
     assert err["energy_rel_err_mean"] == pytest.approx(np.mean(energy)) and err["energy_rel_err_max"] == pytest.approx(
         max(energy)
     )
-    line = f"compared delay (conflict-zone exit) mean {np.mean(exit_):.1f} %, max {max(exit_):.1f} %; other delay (stop line) mean {np.mean(stop):.1f} %"
+    line = (
+        f"compared delay (conflict-zone exit) mean {np.mean(exit_):.1f} %, max {max(exit_):.1f} %; "
+        f"other delay (stop line) mean {np.mean(stop):.1f} %"
+    )
     assert line in text
     assert conclusions["compared_delay"]["profile"] == "zone30"
     # the conclusions use the compared delay: MCTS is lowest on the exit delay at both rates, DR on the stop-line one

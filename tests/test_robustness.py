@@ -21,7 +21,7 @@ from cavsumo.config import DemandConfig, HeadwayConfig, RunConfig, Scenario, loa
 from cavsumo.demand.poisson import approach_rates, make_flows, route_gaps
 from cavsumo.errors import ConfigError
 from cavsumo.network.build import netconvert_binary
-from cavsumo.network.model import load_intersection
+from cavsumo.network.reader import load_intersection
 
 pytestmark = pytest.mark.sumo
 

@@ -9,9 +9,10 @@ from cavsumo.config import Scenario
 from cavsumo.control.analytic import AnalyticController
 from cavsumo.control.following import constant_speed
 from cavsumo.network.build import build_cross
-from cavsumo.network.model import load_intersection
+from cavsumo.network.reader import load_intersection
 from cavsumo.network.zones import control_zones
-from cavsumo.sim.runner import Runner, Tracked
+from cavsumo.sim.records import Tracked
+from cavsumo.sim.runner import Runner
 from cavsumo.strategies.fifo import Fifo
 
 
@@ -26,8 +27,8 @@ def runner(tmp_path_factory):
 
 
 def _cav(runner, vid, *, travelled, speed):
-    m = runner.model.movements[0]
-    limits, vc = runner.speeds[m.approach]
+    m = runner.setup.model.movements[0]
+    limits, vc = runner.setup.speeds[m.approach]
     return Tracked(
         vid=vid,
         movement=m.index,
@@ -56,18 +57,19 @@ def test_an_arrival_too_close_behind_the_leader_raises_the_earliest(runner):
     )
     lead.traj_x0, lead.planned = lead.travelled, lead.trajectory.end
     follower = _cav(runner, "f", travelled=140.0, speed=15.0)  # 10 m behind, at the same speed
-    runner.active = {"lead": lead, "f": follower}
-    runner.lane_queue = {0: ["lead", "f"]}
+    runner.tracker.active = {"lead": lead, "f": follower}
+    runner.tracker.lane_queue = {0: ["lead", "f"]}
+    planner = runner.planner
     a = t + 110.0 / 15.0  # full speed to the line: leaves no braking reserve behind the leader
-    unresolved = runner.rear_end_unresolved
-    traj = runner._trajectory(follower, t, a)
-    assert runner.rear_end_unresolved == unresolved + 1  # the schedule is kept (free plan) ...
+    unresolved = planner.rear_end_unresolved
+    traj = planner._trajectory(follower, t, a)
+    assert planner.rear_end_unresolved == unresolved + 1  # the schedule is kept (free plan) ...
     assert abs(traj.end - a) < 1e-9 and not traj.following
     assert follower.behind > a  # ... and the next decision may not ask for less than this
-    later = runner._trajectory(follower, t, follower.behind)
-    assert abs(later.end - follower.behind) < 1e-9 and runner.rear_end_unresolved == unresolved + 1
-    runner.order = ["lead", "f"]
-    snap, _ = runner._snapshot(t, "period", [])
+    later = planner._trajectory(follower, t, follower.behind)
+    assert abs(later.end - follower.behind) < 1e-9 and planner.rear_end_unresolved == unresolved + 1
+    runner.tracker.order = ["lead", "f"]
+    snap, _ = planner.snapshot(t, "period", [])
     assert snap.problem.earliest[1] >= follower.behind - 1e-9
 
 

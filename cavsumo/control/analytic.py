@@ -1,4 +1,4 @@
-"""Energy-optimal trajectory to the stop line with a fixed arrival time and speed (DESIGN §3.4).
+"""Energy-optimal trajectory to the stop line with a fixed arrival time and speed (docs/model.md "Controller").
 
 Problem: minimise ``1/2 * int u^2 dt`` over ``[0, T]`` for ``x' = v, v' = u`` from
 ``x = 0, v = v0`` to ``x = L, v = v_c``, subject to ``v_min <= v <= v_max`` and
@@ -50,8 +50,9 @@ _EPS = 1e-12
 
 
 def energy_unconstrained(*, distance: float, speed: float, duration: float, final_speed: float) -> float:
-    """Closed form ``1/2 int u^2`` of the unconstrained optimum (halved, as in DESIGN §3.4).
+    """Closed form ``1/2 int u^2`` of the unconstrained optimum (halved).
 
+    See docs/controllers.md "The unconstrained optimum":
     ``2 [3L^2 - 3LT(v0 + v_c) + T^2 (v0^2 + v0 v_c + v_c^2)] / T^3``.
     """
     L, v0, vc, T = float(distance), float(speed), float(final_speed), float(duration)
@@ -63,7 +64,7 @@ def energy_unconstrained(*, distance: float, speed: float, duration: float, fina
 def unconstrained_coefficients(
     *, distance: float, speed: float, duration: float, final_speed: float
 ) -> tuple[float, float]:
-    """(A, B) of the unconstrained optimum ``u(t) = A t + B`` (DESIGN §3.4)."""
+    """(A, B) of the unconstrained optimum ``u(t) = A t + B`` (docs/controllers.md "The unconstrained optimum")."""
     L, v0, vc, T = float(distance), float(speed), float(final_speed), float(duration)
     if not T > 0:
         raise ValueError(f"duration must be > 0, got {T}")

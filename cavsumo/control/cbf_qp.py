@@ -1,4 +1,4 @@
-"""CBF-QP controller (OCBF, Xiao & Cassandras; DESIGN §3.4).
+"""CBF-QP controller (OCBF, Xiao & Cassandras; docs/controllers.md "cbf-qp").
 
 The analytic energy-optimal plan is the reference (`u_ref`, `v_ref`); each step the
 controller solves, over `w = [u, δ]`,

@@ -1,4 +1,4 @@
-"""Poisson demand as SUMO flows (DESIGN §5.3).
+"""Poisson demand as SUMO flows (docs/model.md "Demand").
 
 One `<flow period="exp(λ)">` per approach and outgoing edge: splitting each approach's
 Poisson stream by turning share keeps every part Poisson. SUMO draws the arrivals from its `--seed`,
@@ -228,7 +228,8 @@ def write_routes(
     )
     for f in flows if with_flows else ():
         lines.append(
-            f'    <flow id={quoteattr(f.route_id)} type="{VTYPE_ID}" route={quoteattr(f.route_id)} begin="0" end="{duration_s:g}" '
+            f'    <flow id={quoteattr(f.route_id)} type="{VTYPE_ID}" route={quoteattr(f.route_id)} '
+            f'begin="0" end="{duration_s:g}" '
             f'period="exp({f.rate:.12g})" {depart}/>\n'
         )
     lines.append("</routes>\n")

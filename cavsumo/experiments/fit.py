@@ -132,10 +132,10 @@ def fit_section(
         "",
         "Per combination of " + ", ".join(f"`{o}`" for o in others) + ": mean |ours/paper − 1| (%) over the Table I "
         "cells present (rate, strategy; paper strategies only) of the delay at the stop line, the delay to the "
-        "conflict-zone exit and the energy; score = mean of (delay error, energy error) per delay definition. Sorted by "
-        f"the score with the compared delay ({DELAYS[compared][1]}), best first; also `{link}fit.csv`. The score is only "
-        "meaningful for Table I's geometry (symmetric 250 m cross, the same rate on every approach): a sweep on another "
-        "geometry is not Table I's experiment.",
+        "conflict-zone exit and the energy; score = mean of (delay error, energy error) per delay definition. "
+        f"Sorted by the score with the compared delay ({DELAYS[compared][1]}), best first; also `{link}fit.csv`. "
+        "The score is only meaningful for Table I's geometry (symmetric 250 m cross, the same rate on every approach): "
+        "a sweep on another geometry is not Table I's experiment.",
         "",
         "| " + " | ".join(cols) + " |",
         "|" + "---|" * len(cols),

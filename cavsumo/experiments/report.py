@@ -62,10 +62,29 @@ from cavsumo.experiments.stats import (
     unsafe_runs,
 )
 from cavsumo.experiments.study import DELAYS, load_study, other_delay
-from cavsumo.experiments.sweep_report import plot_sweep, sweep_section
+from cavsumo.experiments.sweep_report import MEASURES, plot_sweep, sweep_section
+from cavsumo.metrics.definitions import legend, unit
 
 # imported from here by cli.py, reproduce.py and the tests
 __all__ = ["build_report", "ci95", "load_study", "plot_dir", "plot_run"]
+
+ENERGY_UNIT = unit("mean_energy")
+# the measures the paper's tables show, defined under the report's intro (cavsumo.metrics.definitions)
+PAPER_LEGEND = (
+    "mean_delay_s",
+    "mean_delay_exit_s",
+    "mean_energy",
+    ("decisions.csv", "wall_ms"),
+    ("decisions.csv", "sequences_evaluated"),
+    "zone_time_mean_s",
+    "zone_time_std_s",
+    "queue_wait_mean_s",
+    "travel_time_mean_s",
+    "travel_time_std_s",
+    "vehicles_crossed",
+    "collisions",
+    "safety_interventions",
+)
 
 
 # ---- tables -------------------------------------------------------------------------
@@ -80,9 +99,10 @@ def rate_table(df: pd.DataFrame, ref: dict, key: str, *, compared: str = "stop_l
     energy, other delay) and the error summary over the paper strategies' cells (mean and max
     |relative error| in %, for the compared delay and, prefixed other_, the other one)."""
     lines = [
-        "| arrival rates (veh/h/lane) | strategy | delay at the stop line (s), ours | delay to conflict-zone exit (s), ours "
-        "| delay, paper | ours/paper − 1, stop line | ours/paper − 1, exit | energy, ours | energy, paper "
-        "| ours/paper − 1, energy | runs |",
+        "| arrival rates (veh/h/lane) | strategy | delay at the stop line (s), ours "
+        "| delay to conflict-zone exit (s), ours "
+        f"| delay (s), paper | ours/paper − 1, stop line | ours/paper − 1, exit | energy ({ENERGY_UNIT}), ours "
+        f"| energy ({ENERGY_UNIT}), paper | ours/paper − 1, energy | runs |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     means: dict = {}
@@ -116,7 +136,8 @@ def rate_table(df: pd.DataFrame, ref: dict, key: str, *, compared: str = "stop_l
             pd_, pe = (f"{p[0]:.4f}", f"{p[1]:.4f}") if p else ("–", "–")
             lines.append(
                 f"| {level} | {STRATEGY_LABEL[name]} | {fmt_ci(*d['stop_line'])} | {fmt_ci(*d['exit'])} | {pd_} | "
-                f"{_pct(err['stop_line'])} | {_pct(err['exit'])} | {fmt_ci(*e, digits=4)} | {pe} | {_pct(err['energy'])} | "
+                f"{_pct(err['stop_line'])} | {_pct(err['exit'])} | {fmt_ci(*e, digits=4)} | {pe} | "
+                f"{_pct(err['energy'])} | "
                 f"{len(rows)}{unsafe_flag(unsafe_runs(rows))} |"
             )
     return "\n".join(lines), means, error_summary(cells, compared=compared)
@@ -231,14 +252,15 @@ def _paper_sections(root: Path, out: Path, *, study: dict) -> tuple[list[str], d
         md += [
             "## Computation time (paper Fig. 6)",
             "",
-            "Decisions in SUMO at 450 veh/h/lane, grouped by the number of CAVs in the zone (time-driven strategies at their "
-            "replanning instants). Per-size table: `computation_time.csv`.",
+            "Decisions in SUMO at 450 veh/h/lane, grouped by the number of CAVs in the zone (time-driven strategies "
+            "at their replanning instants). Per-size table: `computation_time.csv`.",
             "",
             "| strategy | mean decision time (ms) | mean sequences per decision |",
             "|---|---|---|",
         ]
         md += [
-            f"| {STRATEGY_LABEL.get(n, n)}{unsafe_flag(unsafe_runs(df[df['strategy'] == n]))} | {overall[n]:.3f} | {seqs[n]:.1f} |"
+            f"| {STRATEGY_LABEL.get(n, n)}{unsafe_flag(unsafe_runs(df[df['strategy'] == n]))} | {overall[n]:.3f} "
+            f"| {seqs[n]:.1f} |"
             for n in ORDER
             if n in overall
         ]
@@ -255,22 +277,24 @@ def _paper_sections(root: Path, out: Path, *, study: dict) -> tuple[list[str], d
         md += [
             "## Fairness (paper §V, Fig. 7)",
             "",
-            "The paper's travel time is the time in the control zone (zone entry to the conflict zone): its point-queue "
-            'model lets CAVs travel "in the free-flow state until they get to the boundary" (§IV), and at 0.5 veh/s per '
-            "lane, far above capacity, a time that included the queue would grow with the arrival time over the whole "
-            "20 minutes. We give both: the time in the zone, and the point-queue wait before it (with a feasible "
-            "admission, `demand.admission`, the queue stays outside the zone).",
+            "The paper's travel time is the time in the control zone (zone entry to the conflict zone): its "
+            'point-queue model lets CAVs travel "in the free-flow state until they get to the boundary" (§IV), and at '
+            "0.5 veh/s per lane, far above capacity, a time that included the queue would grow with the arrival time "
+            "over the whole 20 minutes. We give both: the time in the zone, and the point-queue wait before it "
+            "(with a feasible admission, `demand.admission`, the queue stays outside the zone).",
             "",
-            "| strategy | time in zone mean / std (s), ours | travel time mean / std, paper | point-queue wait mean (s), ours | "
-            "travel time incl. the wait mean / std (s), ours |",
+            "| strategy | time in zone mean / std (s), ours | travel time mean / std (s), paper "
+            "| point-queue wait mean (s), ours | travel time incl. the wait mean / std (s), ours |",
             "|---|---|---|---|---|",
         ]
         for n in ("fifo", "dr"):
             if n in tt:
                 p = paper.FAIRNESS[n]
+                flag = unsafe_flag(unsafe_runs(df[df["strategy"] == n]))
                 md.append(
-                    f"| {STRATEGY_LABEL[n]}{unsafe_flag(unsafe_runs(df[df['strategy'] == n]))} | {zt[n].mean():.2f} / {zt[n].std(ddof=1):.2f} | "
-                    f"{p[0]:.2f} / {p[1]:.2f} | {tt[n].mean() - zt[n].mean():.2f} | {tt[n].mean():.2f} / {tt[n].std(ddof=1):.2f} |"
+                    f"| {STRATEGY_LABEL[n]}{flag} | {zt[n].mean():.2f} / {zt[n].std(ddof=1):.2f} | "
+                    f"{p[0]:.2f} / {p[1]:.2f} | {tt[n].mean() - zt[n].mean():.2f} | "
+                    f"{tt[n].mean():.2f} / {tt[n].std(ddof=1):.2f} |"
                 )
         if "fifo" in zt and "dr" in zt:
             lower = bool(zt["dr"].mean() < zt["fifo"].mean())
@@ -299,11 +323,13 @@ def _paper_sections(root: Path, out: Path, *, study: dict) -> tuple[list[str], d
         md += [
             f"## {title}",
             "",
-            f"| {key.split('.')[-1]} | time in zone mean / std (s) | travel time mean / std (s) | mean delay (s) | runs |",
+            f"| {key.split('.')[-1]} | time in zone mean / std (s) | travel time mean / std (s) | mean delay (s) "
+            "| runs |",
             "|---|---|---|---|---|",
         ]
         md += [
-            f"| {r[key]:g}{unsafe_flag(unsafe_runs(df[df[key] == r[key]]))} | {r['zone_time_mean_s']:.2f} / {r['zone_time_std_s']:.2f} | {r['travel_time_mean_s']:.2f} / "
+            f"| {r[key]:g}{unsafe_flag(unsafe_runs(df[df[key] == r[key]]))} | {r['zone_time_mean_s']:.2f} / "
+            f"{r['zone_time_std_s']:.2f} | {r['travel_time_mean_s']:.2f} / "
             f"{r['travel_time_std_s']:.2f} | {r['mean_delay_s']:.3f} | {int(r['runs'])} |"
             for _, r in g.iterrows()
         ]
@@ -313,10 +339,15 @@ def _paper_sections(root: Path, out: Path, *, study: dict) -> tuple[list[str], d
             slope_std = float(np.polyfit(x, g["zone_time_std_s"].to_numpy(dtype=float), 1)[0])
             trades = slope_mean > 0 > slope_std
             conclusions[f"{name}_trend"] = {"mean_slope": slope_mean, "std_slope": slope_std, "trades": trades}
+            verdict = (
+                "a trade-off (mean up, spread down), as in the paper"
+                if trades
+                else "no trade-off of the paper kind (mean up, spread down)"
+            )
             md += [
                 "",
                 f"Linear trend over {key.split('.')[-1]}: mean time in the zone {slope_mean:+.3g} s per unit, its std "
-                f"{slope_std:+.3g} s per unit: {'a trade-off (mean up, spread down), as in the paper' if trades else 'no trade-off of the paper kind (mean up, spread down)'}.",
+                f"{slope_std:+.3g} s per unit: {verdict}.",
             ]
         md += ["", f"![{name}]({name}.png)", ""]
         conclusions[f"{name}_tradeoff"] = g[
@@ -342,15 +373,16 @@ def _paper_intro(study: dict) -> list[str]:
         "# Reproduction of Xu et al., cooperative driving strategies at signal-free intersections",
         "",
         "Our values: mean ± 95 % confidence interval over seeds (Student t); the paper's values beside them. "
-        "Energy is ∫u² dt over the control zone, as in the paper. Two delays stand in the tables: the arrival at the "
-        "conflict zone (the stop line) minus σ, the paper's written definition, and the delay to the conflict-zone exit "
-        "(t_exit − σ: the other reading of the paper's numbers, which docs/reproduction.md tests against Table I), "
-        "each with its relative error ours/paper − 1 per cell and, per table, the mean and max "
+        f"Energy is ∫u² dt over the control zone ({ENERGY_UNIT}), as in the paper. Two delays stand in the tables: "
+        "the arrival at the conflict zone (the stop line) minus σ, the paper's written definition, and the delay to "
+        "the conflict-zone exit (t_exit − σ: the other reading of the paper's numbers, which docs/reproduction.md "
+        "tests against Table I), each with its relative error ours/paper − 1 per cell and, per table, the mean and max "
         "|relative error| over the paper's strategies (exact excluded).",
         "",
-        f"**Compared delay: {name}** (`{col}`){profile}: the one the paper conclusions below (lowest delay, FIFO ratios) "
-        f"use.{why}",
+        f"**Compared delay: {name}** (`{col}`){profile}: the one the paper conclusions below (lowest delay, "
+        f"FIFO ratios) use.{why}",
         "",
+        *legend(PAPER_LEGEND),
     ]
 
 
@@ -372,7 +404,8 @@ def build_report(root: Path, out: Path) -> dict:
     sweeps = _sweep_dirs(root)
     if not sweeps:
         raise CavsumoError(
-            f"nothing to report: no results.csv found under {root} (neither a sweep directory nor a directory of sweeps)"
+            f"nothing to report: no results.csv found under {root} "
+            "(neither a sweep directory nor a directory of sweeps)"
         )
     study = load_study(root)
     out.mkdir(parents=True, exist_ok=True)
@@ -389,10 +422,10 @@ def build_report(root: Path, out: Path) -> dict:
         md = [
             f"# Sweep report: {root.resolve().name}",
             "",
-            "Our values: mean ± 95 % confidence interval over seeds (Student t) per combination of the swept parameters. "
-            "Delay at the stop line: arrival at the conflict zone minus σ; delay to the conflict-zone exit: t_exit − σ; "
-            "energy: ∫u² dt over the control zone.",
+            "Our values: mean ± 95 % confidence interval over seeds (Student t), per combination of the swept "
+            "parameters, of each run's value below.",
             "",
+            *legend([col for col, _, _ in MEASURES]),
         ]
     if unsafe:
         md += [

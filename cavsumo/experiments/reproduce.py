@@ -64,7 +64,7 @@ def reproduce(
     if unknown:
         raise CavsumoError(f"unknown experiment {unknown[0]!r} (known: {', '.join(PAPER_SWEEPS)})")
     files = {n: scenarios / f"{n}.toml" for n in names}
-    for n, f in files.items():
+    for _n, f in files.items():
         if not f.exists():
             raise CavsumoError(f"sweep file {f} not found (use --scenarios DIR)")
     # validate everything before running anything
@@ -88,7 +88,7 @@ def reproduce(
     total = conclusions.get("safety", {}).get("total", {})
     if total.get("collisions", 0):
         raise UnsafeStudy(
-            f"the study is not safe: {total['collisions']} SUMO collision(s) in {total.get('unsafe_runs', '?')} run(s); "
-            f"see the report's safety table"
+            f"the study is not safe: {total['collisions']} SUMO collision(s) "
+            f"in {total.get('unsafe_runs', '?')} run(s); see the report's safety table"
         )
     return times

@@ -32,7 +32,8 @@ def safety_section(per_sweep: dict[str, dict]) -> tuple[list[str], dict]:
         "## Safety across the study",
         "",
         "Totals over every run (failed runs have no numbers): CAVs that crossed, collisions SUMO detected, and the "
-        "runner's safety interventions (a commanded speed cut to keep a headway; none with sound plans).",
+        "runner's safety interventions (a commanded speed cut so the CAV could still stop behind the vehicle ahead; "
+        "none with sound plans).",
         "",
         "| experiment | runs | failed runs | unsafe runs | CAVs crossed | SUMO collisions | safety interventions |",
         "|---|---|---|---|---|---|---|",

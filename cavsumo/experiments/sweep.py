@@ -43,7 +43,7 @@ from typing import Any
 
 import pandas as pd
 
-from cavsumo.config import Scenario, dump_scenario, override, scenario_from_dict
+from cavsumo.config import Scenario, dump_scenario, overrides, scenario_from_dict
 from cavsumo.errors import EXIT_UNSAFE, ConfigError
 
 # summary fields that measure the machine, not the simulation (differ between reruns)
@@ -162,10 +162,9 @@ def load_sweep(
         runs: list[SweepRun] = []
         for combo in combos:
             for seed in seed_list:
-                sc = base
-                for key, value in combo.items():
-                    for part in key.split(","):  # "a,b" = [..]: both keys take each value (tied)
-                        sc = override(sc, part.strip(), value, where="sweep")
+                # "a,b" = [..]: both keys take each value (tied)
+                items = [(part.strip(), value) for key, value in combo.items() for part in key.split(",")]
+                sc = overrides(base, items, where="sweep")
                 run = dataclasses.replace(
                     sc.run, seed=seed, duration_s=duration_s if duration_s is not None else sc.run.duration_s
                 )
@@ -297,7 +296,8 @@ def _exclusive(out_dir: Path):
             fh.seek(0)
             owner = fh.read().strip() or "?"
             raise ConfigError(
-                f"{out_dir}: another sweep (pid {owner}) is running into this directory; wait for it or use another --out"
+                f"{out_dir}: another sweep (pid {owner}) is running into this directory; "
+                "wait for it or use another --out"
             ) from None
         fh.seek(0)
         fh.truncate()

@@ -28,18 +28,23 @@ from cavsumo.experiments.stats import (
     unsafe_runs,
 )
 from cavsumo.experiments.study import load_study
+from cavsumo.metrics.definitions import heading
 
-# the measures of a sweep's table and figures: summary column, label, digits
-MEASURES = (
-    ("mean_delay_s", "delay at the stop line (s)", 3),
-    ("mean_delay_exit_s", "delay to conflict-zone exit (s)", 3),
-    ("mean_energy", "energy ∫u² dt", 4),
-    ("travel_time_mean_s", "travel time (s)", 2),
-    ("zone_time_mean_s", "time in the control zone (s)", 2),
-    ("vehicles_crossed", "CAVs crossed", 1),
-    ("collisions", "SUMO collisions", 2),
-    ("safety_interventions", "safety interventions", 2),
-    ("decision_ms_mean", "decision time (ms)", 3),
+# the measures of a sweep's table and figures: summary column, label with its unit
+# (cavsumo.metrics.definitions, docs/measures.md), digits
+MEASURES = tuple(
+    (col, heading(col), digits)
+    for col, digits in (
+        ("mean_delay_s", 3),
+        ("mean_delay_exit_s", 3),
+        ("mean_energy", 4),
+        ("travel_time_mean_s", 2),
+        ("zone_time_mean_s", 2),
+        ("vehicles_crossed", 1),
+        ("collisions", 2),
+        ("safety_interventions", 2),
+        ("decision_ms_mean", 3),
+    )
 )
 MAX_LINES = 10  # lines per sweep figure (combinations of the other parameters); more are left out and said so
 MAX_BARS = 24

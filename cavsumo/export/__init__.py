@@ -1,4 +1,4 @@
-"""sumo-gui export and replay of recorded runs (DESIGN §5.5)."""
+"""sumo-gui export and replay of recorded runs (docs/replay.md)."""
 
 from cavsumo.export.bundle import export_run
 from cavsumo.export.replay import CHECK_TOLERANCE_M, ReplayResult, replay

@@ -1,4 +1,4 @@
-"""Export a run directory as a self-contained sumo-gui replay folder (DESIGN §5.5).
+"""Export a run directory as a self-contained sumo-gui replay folder (docs/replay.md).
 
 SUMO has no file format for per-vehicle speed schedules, so the folder holds what a
 small driver (`cavsumo.export.replay`) needs to reproduce the run exactly: one
@@ -6,7 +6,7 @@ small driver (`cavsumo.export.replay`) needs to reproduce the run exactly: one
 recorded trajectories (fcd.xml), the SUMO options of the original run, and each
 vehicle's colour schedule. Every file refers to the others by bare file name only.
 
-Timing (DESIGN §5.4): FCD frame k has time k*dt and is the state read after the
+Timing (docs/design.md "Step timing"): FCD frame k has time k*dt and is the state read after the
 (k+1)-th `simulationStep()`; a vehicle that first appears in frame k was inserted in
 that step, so `depart = k*dt` with the frame's lane, position and speed reproduces it.
 """

@@ -4,7 +4,7 @@ No strategy or controller runs here: every step each vehicle gets the speed it h
 the recorded FCD (speed mode 32, ballistic stepping as in the original run), so SUMO
 moves it along the same trajectory.
 
-Timing (DESIGN §5.4), with steps indexed by integers: after the (k+1)-th
+Timing (docs/design.md "Step timing"), with steps indexed by integers: after the (k+1)-th
 `simulationStep()` the simulation shows FCD frame k (time k*dt); a `setSpeed` issued
 then is the speed of frame k+1. So after reading frame k each vehicle gets its
 frame-(k+1) speed and the colour it has in frame k+1. Vehicles first seen in frame

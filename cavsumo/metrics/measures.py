@@ -1,4 +1,8 @@
-"""Per-vehicle and per-run measures (DESIGN §3.6) from what the loop recorded."""
+"""Per-vehicle and per-run measures from what the loop recorded.
+
+What each column and summary field means, with its unit: `cavsumo.metrics.definitions`
+(docs/measures.md).
+"""
 
 from __future__ import annotations
 
@@ -143,7 +147,8 @@ def _f(x: float) -> float | None:
 def summarise(
     *, vehicles: pd.DataFrame, decisions: pd.DataFrame, gaps: pd.DataFrame, record: RunRecord, collisions: int
 ) -> dict:
-    """The per-run numbers of summary.json (means over crossed CAVs)."""
+    """The per-run numbers of summary.json (means over crossed CAVs; each defined in
+    `cavsumo.metrics.definitions.MEASURES`)."""
     crossed = vehicles[vehicles["crossed"]]
     err = crossed["arrival_error_s"].abs().to_numpy()
     tt = crossed["travel_time_s"].to_numpy()

@@ -29,7 +29,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
 
-from cavsumo.errors import NetworkError
+from cavsumo.errors import ConfigError, NetworkError
 
 __all__ = [
     "APPROACHES",
@@ -61,7 +61,7 @@ PAPER_GEOMETRIES: Mapping[str, tuple[float, float, float, float]] = MappingProxy
         "ew-short": (250.0, 150.0, 250.0, 150.0),
     }
 )
-"""Control-zone lengths (N, E, S, W) of the paper's three geometries (DESIGN §4)."""
+"""Control-zone lengths (N, E, S, W) of the paper's three geometries (docs/model.md "Defaults")."""
 
 NETCONVERT_OPTIONS: tuple[str, ...] = (
     "--no-turnarounds",  # no U-turn connections
@@ -115,24 +115,25 @@ def _run_netconvert(args: Sequence[str], cwd: Path) -> None:
         raise NetworkError(f"netconvert failed in {cwd}: {detail}") from exc
 
 
-def _check_length(name: str, value: float) -> float:
+def _number(name: str, value) -> float:
     try:
-        v = float(value)
+        return float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
+        raise ConfigError(f"{name} must be a number, got {value!r}") from None
+
+
+def _check_length(name: str, value: float) -> float:
+    v = _number(name, value)
     if not math.isfinite(v) or v < MIN_LENGTH:
-        raise ValueError(f"{name} must be finite and at least {MIN_LENGTH:g} m, got {value!r}")
+        raise ConfigError(f"{name} must be finite and at least {MIN_LENGTH:g} m, got {value!r}")
     return v
 
 
 def _check_zone(conflict_zone, width: float) -> float:
     """The requested straight path length (0: netconvert's default junction)."""
-    try:
-        z = float(conflict_zone)
-    except (TypeError, ValueError):
-        raise ValueError(f"{_ZONE_FIELD} must be a number, got {conflict_zone!r}") from None
+    z = _number(_ZONE_FIELD, conflict_zone)
     if not math.isfinite(z) or z < 0 or z > MAX_CONFLICT_ZONE:
-        raise ValueError(
+        raise ConfigError(
             f"{_ZONE_FIELD} must be 0 (netconvert's default) or at most {MAX_CONFLICT_ZONE:g} m, got {conflict_zone!r}"
         )
     smallest = 2 * (DEFAULT_RADIUS + width)
@@ -146,15 +147,15 @@ def _check_zone(conflict_zone, width: float) -> float:
 
 def _validate(lengths, lane_width, speed, exit_length) -> tuple[tuple[float, ...], float, float, float]:
     if isinstance(lengths, (str, bytes)) or not isinstance(lengths, Sequence) or len(lengths) != 4:
-        raise ValueError(f"lengths must be 4 control-zone lengths in order N, E, S, W, got {lengths!r}")
+        raise ConfigError(f"lengths must be 4 control-zone lengths in order N, E, S, W, got {lengths!r}")
     zone = tuple(_check_length(f"length of approach {a}", v) for a, v in zip(APPROACHES, lengths))
     exit_len = _check_length("exit_length", exit_length)
-    width = float(lane_width)
+    width = _number("lane_width", lane_width)
     if not math.isfinite(width) or not 2.0 <= width <= 6.0:
-        raise ValueError(f"lane_width must be between 2 and 6 m, got {lane_width!r}")
-    v = float(speed)
+        raise ConfigError(f"lane_width must be between 2 and 6 m, got {lane_width!r}")
+    v = _number("speed", speed)
     if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f"speed must be positive and finite, got {speed!r}")
+        raise ConfigError(f"speed must be positive and finite, got {speed!r}")
     return zone, width, v, exit_len
 
 
@@ -246,7 +247,7 @@ def build_cross(
     through the junction, met within 0.5 m (verified); 0 keeps netconvert's
     default junction (14.40 m for 3.2 m lanes). The plain input files
     (``cross.nod.xml``, ``cross.edg.xml``) are left beside ``net.xml`` so the build
-    can be rerun by hand. Raises ValueError for bad arguments and NetworkError when
+    can be rerun by hand. Raises ConfigError for bad arguments and NetworkError when
     netconvert fails, the conflict zone is smaller than the default junction or the
     lengths cannot be met.
     """

@@ -1,6 +1,6 @@
 """Real junctions: import OpenStreetMap data, list candidate junctions, make one signal-free.
 
-`import_osm` runs netconvert with options chosen for this tool (DESIGN §5.6):
+`import_osm` runs netconvert with options chosen for this tool (docs/osm.md "What happens"):
 `--junctions.join` merges the clusters of nodes OSM draws at one intersection,
 `--tls.discard-loaded` drops OSM's traffic signals, `--keep-edges.by-vclass passenger`
 keeps the roads cars use, `--remove-edges.isolated` drops the bits left over,
@@ -63,7 +63,8 @@ def _netconvert(args: list[str], what: str) -> None:
         lines = [ln.strip() for ln in f"{proc.stderr}\n{proc.stdout}".splitlines() if ln.strip()]
         errors = [ln for ln in lines if ln.startswith("Error")]
         other = [ln for ln in lines if not ln.startswith(("Warning", "Quitting", "pj_obj_create"))]
-        raise NetworkError(f"netconvert rejected {what}: {(errors or other or ['exit code %d' % proc.returncode])[0]}")
+        detail = (errors or other or [f"exit code {proc.returncode:d}"])[0]
+        raise NetworkError(f"netconvert rejected {what}: {detail}")
 
 
 def import_osm(osm_file: Path, out_dir: Path) -> Path:

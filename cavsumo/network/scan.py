@@ -125,7 +125,7 @@ def junction_zone(net_path: Path, candidate: Candidate, *, scenario: Scenario, r
                 )
         except CavsumoError as exc:
             return JunctionZones(candidate, error=one_line(exc), v_min=scenario.vehicle.v_min)
-    from cavsumo.network.model import load_intersection
+    from cavsumo.network.reader import load_intersection
     from cavsumo.network.zones import control_zones, zone_rows
 
     try:
@@ -341,7 +341,8 @@ def scan_one(net: Path, candidate: Candidate, *, scenario: Scenario, cmd: list[s
     else:
         status = "failed"
         if code == 0:
-            reason = f"exit code 0 but summary.json is {'missing' if not summary else 'status ' + repr(summary.get('status'))}"
+            state = "missing" if not summary else "status " + repr(summary.get("status"))
+            reason = f"exit code 0 but summary.json is {state}"
         else:
             reason = _error_line(err, out, code)
     used = run_dir / "net.xml"

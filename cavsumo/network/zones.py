@@ -227,7 +227,8 @@ def refusal(row: ZoneRow, junction_id: str) -> str:
     return (
         f"approach {row.approach} of junction {junction_id!r}: the control zone can only be {row.zone_m:.1f} m "
         f"({row.stop_reason}), but {row.needed_m:.1f} m are needed to stop from v_max {row.v_max:.2f} m/s and reach "
-        f"the crossing speed {row.crossing_speed:.2f} m/s (plus a car length at entry); set [vehicle] v_max and crossing_speed to at most "
+        f"the crossing speed {row.crossing_speed:.2f} m/s (plus a car length at entry); "
+        f"set [vehicle] v_max and crossing_speed to at most "
         f"{math.floor(row.fitting_speed * 10) / 10:.1f} m/s, or pick another junction "
         f"(`cavsumo osm junctions NET` shows every approach's zone)"
     )

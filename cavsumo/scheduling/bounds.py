@@ -1,4 +1,4 @@
-"""Arrival-time bounds of one vehicle at the stop line (DESIGN §3.3).
+"""Arrival-time bounds of one vehicle at the stop line (docs/model.md "Bounds").
 
 Notation: ``L`` distance left, ``v0`` current speed, ``v_c`` crossing speed,
 ``a = a_max > 0`` acceleration bound, ``d = -a_min > 0`` deceleration bound.

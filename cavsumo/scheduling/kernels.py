@@ -1,4 +1,4 @@
-"""numba-compiled arrival-time recursion (DESIGN §3.2) on a problem packed into arrays.
+"""numba-compiled arrival-time recursion (docs/model.md "Scheduling") on a problem packed into arrays.
 
 `pack` turns a SchedulingProblem into flat numpy arrays once per decision; `walk` is
 the same recursion as `schedule.place` over a whole sequence (a committed CAV keeps

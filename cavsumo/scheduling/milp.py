@@ -25,7 +25,7 @@ subzone, the lateral headway is the leading CAV's clearance, the bounds use σ̂
 earliest trackable arrival) and the latest arrival, and earlier reservations enter.
 
 Big-M. Let lo_i be the lower bound of a_i (σ̂_i raised by the committed CAVs and the
-reservations) and `Lo = max lo_i`. Walking any sequence (DESIGN §3.2), placing a CAV
+reservations) and `Lo = max lo_i`. Walking any sequence (docs/model.md "Scheduling"), placing a CAV
 can raise what a later CAV sees by at most
 `D = max(Δt_rear, max over z and users i, j of z of (o_iz + clear_i − o_jz))`, so the
 k-th free CAV of any sequence arrives by `Lo + (k − 1)·D`: every arrival of every

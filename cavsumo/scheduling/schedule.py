@@ -1,4 +1,4 @@
-"""Arrival times of a given crossing sequence (DESIGN §3.2), without SUMO.
+"""Arrival times of a given crossing sequence (docs/model.md "Scheduling"), without SUMO.
 
 A sequence fixes, for every conflict resource, the order in which CAVs use it. Walking
 the sequence once and keeping, per resource, the time it becomes free (last use plus
@@ -134,7 +134,7 @@ def arrival_times(problem: SchedulingProblem, order: Sequence[int], state: Sched
 
 
 def objective(problem: SchedulingProblem, order: Sequence[int], arrivals: Sequence[float]) -> float:
-    """J = sum of (a_i - sigma_i) over counted CAVs (DESIGN §3.2)."""
+    """J = sum of (a_i - sigma_i) over counted CAVs (docs/model.md "Scheduling")."""
     return sum(a - problem.reference[i] for i, a in zip(order, arrivals) if problem.counted[i])
 
 

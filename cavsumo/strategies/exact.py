@@ -1,10 +1,10 @@
-"""Exact crossing sequence by branch and bound (DESIGN §3.5, strategy "exact").
+"""Exact crossing sequence by branch and bound (docs/strategies.md "Exact", strategy "exact").
 
 The search space is the one every sequencing strategy works in: committed CAVs form a
 fixed prefix (at their fixed times, in `fixed_prefix` order); the free CAVs follow, and
 within a lane their order never changes. A tree node is a partial sequence of the free
 CAVs, a child appends the next free CAV of one lane (only lane heads are eligible), a
-leaf is a complete sequence whose arrival times are the walk of DESIGN §3.2 (`place`).
+leaf is a complete sequence whose arrival times are the walk of docs/model.md "Scheduling" (`place`).
 The objective is J = Σ (a_i − reference_i) over counted CAVs; a sequence is feasible
 when every free CAV arrives no later than its latest time.
 

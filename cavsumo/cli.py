@@ -107,7 +107,17 @@ def _parser() -> argparse.ArgumentParser:
         metavar="NET.xml",
         help="run on a junction of this SUMO network (e.g. from `cavsumo osm import`)",
     )
-    run.add_argument("--junction", metavar="ID", help="junction id in --net (see `cavsumo osm junctions NET`)")
+    run.add_argument(
+        "--junction",
+        metavar="ID",
+        action="append",
+        help="junction id in --net (see `cavsumo osm junctions NET`); repeat it to coordinate several",
+    )
+    run.add_argument(
+        "--junctions",
+        metavar="IDS|all",
+        help="several junctions of --net at once, comma-separated, or all that can be controlled (docs/networks.md)",
+    )
     run.add_argument("--lonlat", type=_lonlat, metavar="LON,LAT", help="or the junction of --net nearest to this point")
     run.add_argument(
         "--zone", type=float, metavar="M", help="control-zone length of every approach of --net (default 250)"
@@ -399,10 +409,13 @@ def _scenario_from_args(args: argparse.Namespace):
         changes.append(("network.lengths_m", list(args.lengths)))
     if args.net is not None:
         changes.append(("network.net", str(args.net.resolve())))
-    if args.junction:  # a junction id replaces the scenario's point, and the other way round
-        changes += [("network.lonlat", []), ("network.junction", args.junction)]
+    several = list(args.junction or []) + [j.strip() for j in (args.junctions or "").split(",") if j.strip()]
+    if len(several) > 1 or args.junctions:  # a network run: one id or point gives way to the list
+        changes += [("network.lonlat", []), ("network.junction", ""), ("network.junctions", several)]
+    elif several:  # a junction id replaces the scenario's point, and the other way round
+        changes += [("network.lonlat", []), ("network.junctions", []), ("network.junction", several[0])]
     if args.lonlat:
-        changes += [("network.junction", ""), ("network.lonlat", list(args.lonlat))]
+        changes += [("network.junction", ""), ("network.junctions", []), ("network.lonlat", list(args.lonlat))]
     if args.zone is not None:
         changes.append(("network.zone_length_m", args.zone))
     if args.conflict_zone is not None:
@@ -415,10 +428,42 @@ def _scenario_from_args(args: argparse.Namespace):
     return overrides(sc, changes, where="--set")
 
 
-def _print_summary(s: dict, out_dir: Path) -> None:
-    def fmt(v: Any, spec: str = ".3f") -> str:
-        return "-" if v is None else format(v, spec)
+def _fmt(v: Any, spec: str = ".3f") -> str:
+    return "-" if v is None else format(v, spec)
 
+
+def _print_network_summary(s: dict, out_dir: Path) -> None:
+    """A network run: the totals, then a line per junction."""
+    fmt = _fmt
+    rows = [
+        ("strategy / controller", f"{s['strategy']} / {s['controller']}"),
+        ("seed, simulated time", f"{s['seed']}, {s['duration_s']:g} s"),
+        ("junctions controlled", f"{s['junctions_controlled']} of {s['network']}"),
+        ("vehicles departed / throughput (veh/h)", f"{s['vehicles_departed']} / {fmt(s['throughput_veh_h'], '.0f')}"),
+        (
+            "network travel time mean / p95 (s)",
+            f"{fmt(s['network_travel_time_mean_s'], '.1f')} / {fmt(s['network_travel_time_p95_s'], '.1f')}",
+        ),
+        ("network delay (time loss) mean (s)", fmt(s["network_delay_mean_s"], ".2f")),
+        ("collisions / safety interventions", f"{s['collisions']} / {s['safety_interventions']}"),
+        ("wall time (s)", fmt(s["wall_s"], ".1f")),
+    ]
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"{k:<{width}}  {v}")
+    print("junction  crossed  mean delay (s)  crossing speed (m/s)  collisions  safety interventions")
+    for j in s["junctions"]:
+        print(
+            f"{j['junction']:<8}  {j['vehicles_crossed']:>7}  {fmt(j['mean_delay_s'], '>14.3f')}  "
+            f"{j['crossing_speed']:>20g}  {j['collisions']:>10}  {j['safety_interventions']:>20}"
+        )
+    print(f"results: {out_dir}  (each number defined, with its unit, in docs/measures.md)")
+
+
+def _print_summary(s: dict, out_dir: Path) -> None:
+    if "junctions" in s:
+        return _print_network_summary(s, out_dir)
+    fmt = _fmt
     rows = [
         ("strategy / controller", f"{s['strategy']} / {s['controller']}"),
         ("seed, simulated time", f"{s['seed']}, {s['duration_s']:g} s"),

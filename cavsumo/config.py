@@ -76,10 +76,17 @@ class NetworkConfig:
     conflict_zone_m: float = (
         0.0  # generated cross: straight path through the junction (m); 0: netconvert's default (14.4 m)
     )
+    # several junctions of `net` at once (docs/networks.md); ["all"]: every candidate that can be controlled
+    junctions: tuple[str, ...] = ()
 
     @property
     def custom(self) -> bool:
         return bool(self.net)
+
+    @property
+    def multi(self) -> bool:
+        """A network run: several junctions coordinated at once, with network-wide trips."""
+        return bool(self.junctions)
 
     def __post_init__(self) -> None:
         _check(
@@ -100,6 +107,22 @@ class NetworkConfig:
                 f"not a longitude, latitude: {self.lonlat}",
             )
         _check(not (self.junction and self.lonlat), "network", "give junction or lonlat, not both")
+        _check(
+            all(isinstance(j, str) and j for j in self.junctions) and len(set(self.junctions)) == len(self.junctions),
+            "network.junctions",
+            f'must be distinct junction ids (or ["all"]), got {list(self.junctions)}',
+        )
+        _check(
+            not (self.junctions and (self.junction or self.lonlat)),
+            "network",
+            "give junction/lonlat (one junction) or junctions (several), not both",
+        )
+        _check(not (self.junctions and not self.net), "network.junctions", "needs a net")
+        _check(
+            "all" not in self.junctions or len(self.junctions) == 1,
+            "network.junctions",
+            '"all" stands alone (every junction that can be controlled)',
+        )
         _check(not ((self.junction or self.lonlat) and not self.net), "network", "junction and lonlat need a net")
 
         for name, length in (
@@ -166,8 +189,19 @@ class DemandConfig:
     # it fits behind the one ahead), "feasible" (only when some plan keeps every constraint,
     # v_min included: docs/model.md), "auto" (feasible when vehicle.v_min > 0 on the generated cross)
     admission: str = "auto"
+    # network runs (network.junctions): trips between origin and destination edges; empty: every
+    # fringe edge of the net, each origin at `demand.rate` veh/h (docs/networks.md)
+    origins: tuple[tuple[str, float], ...] = ()  # origin edge -> veh/h
+    destinations: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        for name, rate in self.origins:
+            _check(
+                _finite(rate) and 0 <= rate <= 3600,
+                f"demand.origins.{name}",
+                f"must be in [0, 3600] veh/h, got {rate}",
+            )
+        _check(all(isinstance(d, str) and d for d in self.destinations), "demand.destinations", "must be edge ids")
         _check(
             self.admission in ("auto", "insertion", "feasible"),
             "demand.admission",
@@ -395,6 +429,12 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
         for k, v in value.items():
             _check(_finite(v), f"{where}.{k}", f"must be a number, got {v!r}")
         return tuple(sorted((str(k), float(v)) for k, v in value.items()))
+    if text.startswith("tuple[str"):
+        value = [value] if isinstance(value, str) else value
+        _check(isinstance(value, list), where, f"must be a list of strings, got {value!r}")
+        for item in value:
+            _check(isinstance(item, str), where, f"list items must be strings, got {item!r}")
+        return tuple(value)
     if text.startswith("tuple"):
         _check(isinstance(value, list), where, f"must be a list, got {value!r}")
         for item in value:

@@ -195,6 +195,10 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
     Ctrl-C (docs/reliability.md): before the first simulation step nothing is written (no
     `out_dir`, no staging folder left); from then on the run directory is written with what was
     measured so far and `"status": "partial"`; either way KeyboardInterrupt is raised."""
+    if scenario.network.multi:  # several junctions of a network at once (docs/networks.md)
+        from cavsumo.network_run import run_network
+
+        return run_network(scenario, out_dir=out_dir, overwrite=overwrite)
     wall0 = time.perf_counter()
     warm0 = sum(warmup_seconds().values())
     scenario = resolve(scenario)  # creates the strategy once: compiled kernels warm up here

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import subprocess
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -188,22 +189,25 @@ def check_junction(net_path: Path, junction_id: str) -> None:
         raise NetworkError(f"junction {junction_id!r} has {arms} arm(s); strategies need three or more")
 
 
-def signal_free(net_path: Path, junction_id: str, out_dir: Path) -> Path:
-    """A copy of the network in `out_dir/net.xml` with `junction_id` of type right_before_left.
+def signal_free(net_path: Path, junction_id: str | Sequence[str], out_dir: Path) -> Path:
+    """A copy of the network in `out_dir/net.xml` with `junction_id` (one id, or several) of type
+    right_before_left.
 
     The network goes through SUMO's plain XML (nodes, edges, connections, signal plans):
     the junction's type is changed and its signal plan dropped there, then netconvert
     rebuilds it (patching a signalised junction of a built net directly crashes
     netconvert 1.28 on some networks). Coordinates and geo-reference are kept.
     """
-    check_junction(net_path, junction_id)
+    ids = {junction_id} if isinstance(junction_id, str) else set(junction_id)
+    for one in sorted(ids):
+        check_junction(net_path, one)
     out_dir = Path(out_dir)
     plain = out_dir / "plain"
     _netconvert(["--sumo-net-file", str(Path(net_path).resolve()), "--plain-output-prefix", str(plain)], str(net_path))
     nodes = ET.parse(f"{plain}.nod.xml")
     tl_ids = set()
     for node in nodes.getroot().iter("node"):
-        if node.get("id") == junction_id:
+        if node.get("id") in ids:
             node.set("type", "right_before_left")
             if node.get("tl"):
                 tl_ids.add(node.attrib.pop("tl"))

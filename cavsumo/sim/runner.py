@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from cavsumo.checkpoints import checkpoint
@@ -28,7 +29,7 @@ from cavsumo.sim.safety import SafetyMonitor
 from cavsumo.sim.tracker import ZoneTracker
 from cavsumo.strategies.base import Strategy
 
-__all__ = ["INTERRUPTED", "Interrupts", "RunRecord", "Runner"]
+__all__ = ["INTERRUPTED", "Interrupts", "JunctionControl", "LoopOutcome", "RunRecord", "Runner", "simulate"]
 
 
 class Interrupts:
@@ -77,9 +78,9 @@ class Interrupts:
 INTERRUPTED = "interrupted (Ctrl-C)"
 
 
-class Runner:
-    """One simulation: the tracker, the planner, the safety monitor and (feasible admission) the
-    point queue, driven by a thin step loop."""
+class JunctionControl:
+    """One junction's control: its tracker, planner, safety monitor and (feasible admission) point
+    queue. `claimed` and `release` are for network runs (cavsumo.sim.tracker.ZoneTracker)."""
 
     def __init__(
         self,
@@ -91,10 +92,11 @@ class Runner:
         strategy: Strategy,
         controller: Controller,
         arrivals: dict[str, list[Arrival]] | None = None,
+        claimed: set[str] | None = None,
+        release: bool = False,
     ) -> None:
-        self.sc = scenario
         self.setup = LoopSetup.build(scenario=scenario, model=model, zones=zones, routes=routes, controller=controller)
-        self.tracker = ZoneTracker(self.setup)
+        self.tracker = ZoneTracker(self.setup, claimed=claimed, release=release)
         self.safety = SafetyMonitor(self.setup, self.tracker)
         self.planner = Planner(self.setup, self.tracker, self.safety, strategy=strategy, controller=controller)
         # feasible admission: the runner's own point queue per approach (None: SUMO inserts the flows)
@@ -105,79 +107,26 @@ class Runner:
         )
         self.strategy = strategy
         self.controller = controller
+        self.period = strategy.period_s
+        self.next_period = self.period if self.period else math.inf
 
-    def run(self, out_dir: Path, *, net: Path, route_file: Path, interrupts: Interrupts | None = None) -> RunRecord:
-        """Simulate; a Ctrl-C in the loop gives a "partial" record of what was measured so far, one
-        before the first step a KeyboardInterrupt (nothing to keep). `interrupts`: the caller's
-        SIGINT handling if it spans more than the simulation (cavsumo.pipeline.run_scenario)."""
-        if interrupts is None:
-            with Interrupts() as own:
-                return self.run(out_dir, net=net, route_file=route_file, interrupts=own)
-        sc = self.sc
-        dt = sc.run.step_s
-        n_steps = int(round(sc.run.duration_s / dt))
-        period = self.strategy.period_s
-        next_period = period if period else math.inf
-        tracker, planner, queue = self.tracker, self.planner, self.point_queue
-        sumo.start(
-            net=net,
-            routes=route_file,
-            out_dir=out_dir,
-            step_s=dt,
-            seed=sc.run.seed,
-            duration_s=sc.run.duration_s,
-            fcd=sc.run.fcd,
-        )
-        if interrupts.hit:  # Ctrl-C while SUMO started: nothing measured, nothing to keep
-            sumo.close()
-            raise KeyboardInterrupt
-        wall0 = time.perf_counter()
-        steps = 0
-        not_inserted = 0
-        crossed = False
-        try:
-            try:
-                interrupts.immediate = True  # from here a Ctrl-C stops the loop at once
-                if interrupts.hit:
-                    raise KeyboardInterrupt
-                for k in range(n_steps):
-                    sumo.step()
-                    steps += 1
-                    t = k * dt  # the state just read is the FCD state of time k*dt (docs/model.md "The step loop")
-                    tracker.drop_vanished()
-                    new = tracker.arrivals(t)
-                    if queue is not None and new:
-                        queue.entered(new, t)
-                    if tracker.measure(t, dt, new) and not crossed:
-                        crossed = True
-                        checkpoint("loop")
-                    if tracker.active and (new or t >= next_period - 1e-9):
-                        reason = "arrival" if new and (period is None or t < next_period - 1e-9) else "period"
-                        planner.decide(t, reason, new)
-                    while t >= next_period - 1e-9:
-                        next_period += period  # type: ignore[operator]
-                    if queue is not None:
-                        queue.admit(t, dt)
-                    planner.control(t, dt)
-            finally:  # the loop is over: a Ctrl-C from here only sets interrupts.hit
-                interrupts.immediate = False
-            not_inserted = len(sumo.simulation.getPendingVehicles()) + self.waiting(sc.run.duration_s)
-        except KeyboardInterrupt:
-            status, error = "partial", INTERRUPTED
-        except sumo.TraCIException as exc:
-            status, error = "failed", f"SUMO failed at t={steps * dt - dt:.1f} s: {exc}"
-        except sumo.FatalTraCIError as exc:
-            status, error = "failed", f"SUMO stopped at t={steps * dt - dt:.1f} s: {exc}"
-        else:
-            status, error = "complete", ""
-        finally:
-            wall = time.perf_counter() - wall0
-            sumo.close()
-        if status == "partial" and steps == 0:
-            raise KeyboardInterrupt  # interrupted before the first step: nothing to keep
-        if interrupts.hit and status == "complete":  # Ctrl-C after the last step
-            status, error = "partial", INTERRUPTED
-        return self.record(status=status, error=error, not_inserted=not_inserted, steps=steps, wall_s=wall)
+    def step(self, t: float, dt: float) -> bool:
+        """One step at time t (the state SUMO just computed); True when a CAV left the junction."""
+        tracker, planner, queue, period = self.tracker, self.planner, self.point_queue, self.period
+        tracker.drop_vanished()
+        new = tracker.arrivals(t)
+        if queue is not None and new:
+            queue.entered(new, t)
+        crossed = tracker.measure(t, dt, new)
+        if tracker.active and (new or t >= self.next_period - 1e-9):
+            reason = "arrival" if new and (period is None or t < self.next_period - 1e-9) else "period"
+            planner.decide(t, reason, new)
+        while t >= self.next_period - 1e-9:
+            self.next_period += period  # type: ignore[operator]
+        if queue is not None:
+            queue.admit(t, dt)
+        planner.control(t, dt)
+        return crossed
 
     def waiting(self, t: float) -> int:
         """CAVs in the point queue that had arrived by `t` (0 when SUMO inserts the flows)."""
@@ -211,4 +160,124 @@ class Runner:
             admission="feasible" if queue is not None else "insertion",
             admission_late=queue.late if queue is not None else 0,
             plans_rejected=planner.plans_rejected,
+        )
+
+
+@dataclass
+class LoopOutcome:
+    """How the step loop ended."""
+
+    status: str  # "complete", "partial" (Ctrl-C) or "failed" (SUMO error)
+    error: str
+    steps: int
+    wall_s: float
+    pending: int  # vehicles still in SUMO's insertion backlog at the end
+    finished: bool  # the loop ran to the end (`pending` counted)
+
+
+def simulate(
+    controls: list[JunctionControl],
+    *,
+    scenario: Scenario,
+    out_dir: Path,
+    net: Path,
+    route_file: Path,
+    interrupts: Interrupts,
+) -> LoopOutcome:
+    """Start SUMO and step every junction's control until the end (or a Ctrl-C / SUMO error)."""
+    sc = scenario
+    dt = sc.run.step_s
+    n_steps = int(round(sc.run.duration_s / dt))
+    sumo.start(
+        net=net,
+        routes=route_file,
+        out_dir=out_dir,
+        step_s=dt,
+        seed=sc.run.seed,
+        duration_s=sc.run.duration_s,
+        fcd=sc.run.fcd,
+    )
+    if interrupts.hit:  # Ctrl-C while SUMO started: nothing measured, nothing to keep
+        sumo.close()
+        raise KeyboardInterrupt
+    wall0 = time.perf_counter()
+    steps = 0
+    pending = 0
+    finished = crossed = False
+    try:
+        try:
+            interrupts.immediate = True  # from here a Ctrl-C stops the loop at once
+            if interrupts.hit:
+                raise KeyboardInterrupt
+            for k in range(n_steps):
+                sumo.step()
+                steps += 1
+                t = k * dt  # the state just read is the FCD state of time k*dt (docs/design.md "Step timing")
+                for control in controls:
+                    if control.step(t, dt) and not crossed:
+                        crossed = True
+                        checkpoint("loop")
+        finally:  # the loop is over: a Ctrl-C from here only sets interrupts.hit
+            interrupts.immediate = False
+        pending = len(sumo.simulation.getPendingVehicles())
+        finished = True
+    except KeyboardInterrupt:
+        status, error = "partial", INTERRUPTED
+    except sumo.TraCIException as exc:
+        status, error = "failed", f"SUMO failed at t={steps * dt - dt:.1f} s: {exc}"
+    except sumo.FatalTraCIError as exc:
+        status, error = "failed", f"SUMO stopped at t={steps * dt - dt:.1f} s: {exc}"
+    else:
+        status, error = "complete", ""
+    finally:
+        wall = time.perf_counter() - wall0
+        sumo.close()
+    if status == "partial" and steps == 0:
+        raise KeyboardInterrupt  # interrupted before the first step: nothing to keep
+    if interrupts.hit and status == "complete":  # Ctrl-C after the last step
+        status, error = "partial", INTERRUPTED
+    return LoopOutcome(status, error, steps, wall, pending, finished)
+
+
+class Runner:
+    """One simulation of one junction, driven by a thin step loop."""
+
+    def __init__(
+        self,
+        *,
+        scenario: Scenario,
+        model: IntersectionModel,
+        zones: dict[str, ControlZone],
+        routes: dict[str, Flow],
+        strategy: Strategy,
+        controller: Controller,
+        arrivals: dict[str, list[Arrival]] | None = None,
+    ) -> None:
+        self.sc = scenario
+        self.control = JunctionControl(
+            scenario=scenario,
+            model=model,
+            zones=zones,
+            routes=routes,
+            strategy=strategy,
+            controller=controller,
+            arrivals=arrivals,
+        )
+        self.setup, self.tracker, self.planner = self.control.setup, self.control.tracker, self.control.planner
+        self.strategy = strategy
+        self.controller = controller
+
+    def run(self, out_dir: Path, *, net: Path, route_file: Path, interrupts: Interrupts | None = None) -> RunRecord:
+        """Simulate; a Ctrl-C in the loop gives a "partial" record of what was measured so far, one
+        before the first step a KeyboardInterrupt (nothing to keep). `interrupts`: the caller's
+        SIGINT handling if it spans more than the simulation (cavsumo.pipeline.run_scenario)."""
+        if interrupts is None:
+            with Interrupts() as own:
+                return self.run(out_dir, net=net, route_file=route_file, interrupts=own)
+        end = simulate(
+            [self.control], scenario=self.sc, out_dir=out_dir, net=net, route_file=route_file, interrupts=interrupts
+        )
+        not_inserted = end.pending + self.control.waiting(self.sc.run.duration_s) if end.finished else 0
+        return self.control.record(
+            status=end.status, error=end.error, not_inserted=not_inserted, steps=end.steps, wall_s=end.wall_s
         )

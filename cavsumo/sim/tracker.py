@@ -33,8 +33,12 @@ class ZoneTracker:
     """The CAVs of one run: pending (inserted, not in the zone), active (controlled), exiting
     (past the junction, holding the crossing speed) and done (measured)."""
 
-    def __init__(self, setup: LoopSetup) -> None:
+    def __init__(self, setup: LoopSetup, *, claimed: set[str] | None = None, release: bool = False) -> None:
         self.setup = setup
+        # network runs: the CAVs some junction controls (shared by every junction's tracker, so a
+        # CAV is planned by one junction at a time), and CAVs go back to SUMO after the junction
+        self.claimed = claimed
+        self.release = release
         self.pending: dict[str, Pending] = {}
         self.active: dict[str, Tracked] = {}
         # CAVs past the junction hold their crossing speed until their route ends there (the
@@ -57,7 +61,9 @@ class ZoneTracker:
     def _depart(self, vid: str) -> None:
         """A CAV was inserted: remember how far it has to its approach's stop line."""
         V = sumo.vehicle
-        flow = self.setup.routes[V.getRouteID(vid)]
+        flow = self.setup.routes.get(V.getRouteID(vid))
+        if flow is None:  # a network trip that does not cross this junction
+            return
         zone = self.setup.zones[flow.approach]
         d0 = V.getDrivingDistance(vid, zone.edge_id, self.setup.edge_length[zone.edge_id])
         intended = self.intended.pop(vid, None)
@@ -124,6 +130,8 @@ class ZoneTracker:
         )
         self.active[vid] = rec
         self.lane_queue.setdefault(rec.lane, []).append(vid)
+        if self.claimed is not None:
+            self.claimed.add(vid)
         return rec
 
     def arrivals(self, t: float) -> list[str]:
@@ -135,7 +143,10 @@ class ZoneTracker:
         get_distance = sumo.vehicle.getDistance
         entered = []
         gone = []
+        claimed = self.claimed
         for vid, (flow, d0, odo0, _) in self.pending.items():
+            if claimed is not None and vid in claimed:  # still under the previous junction's control
+                continue
             try:
                 d = d0 - (get_distance(vid) - odo0)
             except sumo.TraCIException:  # left the network uncontrolled (never found a usable lane)
@@ -192,7 +203,12 @@ class ZoneTracker:
             self.finish(vid)
             self.lost += 1
         for vid in finished:
-            self.exiting[vid] = self.finish(vid)
+            r = self.finish(vid)
+            if self.release:  # between junctions the CAV drives under SUMO's car following
+                V.setSpeed(vid, -1)
+                V.setSpeedMode(vid, sumo.SPEED_MODE_DEFAULT)
+            else:
+                self.exiting[vid] = r
         return bool(finished)
 
     def finish(self, vid: str) -> Tracked:
@@ -204,6 +220,8 @@ class ZoneTracker:
         r.phase = DONE
         self.done.append(r)
         self.order = [v for v in self.order if v != vid]
+        if self.claimed is not None:
+            self.claimed.discard(vid)
         return r
 
     def drop_vanished(self) -> None:

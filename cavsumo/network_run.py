@@ -1,0 +1,366 @@
+"""Network runs: several signal-free junctions of a user's SUMO network coordinated at once
+(docs/networks.md).
+
+Each controlled junction gets its own control zones, conflict model, strategy instance and
+controller; a CAV is planned by one junction at a time (a shared claim), handed to the next
+junction's zone after it leaves one, and drives under SUMO's car following in between. The
+demand is Poisson trips between the network's fringe edges (or given origins and
+destinations) on routes from sumolib's shortest paths. A junction whose zones or conflicts
+cannot be controlled safely is left to SUMO's right of way, with a warning naming it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+import warnings
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import cavsumo
+from cavsumo.config import Scenario, dump_scenario
+from cavsumo.control.base import CONTROLLERS
+from cavsumo.demand.poisson import write_routes
+from cavsumo.demand.trips import fringe_edges, junction_flows, trip_flows
+from cavsumo.errors import ConfigError, NetworkError, SimulationError
+from cavsumo.metrics.measures import (
+    collision_places,
+    collision_records,
+    count_emergency_brakes,
+    decisions_table,
+    headways,
+    summarise,
+    vehicles_table,
+)
+from cavsumo.network import osm
+from cavsumo.network.model import IntersectionModel
+from cavsumo.network.reader import load_intersection
+from cavsumo.network.scan import scannable
+from cavsumo.network.zones import ControlZone, control_zones, refusal, zone_rows
+from cavsumo.scheduling.compiled import warmup_seconds
+from cavsumo.sim import sumo
+from cavsumo.sim.runner import INTERRUPTED, Interrupts, JunctionControl, simulate
+from cavsumo.strategies.base import STRATEGIES
+
+MIN_CROSSING_SPEED = 3.0  # m/s: a junction whose zones allow no faster crossing is left to SUMO
+
+
+@dataclass(frozen=True)
+class Site:
+    """One controlled junction: its model, zones and the scenario it is planned with (the
+    crossing speed lowered where its zones are short)."""
+
+    junction: str
+    model: IntersectionModel
+    zones: dict[str, ControlZone]
+    scenario: Scenario
+
+
+def _warn(message: str) -> None:
+    print(f"cavsumo: warning: {message}", file=sys.stderr)
+
+
+def pick_junctions(net: Path, scenario: Scenario) -> list[str]:
+    """The junction ids of `network.junctions`; "all": every candidate with three to five arms."""
+    wanted = scenario.network.junctions
+    if wanted == ("all",):
+        ids = [c.junction_id for c in scannable(osm.candidates(net))]
+        if not ids:
+            raise NetworkError(f"{net}: no junction with three to five car arms")
+        return ids
+    for j in wanted:
+        osm.check_junction(net, j)
+    return list(wanted)
+
+
+def _crossing_speed(rows, vehicle) -> float:
+    """The highest crossing speed every approach's zone allows: a CAV entering at v_max must be
+    able to stop and then reach the crossing speed before the line (zones.required_length)."""
+    speed = vehicle.crossing_speed
+    for row in rows:
+        stop = row.v_max**2 / (2 * -vehicle.a_min)
+        slack = row.needed_m - stop - row.crossing_speed**2 / (2 * vehicle.a_max)
+        room = row.zone_m - slack - stop
+        speed = min(speed, math.sqrt(2 * vehicle.a_max * room) if room > 0 else 0.0)
+    return speed
+
+
+def build_sites(scenario: Scenario, out_dir: Path) -> tuple[Path, list[Site]]:
+    """The network with every chosen junction signal-free, and the junctions that can be controlled."""
+    cfg = scenario.network
+    source = Path(cfg.net)
+    if not source.exists():
+        raise NetworkError(f"network.net: {source} does not exist")
+    ids = pick_junctions(source, scenario)
+    net = osm.signal_free(source, ids, out_dir)
+    sites = []
+    for j in ids:
+        try:
+            model = load_intersection(net, j)
+            conflicts = model.conflict_model(cfg.conflict_model_name())
+            if not any(conflicts.uses):
+                raise NetworkError(f"junction {j!r} has no conflicts between its movements")
+            lengths = {a.name: dict(cfg.approach_lengths).get(a.name, cfg.zone_length_m) for a in model.approaches}
+            with warnings.catch_warnings(record=True):
+                warnings.simplefilter("always")  # truncated zones are the rule in a network: summarised below
+                zones = control_zones(net, model, lengths)
+            sc = scenario
+            rows = zone_rows(model, zones, sc.vehicle, road_speeds=cfg.road_speeds, step_s=sc.run.step_s)
+            if not all(row.ok for row in rows):
+                vc = _crossing_speed(rows, sc.vehicle)
+                if vc < max(MIN_CROSSING_SPEED, sc.vehicle.v_min + 0.5):
+                    bad = next(row for row in rows if not row.ok)
+                    raise NetworkError(refusal(bad, j))
+                sc = sc.replace(vehicle=dataclasses.replace(sc.vehicle, crossing_speed=math.floor(vc * 10) / 10))
+                rows = zone_rows(model, zones, sc.vehicle, road_speeds=cfg.road_speeds, step_s=sc.run.step_s)
+                if not all(row.ok for row in rows):
+                    raise NetworkError(refusal(next(row for row in rows if not row.ok), j))
+                _warn(f"junction {j}: its zones are short, CAVs cross it at {sc.vehicle.crossing_speed:g} m/s")
+            sites.append(Site(j, model, zones, sc))
+        except (NetworkError, ConfigError) as exc:
+            _warn(f"junction {j} is left to SUMO's right of way: {exc}")
+    if not sites:
+        raise NetworkError(f"no junction of {source.name} can be controlled (see the warnings)")
+    return net, sites
+
+
+def _origin_rates(scenario: Scenario, origins: list[str]) -> dict[str, float]:
+    demand = scenario.demand
+    if demand.origins:
+        return dict(demand.origins)
+    if len(set(demand.rates_veh_h)) != 1:
+        raise ConfigError("a network run takes one rate for every origin (demand.rate) or [demand] origins")
+    return dict.fromkeys(origins, demand.rates_veh_h[0])
+
+
+def network_trips(tripinfo: Path) -> pd.DataFrame:
+    """Per vehicle over the whole network (SUMO's tripinfo): travel time, delay against the
+    free-flow time (SUMO's timeLoss), stops, distance and fuel."""
+    rows = []
+    if tripinfo.exists():
+        for el in ET.parse(tripinfo).getroot().iter("tripinfo"):
+            em = el.find("emissions")
+            rows.append(
+                {
+                    "vehicle": el.get("id"),
+                    "depart_s": float(el.get("depart")),
+                    "arrival_s": float(el.get("arrival")),
+                    "finished": float(el.get("arrival")) >= 0,
+                    "travel_time_s": float(el.get("duration")),
+                    "delay_s": float(el.get("timeLoss")),
+                    "stops": int(el.get("waitingCount")),
+                    "route_length_m": float(el.get("routeLength")),
+                    "fuel_mg": float(em.get("fuel_abs")) if em is not None else math.nan,
+                }
+            )
+    return pd.DataFrame(
+        rows,
+        columns=[
+            "vehicle",
+            "depart_s",
+            "arrival_s",
+            "finished",
+            "travel_time_s",
+            "delay_s",
+            "stops",
+            "route_length_m",
+            "fuel_mg",
+        ],
+    )
+
+
+def _junction_of(record: dict, sites: list[Site]) -> str:
+    lane = record.get("lane", "")
+    for s in sites:
+        if lane.startswith(f":{s.junction}_") or lane.rsplit("_", 1)[0] in {z.edge_id for z in s.zones.values()}:
+            return s.junction
+    return ""
+
+
+def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
+    """Build, simulate, measure and write a network run (the same run directory as one junction's,
+    with a `junction` column and `junctions` in summary.json, plus trips.csv)."""
+    from cavsumo.pipeline import RunResult, commit_out_dir, prepare_out_dir, resolve
+
+    wall0 = time.perf_counter()
+    warm0 = sum(warmup_seconds().values())
+    scenario = resolve(scenario)
+    if scenario.admission == "feasible":
+        raise ConfigError("network runs use SUMO's insertion (demand.admission = 'insertion')")
+    out_dir = Path(out_dir)
+    staging = prepare_out_dir(out_dir, overwrite=overwrite)
+    try:
+        net, sites = build_sites(scenario, staging)
+        origins, destinations = fringe_edges_of(net)
+        flows = trip_flows(
+            net,
+            rates_veh_h=_origin_rates(scenario, origins),
+            destinations=list(scenario.demand.destinations) or destinations,
+        )
+        flows = _plannable(flows, sites)
+        crossed_by = {site.junction: junction_flows(flows, site.model, site.zones) for site in sites}
+        for site in [site for site in sites if not crossed_by[site.junction]]:
+            _warn(f"junction {site.junction}: no trip of the demand crosses it")
+        sites = [site for site in sites if crossed_by[site.junction]]
+        seed = scenario.run.seed
+        claimed: set[str] = set()
+        controls = []
+        for k, site in enumerate(sites):
+            sc = site.scenario
+            strategy = STRATEGIES.create(sc.strategy.name, sc.strategy.param_dict(), seed=(seed * 1009 + k) % 2**31)
+            controller = CONTROLLERS.create(
+                sc.controller.name, sc.controller.param_dict(), seed=seed, vehicle=sc.vehicle
+            )
+            controls.append((site, strategy, controller))
+        route_file = staging / "routes.rou.xml"
+        tau = max((c.time_gap_s or 1.0) for _, _, c in controls)
+        write_routes(
+            flows=flows,
+            vehicle=scenario.vehicle,
+            duration_s=scenario.run.duration_s,
+            path=route_file,
+            tau=tau,
+            at_zone_start=False,
+        )
+        junction_controls = [
+            JunctionControl(
+                scenario=site.scenario,
+                model=site.model,
+                zones=site.zones,
+                routes=crossed_by[site.junction],
+                strategy=strategy,
+                controller=controller,
+                claimed=claimed,
+                release=True,
+            )
+            for site, strategy, controller in controls
+        ]
+        with Interrupts() as interrupts:
+            end = simulate(
+                junction_controls,
+                scenario=scenario,
+                out_dir=staging,
+                net=net,
+                route_file=route_file,
+                interrupts=interrupts,
+            )
+            summary, tables = _measure(scenario, sites, junction_controls, end, staging)
+            summary["wall_s"] = time.perf_counter() - wall0
+            summary["kernel_warmup_s"] = sum(warmup_seconds().values()) - warm0
+            for name, df in tables.items():
+                df.to_csv(staging / name, index=False)
+            (staging / "config.toml").write_text(dump_scenario(scenario), encoding="utf-8")
+            if interrupts.hit and summary["status"] != "partial":
+                summary = {**summary, "status": "partial", "error": summary["error"] or INTERRUPTED}
+            (staging / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+            commit_out_dir(staging, out_dir)
+    except BaseException:
+        import shutil
+
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    if summary["status"] == "partial":
+        raise KeyboardInterrupt
+    if end.status == "failed":
+        raise SimulationError(f"{end.error} (results so far in {out_dir}, marked failed)")
+    return RunResult(out_dir, tables["vehicles.csv"], tables["decisions.csv"], summary, tables["headways.csv"])
+
+
+def _plannable(flows, sites: list[Site]):
+    """The trips every controlled junction on their route can plan: a route through a junction
+    twice (turn bans make some shortest paths loop round a block), or by a movement the junction
+    does not model, would cross it uncontrolled among controlled CAVs, so it is left out."""
+    keep = []
+    for f in flows:
+        ok = True
+        for site in sites:
+            edges = {z.edge_id for z in site.zones.values()}
+            passes = sum(1 for e in f.edges[:-1] if e in edges)
+            if passes > 1 or (passes == 1 and f.route_id not in junction_flows([f], site.model, site.zones)):
+                ok = False
+                break
+        if ok:
+            keep.append(f)
+    if len(keep) < len(flows):
+        _warn(
+            f"{len(flows) - len(keep)} of {len(flows)} origin-destination routes cross a controlled junction twice "
+            "or by a movement it does not model: left out of the demand"
+        )
+    if not keep:
+        raise NetworkError("no origin-destination route can be planned by every junction it crosses")
+    return keep
+
+
+def fringe_edges_of(net: Path) -> tuple[list[str], list[str]]:
+    import sumolib
+
+    origins, destinations = fringe_edges(sumolib.net.readNet(str(net), withInternal=False))
+    if not origins or not destinations:
+        raise NetworkError(f"{net.name}: no fringe edges to start and end trips (give [demand] origins)")
+    return origins, destinations
+
+
+def _measure(scenario, sites, controls, end, staging: Path) -> tuple[dict, dict[str, pd.DataFrame]]:
+    """Per junction the measures of a one-junction run; over the network, per vehicle and totals."""
+    crashes = collision_records(staging / "collisions.xml")
+    per_junction, vehicles, decisions, gaps = [], [], [], []
+    for site, control in zip(sites, controls):
+        record = control.record(status=end.status, error=end.error, not_inserted=0, steps=end.steps, wall_s=end.wall_s)
+        v = vehicles_table(record, site.model)
+        d = decisions_table(record)
+        g = headways(record)
+        mine = sum(1 for c in crashes if _junction_of(c, sites) == site.junction)
+        per_junction.append(
+            {
+                "junction": site.junction,
+                "crossing_speed": site.scenario.vehicle.crossing_speed,
+                **summarise(vehicles=v, decisions=d, gaps=g, record=record, collisions=mine),
+            }
+        )
+        vehicles.append(v.assign(junction=site.junction))
+        decisions.append(d.assign(junction=site.junction))
+        gaps.append(g.assign(junction=site.junction))
+    trips = network_trips(staging / "tripinfo.xml")
+    done = trips[trips["finished"]]
+    status = end.status
+    if status == "complete" and crashes:
+        status = "unsafe"
+    summary = {
+        "strategy": scenario.strategy.name,
+        "controller": scenario.controller.name,
+        "seed": scenario.run.seed,
+        "duration_s": scenario.run.duration_s,
+        "network": Path(scenario.network.net).name,
+        "junctions_controlled": len(sites),
+        "vehicles_departed": len(trips),
+        "throughput_veh_h": len(done) / scenario.run.duration_s * 3600.0,
+        "network_travel_time_mean_s": float(done["travel_time_s"].mean()) if len(done) else None,
+        "network_travel_time_p95_s": float(np.percentile(done["travel_time_s"], 95)) if len(done) else None,
+        "network_delay_mean_s": float(done["delay_s"].mean()) if len(done) else None,
+        "network_stops_mean": float(done["stops"].mean()) if len(done) else None,
+        "network_fuel_mean_mg": float(done["fuel_mg"].mean()) if len(done) else None,
+        "vehicles_crossed": int(sum(j["vehicles_crossed"] for j in per_junction)),
+        "collisions": len(crashes),
+        "safety_interventions": int(sum(j["safety_interventions"] for j in per_junction)),
+        "emergency_brakes": count_emergency_brakes(staging / "sumo.log"),
+        "sumo_version": sumo.version(),
+        "cavsumo_version": cavsumo.__version__,
+        "status": status,
+        "error": end.error,
+        "collisions_where": collision_places(crashes) if crashes else "",
+        "junctions": per_junction,
+    }
+    tables = {
+        "vehicles.csv": pd.concat(vehicles, ignore_index=True),
+        "decisions.csv": pd.concat(decisions, ignore_index=True),
+        "headways.csv": pd.concat(gaps, ignore_index=True),
+        "trips.csv": trips,
+    }
+    return summary, tables

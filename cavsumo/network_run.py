@@ -28,7 +28,7 @@ import cavsumo
 from cavsumo.config import Scenario, dump_scenario
 from cavsumo.control.base import CONTROLLERS
 from cavsumo.demand.poisson import write_routes
-from cavsumo.demand.trips import fringe_edges, junction_flows, trip_flows
+from cavsumo.demand.trips import fringe_edges, junction_passages, trip_flows
 from cavsumo.errors import ConfigError, NetworkError, SimulationError
 from cavsumo.metrics.measures import (
     collision_places,
@@ -110,7 +110,7 @@ def build_sites(scenario: Scenario, out_dir: Path) -> tuple[Path, list[Site]]:
             lengths = {a.name: dict(cfg.approach_lengths).get(a.name, cfg.zone_length_m) for a in model.approaches}
             with warnings.catch_warnings(record=True):
                 warnings.simplefilter("always")  # truncated zones are the rule in a network: summarised below
-                zones = control_zones(net, model, lengths)
+                zones = control_zones(net, model, lengths, stop_at=frozenset(ids) - {j})
             sc = scenario
             rows = zone_rows(model, zones, sc.vehicle, road_speeds=cfg.road_speeds, step_s=sc.run.step_s)
             if not all(row.ok for row in rows):
@@ -205,7 +205,7 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
             destinations=list(scenario.demand.destinations) or destinations,
         )
         flows = _plannable(flows, sites)
-        crossed_by = {site.junction: junction_flows(flows, site.model, site.zones) for site in sites}
+        crossed_by = {site.junction: junction_passages(flows, site.model, site.zones) for site in sites}
         for site in [site for site in sites if not crossed_by[site.junction]]:
             _warn(f"junction {site.junction}: no trip of the demand crosses it")
         sites = [site for site in sites if crossed_by[site.junction]]
@@ -228,13 +228,15 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
             path=route_file,
             tau=tau,
             at_zone_start=False,
+            depart_lanes=_depart_lanes(flows, sites, crossed_by),
         )
         junction_controls = [
             JunctionControl(
                 scenario=site.scenario,
                 model=site.model,
                 zones=site.zones,
-                routes=crossed_by[site.junction],
+                routes={route: passages[0] for route, passages in crossed_by[site.junction].items()},
+                passages=crossed_by[site.junction],
                 strategy=strategy,
                 controller=controller,
                 claimed=claimed,
@@ -274,28 +276,40 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
 
 
 def _plannable(flows, sites: list[Site]):
-    """The trips every controlled junction on their route can plan: a route through a junction
-    twice (turn bans make some shortest paths loop round a block), or by a movement the junction
-    does not model, would cross it uncontrolled among controlled CAVs, so it is left out."""
-    keep = []
-    for f in flows:
-        ok = True
-        for site in sites:
-            edges = {z.edge_id for z in site.zones.values()}
-            passes = sum(1 for e in f.edges[:-1] if e in edges)
-            if passes > 1 or (passes == 1 and f.route_id not in junction_flows([f], site.model, site.zones)):
-                ok = False
-                break
-        if ok:
-            keep.append(f)
+    """The trips every controlled junction on their route can plan: a passage by a movement the
+    junction does not model would cross it uncontrolled among controlled CAVs, so such a route
+    is left out (a route may cross a junction twice: turn bans make some paths loop round a block)."""
+    keep = [
+        f
+        for f in flows
+        if all(p.turn for site in sites for p in junction_passages([f], site.model, site.zones).get(f.route_id, ()))
+    ]
     if len(keep) < len(flows):
         _warn(
-            f"{len(flows) - len(keep)} of {len(flows)} origin-destination routes cross a controlled junction twice "
-            "or by a movement it does not model: left out of the demand"
+            f"{len(flows) - len(keep)} of {len(flows)} origin-destination routes cross a controlled junction by a "
+            "movement it does not model: left out of the demand"
         )
     if not keep:
         raise NetworkError("no origin-destination route can be planned by every junction it crosses")
     return keep
+
+
+def _depart_lanes(flows, sites: list[Site], crossed_by: dict) -> dict[str, int]:
+    """A trip that starts on a controlled approach starts on the lane of its movement there:
+    with a lane per movement it could not change lanes inside the zone."""
+    lanes = {}
+    for f in flows:
+        for site in sites:
+            first = crossed_by[site.junction].get(f.route_id, ())
+            if first and first[0].edges[0] == site.zones[first[0].approach].edge_id:
+                move = next(
+                    (m for m in site.model.movements
+                     if m.approach == first[0].approach and m.to_lane.rsplit("_", 1)[0] == first[0].to_edge),
+                    None,
+                )  # fmt: skip
+                if move is not None:
+                    lanes[f.route_id] = int(move.from_lane.rsplit("_", 1)[1])
+    return lanes
 
 
 def fringe_edges_of(net: Path) -> tuple[list[str], list[str]]:

@@ -211,13 +211,16 @@ def write_routes(
     tau: float = 1.0,
     at_zone_start: bool = True,
     with_flows: bool = True,
+    depart_lanes: dict[str, int] | None = None,
 ) -> dict[str, Flow]:
     """Write the route file; returns route id -> flow. A CAV is admitted only when SUMO's
     car following with reaction time `tau` allows it (the point queue keeps the rear-end
     constraint feasible at entry, paper §IV). `at_zone_start`: CAVs are inserted at the
     zone start at the entry speed (generated cross); otherwise upstream, SUMO choosing
     the lane and speed, and they enter the zone in motion. `with_flows=False` writes the
-    type and routes only: the runner adds the CAVs itself (feasible admission)."""
+    type and routes only: the runner adds the CAVs itself (feasible admission). `depart_lanes`:
+    route id -> the lane its CAVs start on (a trip starting on a controlled approach with a lane
+    per movement)."""
     lines = ['<?xml version="1.0" encoding="UTF-8"?>\n', "<routes>\n", vtype_xml(vehicle, tau=tau)]
     for f in flows:
         lines.append(f"    <route id={quoteattr(f.route_id)} edges={quoteattr(' '.join(f.edges))}/>\n")
@@ -227,10 +230,12 @@ def write_routes(
         else 'departLane="best" departPos="base" departSpeed="max"'
     )
     for f in flows if with_flows else ():
+        lane = (depart_lanes or {}).get(f.route_id)
+        how = depart if lane is None else depart.replace('departLane="best"', f'departLane="{lane}"')
         lines.append(
             f'    <flow id={quoteattr(f.route_id)} type="{VTYPE_ID}" route={quoteattr(f.route_id)} '
             f'begin="0" end="{duration_s:g}" '
-            f'period="exp({f.rate:.12g})" {depart}/>\n'
+            f'period="exp({f.rate:.12g})" {how}/>\n'
         )
     lines.append("</routes>\n")
     path.write_text("".join(lines), encoding="utf-8")

@@ -75,23 +75,29 @@ def trip_flows(
     return flows
 
 
+def junction_passages(
+    flows: Sequence[Flow], model: IntersectionModel, zones: Mapping[str, ControlZone]
+) -> dict[str, tuple[Flow, ...]]:
+    """The flows whose route crosses this junction: route id -> one Flow per passage (a route
+    may loop round a block through it again), each with the approach and outgoing edge used
+    there. A passage by a movement the junction does not model is returned with an empty turn."""
+    by_edge = {z.edge_id: name for name, z in zones.items()}
+    turn_of = {(m.approach, m.to_lane.rsplit("_", 1)[0]): m.turn for m in model.movements}
+    out = {}
+    for f in flows:
+        passages = []
+        for k, edge in enumerate(f.edges[:-1]):
+            approach = by_edge.get(edge)
+            if approach is not None:
+                turn = turn_of.get((approach, f.edges[k + 1]), "")
+                passages.append(Flow(f.route_id, approach, f.edges[k + 1], turn, f.edges, f.rate))
+        if passages:
+            out[f.route_id] = tuple(passages)
+    return out
+
+
 def junction_flows(
     flows: Sequence[Flow], model: IntersectionModel, zones: Mapping[str, ControlZone]
 ) -> dict[str, Flow]:
-    """The flows whose route crosses this junction, as its movements: route id -> Flow with
-    the approach and outgoing edge used there (routes through another part of the net are left out)."""
-    by_edge = {z.edge_id: name for name, z in zones.items()}
-    turn_of = {}
-    for m in model.movements:
-        turn_of[(m.approach, m.to_lane.rsplit("_", 1)[0])] = m.turn
-    out = {}
-    for f in flows:
-        for k, edge in enumerate(f.edges[:-1]):
-            approach = by_edge.get(edge)
-            if approach is None:
-                continue
-            turn = turn_of.get((approach, f.edges[k + 1]))
-            if turn is not None:
-                out[f.route_id] = Flow(f.route_id, approach, f.edges[k + 1], turn, f.edges, f.rate)
-                break
-    return out
+    """Route id -> the first passage through this junction (`junction_passages`)."""
+    return {r: p[0] for r, p in junction_passages(flows, model, zones).items()}

@@ -232,6 +232,12 @@ SUMMARY = (
         "CAVs SUMO removed while controlled (teleport, removal by another client, a route ending early).",
     ),
     _m(
+        "vehicles_uncontrolled",
+        "count",
+        "CAVs that reached the junction (or left the network) without ever being controlled: never on a lane "
+        "of their movement inside the zone. 0 in a sound run.",
+    ),
+    _m(
         "admission",
         "text",
         'The point queue used: "insertion" (SUMO\'s insertion backlog) or "feasible" (the runner admits a CAV '

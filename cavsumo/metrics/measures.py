@@ -187,6 +187,7 @@ def summarise(
         "rear_end_plans": int(record.rear_end_plans),
         "rear_end_unresolved": int(record.rear_end_unresolved),
         "vehicles_lost": int(record.lost),
+        "vehicles_uncontrolled": int(record.uncontrolled),
         "admission": record.admission,
         "admission_late": int(record.admission_late),
         "plans_rejected": int(record.plans_rejected),

@@ -108,9 +108,16 @@ def _step_upstream(net, edge, seen: set[str], limit: float):
 
 
 def control_zones(
-    net_path: Path, model: IntersectionModel, lengths: dict[str, float], *, warn: bool = True
+    net_path: Path,
+    model: IntersectionModel,
+    lengths: dict[str, float],
+    *,
+    warn: bool = True,
+    stop_at: frozenset[str] = frozenset(),
 ) -> dict[str, ControlZone]:
-    """Zone of every approach of `model` walked upstream to `lengths[approach]` metres (module doc)."""
+    """Zone of every approach of `model` walked upstream to `lengths[approach]` metres (module doc);
+    the walk never passes a node of `stop_at` (the other controlled junctions of a network run, so
+    zones of consecutive junctions never overlap)."""
     net = sumolib.net.readNet(str(net_path), withInternal=True)
     zones: dict[str, ControlZone] = {}
     for approach in model.approaches:
@@ -122,6 +129,9 @@ def control_zones(
         seen = {edge.getID()} | {e.getID() for e in net.getNode(model.junction_id).getOutgoing()}
         reason = "the requested length is reached"
         while available < want:
+            if path[0].getFromNode().getID() in stop_at:
+                reason = f"another controlled junction, {path[0].getFromNode().getID()}, is there"
+                break
             pred, via, why = _step_upstream(net, path[0], seen, limit)
             if pred is None:
                 reason = why

@@ -80,7 +80,7 @@ INTERRUPTED = "interrupted (Ctrl-C)"
 
 class JunctionControl:
     """One junction's control: its tracker, planner, safety monitor and (feasible admission) point
-    queue. `claimed` and `release` are for network runs (cavsumo.sim.tracker.ZoneTracker)."""
+    queue. `claimed`, `release` and `passages` are for network runs (cavsumo.sim.tracker.ZoneTracker)."""
 
     def __init__(
         self,
@@ -94,9 +94,10 @@ class JunctionControl:
         arrivals: dict[str, list[Arrival]] | None = None,
         claimed: set[str] | None = None,
         release: bool = False,
+        passages: dict[str, tuple[Flow, ...]] | None = None,
     ) -> None:
         self.setup = LoopSetup.build(scenario=scenario, model=model, zones=zones, routes=routes, controller=controller)
-        self.tracker = ZoneTracker(self.setup, claimed=claimed, release=release)
+        self.tracker = ZoneTracker(self.setup, claimed=claimed, release=release, passages=passages)
         self.safety = SafetyMonitor(self.setup, self.tracker)
         self.planner = Planner(self.setup, self.tracker, self.safety, strategy=strategy, controller=controller)
         # feasible admission: the runner's own point queue per approach (None: SUMO inserts the flows)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+from cavsumo.demand.poisson import Flow
 from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival
 from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
@@ -33,12 +34,22 @@ class ZoneTracker:
     """The CAVs of one run: pending (inserted, not in the zone), active (controlled), exiting
     (past the junction, holding the crossing speed) and done (measured)."""
 
-    def __init__(self, setup: LoopSetup, *, claimed: set[str] | None = None, release: bool = False) -> None:
+    def __init__(
+        self,
+        setup: LoopSetup,
+        *,
+        claimed: set[str] | None = None,
+        release: bool = False,
+        passages: dict[str, tuple[Flow, ...]] | None = None,
+    ) -> None:
         self.setup = setup
         # network runs: the CAVs some junction controls (shared by every junction's tracker, so a
-        # CAV is planned by one junction at a time), and CAVs go back to SUMO after the junction
+        # CAV is planned by one junction at a time), CAVs go back to SUMO after the junction, and
+        # a route may pass the junction again (route id -> one flow per passage)
         self.claimed = claimed
         self.release = release
+        self.route_passages = passages
+        self.passage_of: dict[str, int] = {}  # CAV -> its passage now pending or controlled
         self.pending: dict[str, Pending] = {}
         self.active: dict[str, Tracked] = {}
         # CAVs past the junction hold their crossing speed until their route ends there (the
@@ -152,7 +163,9 @@ class ZoneTracker:
             except sumo.TraCIException:  # left the network uncontrolled (never found a usable lane)
                 gone.append(vid)
                 continue
-            if d <= self.setup.zones[flow.approach].length + 1e-6:
+            if d < -1.0:  # past its stop line and never controlled (never on a lane of its movement)
+                gone.append(vid)
+            elif d <= self.setup.zones[flow.approach].length + 1e-6:
                 entered.append(vid)
         for vid in gone:
             del self.pending[vid]
@@ -207,9 +220,27 @@ class ZoneTracker:
             if self.release:  # between junctions the CAV drives under SUMO's car following
                 V.setSpeed(vid, -1)
                 V.setSpeedMode(vid, sumo.SPEED_MODE_DEFAULT)
+                self._next_passage(vid, r.t_intended)
             else:
                 self.exiting[vid] = r
         return bool(finished)
+
+    def _next_passage(self, vid: str, t_intended: float) -> None:
+        """A route that comes back to this junction: pending again, for its next passage."""
+        if self.route_passages is None:
+            return
+        V = sumo.vehicle
+        k = self.passage_of.get(vid, 0) + 1
+        route = self.route_passages.get(V.getRouteID(vid), ())
+        if k >= len(route):
+            return
+        flow = route[k]
+        zone = self.setup.zones[flow.approach]
+        d0 = V.getDrivingDistance(vid, zone.edge_id, self.setup.edge_length[zone.edge_id])
+        if not 0.0 <= d0 < 1e7:  # SUMO finds no such edge ahead (its INVALID_DOUBLE_VALUE)
+            return
+        self.passage_of[vid] = k
+        self.pending[vid] = Pending(flow, d0, V.getDistance(vid), t_intended)
 
     def finish(self, vid: str) -> Tracked:
         """End the tracking of a CAV (crossed, or gone from SUMO)."""

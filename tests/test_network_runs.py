@@ -1,0 +1,107 @@
+"""Network runs: every junction of SUMO's grid6 coordinated at once, each strategy collision-free,
+every CAV planned by each junction it crosses, and the bad inputs of a network run."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import sumo
+
+from cavsumo.config import NetworkConfig, PluginConfig, RunConfig, Scenario
+from cavsumo.demand.trips import fringe_edges, junction_passages, trip_flows
+from cavsumo.errors import ConfigError
+from cavsumo.pipeline import run_scenario
+
+GRID6 = Path(sumo.__file__).parent / "tools" / "game" / "grid6" / "grid6.net.xml"
+PARAMS = {"mcts": (("iterations", 20),), "exact": (("budget_ms", 0.0),)}
+
+pytestmark = pytest.mark.sumo
+
+
+def _scenario(strategy: str = "fifo", *, duration: float = 240.0, rate: float = 300.0, **network) -> Scenario:
+    sc = Scenario(run=RunConfig(duration_s=duration, seed=3), network=NetworkConfig(net=str(GRID6), **network))
+    return sc.replace(strategy=PluginConfig(strategy, PARAMS.get(strategy, ())), demand__rate=rate)
+
+
+@pytest.mark.parametrize("strategy", ["fifo", "modified-fifo", "dr", "mcts", "exact"])
+def test_every_grid6_junction_coordinated_without_a_collision(tmp_path, strategy):
+    res = run_scenario(_scenario(strategy, junctions=("all",)), out_dir=tmp_path / "run")
+    s = res.summary
+    assert s["status"] == "complete" and s["collisions"] == 0
+    assert s["junctions_controlled"] == 10 and len(s["junctions"]) == 10
+    assert all(j["vehicles_crossed"] > 0 and j["collisions"] == 0 for j in s["junctions"])
+    assert all(j["vehicles_uncontrolled"] == 0 and j["vehicles_lost"] == 0 for j in s["junctions"])
+    assert s["vehicles_departed"] > 50 and s["throughput_veh_h"] > 0
+    assert s["network_travel_time_p95_s"] >= s["network_travel_time_mean_s"] > 0
+    # every CAV that finished its trip was planned by each junction its route crosses, once per passage
+    trips = pd.read_csv(res.out_dir / "trips.csv")
+    vehicles = pd.read_csv(res.out_dir / "vehicles.csv")
+    planned = vehicles.groupby(["vehicle_id", "junction"]).size()
+    net = res.out_dir / "net.xml"
+    flows = {f.route_id: f for f in trip_flows(net, rates_veh_h=dict.fromkeys(fringe_edges_of(net)[0], 300.0),
+                                                destinations=fringe_edges_of(net)[1])}  # fmt: skip
+    from cavsumo.network_run import build_sites
+
+    (tmp_path / "again").mkdir()
+    _, sites = build_sites(_scenario(junctions=("all",)), tmp_path / "again")
+    checked = 0
+    for vid in trips.loc[trips["finished"], "vehicle"]:
+        route = vid.rsplit(".", 1)[0]
+        for site in sites:
+            passes = len(junction_passages([flows[route]], site.model, site.zones).get(route, ()))
+            if passes:
+                assert planned.get((vid, site.junction), 0) == passes, (vid, site.junction)
+                checked += 1
+    assert checked > 100
+    assert (res.out_dir / "config.toml").exists() and (res.out_dir / "summary.json").exists()
+
+
+def fringe_edges_of(net: Path):
+    import sumolib
+
+    return fringe_edges(sumolib.net.readNet(str(net)))
+
+
+def test_the_same_seed_gives_the_same_network_run(tmp_path):
+    a = run_scenario(_scenario("dr", junctions=("0/0", "0/1", "1/1"), duration=120.0), out_dir=tmp_path / "a")
+    b = run_scenario(_scenario("dr", junctions=("0/0", "0/1", "1/1"), duration=120.0), out_dir=tmp_path / "b")
+    for f in ("vehicles.csv", "trips.csv", "headways.csv"):
+        assert (a.out_dir / f).read_bytes() == (b.out_dir / f).read_bytes(), f
+    assert [j["junction"] for j in a.summary["junctions"]] == ["0/0", "0/1", "1/1"]
+
+
+def test_the_command_line_runs_several_junctions(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "cavsumo", "run", "--net", str(GRID6), "--junction", "0/0", "--junction", "1/0",
+           "--duration", "90", "--out", str(out)]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "junctions controlled" in proc.stdout and "0/0" in proc.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert [j["junction"] for j in summary["junctions"]] == ["0/0", "1/0"] and summary["collisions"] == 0
+
+
+@pytest.mark.parametrize(
+    ("network", "demand", "message"),
+    [
+        ({"junctions": ("nope",)}, {}, "nope"),
+        ({"junctions": ("all", "0/0")}, {}, '"all" stands alone'),
+        ({"junctions": ("0/0",), "junction": "0/1"}, {}, "not both"),
+        ({"junctions": ("0/0",)}, {"origins": (("no_such_edge", 100.0),)}, "no_such_edge"),
+    ],
+)
+def test_bad_network_runs_are_one_line_errors_and_leave_nothing(tmp_path, network, demand, message):
+    out = tmp_path / "run"
+    with pytest.raises((ConfigError, Exception), match=message) as exc:
+        sc = Scenario(run=RunConfig(duration_s=30.0), network=NetworkConfig(net=str(GRID6), **network))
+        if demand:
+            sc = sc.replace(**{f"demand__{k}": [list(v) for v in val] if k == "origins" else val
+                               for k, val in demand.items()})  # fmt: skip
+        run_scenario(sc, out_dir=out)
+    assert type(exc.value).__module__.startswith("cavsumo")
+    assert not out.exists() and not list(tmp_path.glob(".run.partial-*"))

@@ -84,6 +84,50 @@ def overhead(*, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3
     return _emit(fig, out)
 
 
+def network(
+    *,
+    net: Path | None = None,
+    strategy: str = "dr",
+    rate: float = 300.0,
+    duration_s: float = 1200.0,
+    repeat: int = 1,
+    out: Path | None = None,
+) -> dict:
+    """Wall time of a network run with every junction controlled vs bare SUMO on the same
+    signal-free network and routes (right-before-left junctions, no control)."""
+    from cavsumo.config import NetworkConfig, PluginConfig, sumo_net
+    from cavsumo.pipeline import run_scenario
+
+    net = Path(net) if net else sumo_net("grid6")
+    sc = Scenario(
+        run=RunConfig(duration_s=duration_s, seed=1), network=NetworkConfig(net=str(net), junctions=("all",))
+    ).replace(strategy=PluginConfig(strategy), demand__rate=rate)
+    bare, full, loop = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for k in range(repeat):
+            res = run_scenario(sc, out_dir=tmp / f"cav{k}")
+            full.append(res.summary["wall_s"])
+            loop.append(res.summary["loop_wall_s"])
+            bare_dir = tmp / f"bare{k}"
+            bare_dir.mkdir()
+            bare.append(_bare_sumo(res.out_dir / "net.xml", res.out_dir / "routes.rou.xml", bare_dir, sc))
+    fig = {
+        "network": net.name,
+        "strategy": strategy,
+        "junctions": res.summary["junctions_controlled"],
+        "vehicles": res.summary["vehicles_departed"],
+        "rate_veh_h": float(rate),
+        "duration_s": float(duration_s),
+        "bare_sumo_s": statistics.median(bare),
+        "cavsumo_loop_s": statistics.median(loop),
+        "cavsumo_total_s": statistics.median(full),
+    }
+    fig["ratio_loop"] = fig["cavsumo_loop_s"] / fig["bare_sumo_s"]
+    fig["ratio_total"] = fig["cavsumo_total_s"] / fig["bare_sumo_s"]
+    return _emit(fig, out)
+
+
 def machine_info() -> str:
     """One line naming the machine a benchmark ran on (figures only compare within one machine)."""
     import os
@@ -111,7 +155,7 @@ def _emit(fig: dict, out: Path | None) -> dict:
     print(machine_info())
     width = max(len(k) for k in fig)
     for key, value in fig.items():
-        print(f"{key:>{width}}: {value:.3f}")
+        print(f"{key:>{width}}: {value:.3f}" if isinstance(value, float) else f"{key:>{width}}: {value}")
     _write_rows([fig], out)
     return fig
 

@@ -105,7 +105,8 @@ def _parser() -> argparse.ArgumentParser:
         "--net",
         type=Path,
         metavar="NET.xml",
-        help="run on a junction of this SUMO network (e.g. from `cavsumo osm import`)",
+        help="run on a junction of this SUMO network (e.g. from `cavsumo osm import`; or grid6, ingolstadt, "
+        "square: networks shipped with SUMO)",
     )
     run.add_argument(
         "--junction",
@@ -348,7 +349,9 @@ def _parser() -> argparse.ArgumentParser:
         "sweep: the same 8-run sweep with 1 and 2 workers.",
     )
     bench.add_argument(
-        "which", choices=["overhead", "strategies", "optimality", "controllers", "sweep"], help="which benchmark"
+        "which",
+        choices=["overhead", "strategies", "optimality", "controllers", "sweep", "network"],
+        help="which benchmark",
     )
     bench.add_argument(
         "--rate", type=float, default=450.0, metavar="VEH_H", help="overhead: arrival rate per lane (default 450)"
@@ -408,7 +411,10 @@ def _scenario_from_args(args: argparse.Namespace):
     if args.lengths is not None:
         changes.append(("network.lengths_m", list(args.lengths)))
     if args.net is not None:
-        changes.append(("network.net", str(args.net.resolve())))
+        from cavsumo.config import SUMO_NETS, sumo_net
+
+        net = sumo_net(str(args.net)) if str(args.net) in SUMO_NETS else args.net.resolve()
+        changes.append(("network.net", str(net)))
     several = list(args.junction or []) + [j.strip() for j in (args.junctions or "").split(",") if j.strip()]
     if len(several) > 1 or args.junctions:  # a network run: one id or point gives way to the list
         changes += [("network.lonlat", []), ("network.junction", ""), ("network.junctions", several)]
@@ -796,6 +802,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     if args.which == "overhead":
         bench.overhead(rate=args.rate, duration_s=args.duration, repeat=args.repeat, out=args.out)
+    elif args.which == "network":  # every grid6 junction under DR vs bare SUMO (docs/networks.md)
+        bench.network(rate=300.0, duration_s=args.duration, repeat=args.repeat, out=args.out)
     elif args.which == "strategies":
         bench.strategies(
             samples=args.samples,

@@ -495,6 +495,28 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
     return Scenario(**kwargs)
 
 
+# networks shipped with the eclipse-sumo wheel, by name (`net = "grid6"`, `--net grid6`)
+SUMO_NETS = {"grid6": ("tools", "game", "grid6", "grid6.net.xml"), "ingolstadt": ("tools", "game", "fkk_in",
+             "ingolstadt.net.xml.gz"), "square": ("tools", "game", "square", "square.net.xml")}  # fmt: skip
+
+
+def sumo_net(name: str) -> Path:
+    """The path of a network shipped with SUMO (SUMO_NETS)."""
+    import sumo
+
+    return Path(sumo.__file__).parent.joinpath(*SUMO_NETS[name])
+
+
+def resolve_net(data: dict, base: Path) -> None:
+    """In a scenario's (or sweep's) TOML data, `network.net` named after a network SUMO ships
+    (SUMO_NETS), or relative to the file's folder `base`, becomes an absolute path."""
+    net = data.get("network", {}).get("net") if isinstance(data.get("network"), dict) else None
+    if isinstance(net, str) and net in SUMO_NETS:
+        data["network"]["net"] = str(sumo_net(net))
+    elif isinstance(net, str) and net and not Path(net).is_absolute():
+        data["network"]["net"] = str((base / net).resolve())
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file."""
     path = Path(path)
@@ -506,9 +528,7 @@ def load_scenario(path: str | Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML ({exc})") from None
-    net = data.get("network", {}).get("net") if isinstance(data.get("network"), dict) else None
-    if isinstance(net, str) and net and not Path(net).is_absolute():
-        data["network"]["net"] = str((path.parent / net).resolve())  # relative to the scenario file
+    resolve_net(data, path.parent)
     try:
         return scenario_from_dict(data)
     except ConfigError as exc:

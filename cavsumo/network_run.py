@@ -176,6 +176,10 @@ def network_trips(tripinfo: Path) -> pd.DataFrame:
     )
 
 
+def _mean(df: pd.DataFrame, column: str) -> float | None:
+    return float(df[column].mean()) if column in df and len(df) else None
+
+
 def _junction_of(record: dict, sites: list[Site]) -> str:
     lane = record.get("lane", "")
     for s in sites:
@@ -199,11 +203,15 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
     try:
         net, sites = build_sites(scenario, staging)
         origins, destinations = fringe_edges_of(net)
-        flows = trip_flows(
-            net,
-            rates_veh_h=_origin_rates(scenario, origins),
-            destinations=list(scenario.demand.destinations) or destinations,
-        )
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            flows = trip_flows(
+                net,
+                rates_veh_h=_origin_rates(scenario, origins),
+                destinations=list(scenario.demand.destinations) or destinations,
+            )
+        for w in caught:
+            _warn(str(w.message))
         flows = _plannable(flows, sites)
         crossed_by = {site.junction: junction_passages(flows, site.model, site.zones) for site in sites}
         for site in [site for site in sites if not crossed_by[site.junction]]:
@@ -341,6 +349,9 @@ def _measure(scenario, sites, controls, end, staging: Path) -> tuple[dict, dict[
         vehicles.append(v.assign(junction=site.junction))
         decisions.append(d.assign(junction=site.junction))
         gaps.append(g.assign(junction=site.junction))
+    crossed_rows = pd.concat(vehicles, ignore_index=True)
+    crossed_rows = crossed_rows[crossed_rows["crossed"].astype(bool)] if "crossed" in crossed_rows else crossed_rows
+    all_decisions = pd.concat(decisions, ignore_index=True)
     trips = network_trips(staging / "tripinfo.xml")
     done = trips[trips["finished"]]
     status = end.status
@@ -361,9 +372,15 @@ def _measure(scenario, sites, controls, end, staging: Path) -> tuple[dict, dict[
         "network_stops_mean": float(done["stops"].mean()) if len(done) else None,
         "network_fuel_mean_mg": float(done["fuel_mg"].mean()) if len(done) else None,
         "vehicles_crossed": int(sum(j["vehicles_crossed"] for j in per_junction)),
+        # over every junction passage, as a one-junction run's (docs/measures.md)
+        "mean_delay_s": _mean(crossed_rows, "delay_s"),
+        "mean_energy": _mean(crossed_rows, "energy"),
+        "decision_ms_mean": _mean(all_decisions, "wall_ms"),
         "collisions": len(crashes),
         "safety_interventions": int(sum(j["safety_interventions"] for j in per_junction)),
         "emergency_brakes": count_emergency_brakes(staging / "sumo.log"),
+        "steps": end.steps,
+        "loop_wall_s": end.wall_s,
         "sumo_version": sumo.version(),
         "cavsumo_version": cavsumo.__version__,
         "status": status,

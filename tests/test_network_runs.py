@@ -10,14 +10,13 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-import sumo
 
-from cavsumo.config import NetworkConfig, PluginConfig, RunConfig, Scenario
+from cavsumo.config import NetworkConfig, PluginConfig, RunConfig, Scenario, sumo_net
 from cavsumo.demand.trips import fringe_edges, junction_passages, trip_flows
 from cavsumo.errors import ConfigError
 from cavsumo.pipeline import run_scenario
 
-GRID6 = Path(sumo.__file__).parent / "tools" / "game" / "grid6" / "grid6.net.xml"
+GRID6 = sumo_net("grid6")
 PARAMS = {"mcts": (("iterations", 20),), "exact": (("budget_ms", 0.0),)}
 
 pytestmark = pytest.mark.sumo
@@ -77,7 +76,7 @@ def test_the_same_seed_gives_the_same_network_run(tmp_path):
 
 def test_the_command_line_runs_several_junctions(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "cavsumo", "run", "--net", str(GRID6), "--junction", "0/0", "--junction", "1/0",
+    cmd = [sys.executable, "-m", "cavsumo", "run", "--net", "grid6", "--junction", "0/0", "--junction", "1/0",
            "--duration", "90", "--out", str(out)]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
@@ -105,3 +104,34 @@ def test_bad_network_runs_are_one_line_errors_and_leave_nothing(tmp_path, networ
         run_scenario(sc, out_dir=out)
     assert type(exc.value).__module__.startswith("cavsumo")
     assert not out.exists() and not list(tmp_path.glob(".run.partial-*"))
+
+
+def test_a_sweep_of_network_runs_keeps_the_junction_tables_in_the_run_directories(tmp_path):
+    from cavsumo.api import sweep
+
+    spec = {"run": {"duration_s": 60.0}, "network": {"net": "grid6", "junctions": ["0/0", "0/1"]},
+            "sweep": {"seeds": [1], "grid": {"strategy": ["fifo", "dr"]}}}  # fmt: skip
+    df = sweep(spec, out_dir=tmp_path / "sweep", workers=2)
+    assert sorted(df["strategy"]) == ["dr", "fifo"] and set(df["status"]) == {"complete"}
+    assert "junctions" not in df.columns and (df["junctions_controlled"] == 2).all()
+    assert (df["collisions"] == 0).all() and (df["vehicles_crossed"] > 0).all()
+
+
+def test_the_network_benchmark_reports_its_ratio(tmp_path):
+    from cavsumo.bench import network
+
+    fig = network(duration_s=60.0, repeat=1, out=tmp_path / "net.csv")
+    assert fig["junctions"] == 10 and fig["bare_sumo_s"] > 0 and fig["ratio_loop"] > 0
+    assert (tmp_path / "net.csv").read_text().count("\n") == 2
+
+
+def test_a_network_run_exports_and_replays_faithfully(tmp_path):
+    run, export = tmp_path / "run", tmp_path / "export"
+    base = [sys.executable, "-m", "cavsumo"]
+    cmd = [*base, "run", "--net", "grid6", "--junctions", "0/0,0/1,gneJ10", "--duration", "60", "--out", str(run),
+           "--export", str(export)]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    check = subprocess.run([*base, "replay", str(export), "--check"], capture_output=True, text=True, timeout=300)
+    assert check.returncode == 0, check.stderr
+    assert float(check.stdout.split("max_deviation_m=")[1]) < 0.1

@@ -10,6 +10,7 @@ movement it uses at each controlled junction.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -49,7 +50,8 @@ def trip_flows(
 ) -> list[Flow]:
     """One flow per reachable (origin, destination) pair; `rates_veh_h` per origin edge."""
     net = sumolib.net.readNet(str(net_path), withInternal=False)
-    flows = []
+    flows: list[Flow] = []
+    stranded: list[str] = []  # origins that reach no destination
     for origin, rate in sorted(rates_veh_h.items()):
         if not net.hasEdge(origin):
             raise ConfigError(f"demand.origins: no edge {origin!r} in {net_path}")
@@ -67,11 +69,18 @@ def trip_flows(
             if path:
                 routes.append((dest, tuple(e.getID() for e in path)))
         if not routes:
-            raise NetworkError(f"demand: no destination can be reached from origin {origin!r}")
+            stranded.append(origin)
+            continue
         for dest, edges in routes:
             flows.append(Flow(f"{origin}__{dest}", "", edges[-1], "", edges, rate / 3600.0 / len(routes)))
+    if stranded:
+        warnings.warn(
+            f"demand: {len(stranded)} origin(s) reach no destination and get no trips: {', '.join(stranded[:5])}"
+            + (" ..." if len(stranded) > 5 else ""),
+            stacklevel=2,
+        )
     if not flows:
-        raise ConfigError("the demand has no flow: every origin rate is 0")
+        raise NetworkError("the demand has no trip: no origin with a rate > 0 reaches a destination")
     return flows
 
 

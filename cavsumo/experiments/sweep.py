@@ -43,7 +43,7 @@ from typing import Any
 
 import pandas as pd
 
-from cavsumo.config import Scenario, dump_scenario, overrides, scenario_from_dict
+from cavsumo.config import Scenario, dump_scenario, overrides, resolve_net, scenario_from_dict
 from cavsumo.errors import EXIT_UNSAFE, ConfigError
 
 # summary fields that measure the machine, not the simulation (differ between reruns)
@@ -129,6 +129,7 @@ def load_sweep(
 
     path = Path(path)
     data = _read_toml(path, "sweep")
+    resolve_net(data, path.parent)
     spec = data.pop("sweep", None)
     if profile is not None:
         data = profile.under(data)
@@ -194,7 +195,11 @@ def _complete(run_dir: Path) -> dict | None:
         summary = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError):
         return None
-    return summary if summary.get("status") in FINISHED else None
+    if summary.get("status") not in FINISHED:
+        return None
+    # results.csv holds one number or text per column: a network run's per-junction table stays
+    # in its summary.json
+    return {k: v for k, v in summary.items() if not isinstance(v, (list, dict))}
 
 
 def run_one(config_path: str, run_dir: str) -> dict:

@@ -149,7 +149,7 @@ def summarise(
 ) -> dict:
     """The per-run numbers of summary.json (means over crossed CAVs; each defined in
     `cavsumo.metrics.definitions.MEASURES`)."""
-    crossed = vehicles[vehicles["crossed"]]
+    crossed = vehicles[vehicles["crossed"].astype(bool)]  # (an empty column is object dtype: not a mask)
     err = crossed["arrival_error_s"].abs().to_numpy()
     tt = crossed["travel_time_s"].to_numpy()
     margin = (gaps["gap_s"] - gaps["required_s"]).to_numpy() if len(gaps) else np.array([])

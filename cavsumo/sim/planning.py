@@ -253,6 +253,8 @@ class Planner:
     def control(self, t: float, dt: float) -> None:
         """Set every CAV's speed for the next step (through the safety monitor), watching the
         rear-end gaps on the way."""
+        if not self.tracker.active and not self.tracker.exiting:
+            return
         set_speed = sumo.vehicle.setSpeed
         get_speed = sumo.vehicle.getSpeed
         safe_speed = self.safety.safe_speed

@@ -26,7 +26,7 @@ from cavsumo.sim.planning import Planner
 from cavsumo.sim.point_queue import PointQueue
 from cavsumo.sim.records import RunRecord
 from cavsumo.sim.safety import SafetyMonitor
-from cavsumo.sim.tracker import ZoneTracker
+from cavsumo.sim.tracker import ZoneTracker, vanished_now
 from cavsumo.strategies.base import Strategy
 
 __all__ = ["INTERRUPTED", "Interrupts", "JunctionControl", "LoopOutcome", "RunRecord", "Runner", "simulate"]
@@ -111,11 +111,13 @@ class JunctionControl:
         self.period = strategy.period_s
         self.next_period = self.period if self.period else math.inf
 
-    def step(self, t: float, dt: float) -> bool:
-        """One step at time t (the state SUMO just computed); True when a CAV left the junction."""
+    def step(self, t: float, dt: float, departed: tuple[str, ...], gone: set[str]) -> bool:
+        """One step at time t (the state SUMO just computed; `departed` and `gone`: SUMO's
+        insertions and removals this step); True when a CAV left the junction."""
         tracker, planner, queue, period = self.tracker, self.planner, self.point_queue, self.period
-        tracker.drop_vanished()
-        new = tracker.arrivals(t)
+        if gone:
+            tracker.drop_vanished(gone)
+        new = tracker.arrivals(t, departed)
         if queue is not None and new:
             queue.entered(new, t)
         crossed = tracker.measure(t, dt, new)
@@ -201,6 +203,7 @@ def simulate(
     if interrupts.hit:  # Ctrl-C while SUMO started: nothing measured, nothing to keep
         sumo.close()
         raise KeyboardInterrupt
+    simulation = sumo.simulation
     wall0 = time.perf_counter()
     steps = 0
     pending = 0
@@ -214,8 +217,10 @@ def simulate(
                 sumo.step()
                 steps += 1
                 t = k * dt  # the state just read is the FCD state of time k*dt (docs/design.md "Step timing")
+                departed = simulation.getDepartedIDList()
+                gone = vanished_now()
                 for control in controls:
-                    if control.step(t, dt) and not crossed:
+                    if control.step(t, dt, departed, gone) and not crossed:
                         crossed = True
                         checkpoint("loop")
         finally:  # the loop is over: a Ctrl-C from here only sets interrupts.hit

@@ -30,6 +30,11 @@ def interpolate(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: f
     return t_prev + min(max(tau, 0.0), dt)
 
 
+def vanished_now() -> set[str]:
+    """The vehicles SUMO removed (route end) or started teleporting this step."""
+    return set(sumo.simulation.getArrivedIDList()) | set(sumo.simulation.getStartingTeleportIDList())
+
+
 class ZoneTracker:
     """The CAVs of one run: pending (inserted, not in the zone), active (controlled), exiting
     (past the junction, holding the crossing speed) and done (measured)."""
@@ -145,9 +150,10 @@ class ZoneTracker:
             self.claimed.add(vid)
         return rec
 
-    def arrivals(self, t: float) -> list[str]:
-        """Note new insertions and take control of the CAVs that reached their zone this step."""
-        for vid in sumo.simulation.getDepartedIDList():
+    def arrivals(self, t: float, departed: tuple[str, ...] | None = None) -> list[str]:
+        """Note new insertions (`departed`: SUMO's list this step, read once for every junction)
+        and take control of the CAVs that reached their zone this step."""
+        for vid in sumo.simulation.getDepartedIDList() if departed is None else departed:
             self._depart(vid)
         if not self.pending:
             return []
@@ -176,6 +182,8 @@ class ZoneTracker:
     def measure(self, t: float, dt: float, new: list[str]) -> bool:
         """Read every controlled CAV's state at `t` and update its measurements; True when a CAV
         left the junction this step (it keeps its crossing speed to its route's end)."""
+        if not self.active:
+            return False
         V = sumo.vehicle
         get_distance, get_speed, get_fuel = V.getDistance, V.getSpeed, V.getFuelConsumption
         vlen = self.setup.sc.vehicle.length_m
@@ -255,10 +263,12 @@ class ZoneTracker:
             self.claimed.discard(vid)
         return r
 
-    def drop_vanished(self) -> None:
+    def drop_vanished(self, gone: set[str] | None = None) -> None:
         """CAVs that SUMO removed while controlled (route end, teleport, another client) end their
-        tracking here and are counted, instead of failing the run at the next getter."""
-        gone = set(sumo.simulation.getArrivedIDList()) | set(sumo.simulation.getStartingTeleportIDList())
+        tracking here and are counted, instead of failing the run at the next getter. `gone`:
+        SUMO's arrived and teleporting vehicles this step (read once for every junction)."""
+        if gone is None:
+            gone = vanished_now()
         for vid in gone:
             if vid in self.active:
                 r = self.finish(vid)

@@ -52,12 +52,12 @@ def _bare_sumo(net: Path, routes: Path, out_dir: Path, scenario: Scenario) -> fl
     return time.perf_counter() - t0
 
 
-def overhead(*, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3, out: Path | None = None) -> dict:
-    """Wall time of bare SUMO vs cavsumo FIFO + analytic on identical demand."""
+def _timed_runs(sc: Scenario, repeat: int, *, also=None):
+    """`repeat` runs of `sc`, each followed by bare SUMO on its net and routes (and `also`, a
+    further timing from the run): the wall times (total, loop, bare, also) and the last summary."""
     from cavsumo.pipeline import run_scenario
 
-    sc = Scenario(run=RunConfig(duration_s=duration_s, seed=1), demand=DemandConfig(rates_veh_h=(rate,) * 4))
-    bare, free, full, loop = [], [], [], []
+    full, loop, bare, extra = [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for k in range(repeat):
@@ -67,8 +67,21 @@ def overhead(*, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3
             bare_dir = tmp / f"bare{k}"
             bare_dir.mkdir()
             bare.append(_bare_sumo(res.out_dir / "net.xml", res.out_dir / "routes.rou.xml", bare_dir, sc))
-            free_routes = _free_flow_routes(res.out_dir / "routes.rou.xml", bare_dir / "free.rou.xml")
-            free.append(_bare_sumo(res.out_dir / "net.xml", free_routes, bare_dir, sc))
+            if also is not None:
+                extra.append(also(res, bare_dir))
+    return full, loop, bare, extra, res.summary
+
+
+def overhead(*, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3, out: Path | None = None) -> dict:
+    """Wall time of bare SUMO vs cavsumo FIFO + analytic on identical demand."""
+
+    sc = Scenario(run=RunConfig(duration_s=duration_s, seed=1), demand=DemandConfig(rates_veh_h=(rate,) * 4))
+
+    def free_flow(res, bare_dir: Path) -> float:
+        free_routes = _free_flow_routes(res.out_dir / "routes.rou.xml", bare_dir / "free.rou.xml")
+        return _bare_sumo(res.out_dir / "net.xml", free_routes, bare_dir, sc)
+
+    full, loop, bare, free, _ = _timed_runs(sc, repeat, also=free_flow)
     fig = {
         "rate_veh_h": float(rate),
         "duration_s": float(duration_s),
@@ -96,27 +109,17 @@ def network(
     """Wall time of a network run with every junction controlled vs bare SUMO on the same
     signal-free network and routes (right-before-left junctions, no control)."""
     from cavsumo.config import NetworkConfig, PluginConfig, sumo_net
-    from cavsumo.pipeline import run_scenario
 
     net = Path(net) if net else sumo_net("grid6")
     sc = Scenario(
         run=RunConfig(duration_s=duration_s, seed=1), network=NetworkConfig(net=str(net), junctions=("all",))
     ).replace(strategy=PluginConfig(strategy), demand__rate=rate)
-    bare, full, loop = [], [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        for k in range(repeat):
-            res = run_scenario(sc, out_dir=tmp / f"cav{k}")
-            full.append(res.summary["wall_s"])
-            loop.append(res.summary["loop_wall_s"])
-            bare_dir = tmp / f"bare{k}"
-            bare_dir.mkdir()
-            bare.append(_bare_sumo(res.out_dir / "net.xml", res.out_dir / "routes.rou.xml", bare_dir, sc))
+    full, loop, bare, _, summary = _timed_runs(sc, repeat)
     fig = {
         "network": net.name,
         "strategy": strategy,
-        "junctions": res.summary["junctions_controlled"],
-        "vehicles": res.summary["vehicles_departed"],
+        "junctions": summary["junctions_controlled"],
+        "vehicles": summary["vehicles_departed"],
         "rate_veh_h": float(rate),
         "duration_s": float(duration_s),
         "bare_sumo_s": statistics.median(bare),

@@ -27,27 +27,34 @@ def _scenario(strategy: str = "fifo", *, duration: float = 240.0, rate: float = 
     return sc.replace(strategy=PluginConfig(strategy, PARAMS.get(strategy, ())), demand__rate=rate)
 
 
+NETWORKS = {"grid6": (10, 300.0), "ingolstadt": (1, 200.0)}  # junctions controlled (the scan's accepted), rate
+
+
 @pytest.mark.parametrize("strategy", ["fifo", "modified-fifo", "dr", "mcts", "exact"])
-def test_every_grid6_junction_coordinated_without_a_collision(tmp_path, strategy):
-    res = run_scenario(_scenario(strategy, junctions=("all",)), out_dir=tmp_path / "run")
+@pytest.mark.parametrize("name", list(NETWORKS))
+def test_every_accepted_junction_coordinated_for_600_s_without_a_collision(tmp_path, name, strategy):
+    controlled, rate = NETWORKS[name]
+    sc = _scenario(strategy, duration=600.0, rate=rate, junctions=("all",)).replace(network__net=str(sumo_net(name)))
+    res = run_scenario(sc, out_dir=tmp_path / "run")
     s = res.summary
     assert s["status"] == "complete" and s["collisions"] == 0
-    assert s["junctions_controlled"] == 10 and len(s["junctions"]) == 10
+    assert s["junctions_controlled"] == controlled and len(s["junctions"]) == controlled
     assert all(j["vehicles_crossed"] > 0 and j["collisions"] == 0 for j in s["junctions"])
     assert all(j["vehicles_uncontrolled"] == 0 and j["vehicles_lost"] == 0 for j in s["junctions"])
-    assert s["vehicles_departed"] > 50 and s["throughput_veh_h"] > 0
+    assert s["vehicles_departed"] > 100 and s["throughput_veh_h"] > 0
     assert s["network_travel_time_p95_s"] >= s["network_travel_time_mean_s"] > 0
     # every CAV that finished its trip was planned by each junction its route crosses, once per passage
     trips = pd.read_csv(res.out_dir / "trips.csv")
-    vehicles = pd.read_csv(res.out_dir / "vehicles.csv")
-    planned = vehicles.groupby(["vehicle_id", "junction"]).size()
+    planned = pd.read_csv(res.out_dir / "vehicles.csv").groupby(["vehicle_id", "junction"]).size()
     net = res.out_dir / "net.xml"
-    flows = {f.route_id: f for f in trip_flows(net, rates_veh_h=dict.fromkeys(fringe_edges_of(net)[0], 300.0),
-                                                destinations=fringe_edges_of(net)[1])}  # fmt: skip
+    origins, destinations = fringe_edges_of(net)
+    flows = {
+        f.route_id: f for f in trip_flows(net, rates_veh_h=dict.fromkeys(origins, rate), destinations=destinations)
+    }
     from cavsumo.network_run import build_sites
 
     (tmp_path / "again").mkdir()
-    _, sites = build_sites(_scenario(junctions=("all",)), tmp_path / "again")
+    _, sites = build_sites(sc, tmp_path / "again")
     checked = 0
     for vid in trips.loc[trips["finished"], "vehicle"]:
         route = vid.rsplit(".", 1)[0]
@@ -57,7 +64,6 @@ def test_every_grid6_junction_coordinated_without_a_collision(tmp_path, strategy
                 assert planned.get((vid, site.junction), 0) == passes, (vid, site.junction)
                 checked += 1
     assert checked > 100
-    assert (res.out_dir / "config.toml").exists() and (res.out_dir / "summary.json").exists()
 
 
 def fringe_edges_of(net: Path):

@@ -300,7 +300,8 @@ class Planner:
                     leader_speed=lead_v,
                     limits=r.limits,
                 )
-                set_speed(vid, safe_speed(vid, r.speed, max(0.0, r.speed + u * dt), dt, t))
+                wanted = max(0.0, r.speed + u * dt)
+                set_speed(vid, safe_speed(vid, r.speed, wanted, dt, t, to_line=dist, path_length=r.path_length))
                 prev = r
 
 

@@ -2,7 +2,9 @@
 gaps it watches (docs/controllers.md "The last line of defence").
 
 Every speed goes through `safe_speed`: a CAV may never go faster than lets it stop behind
-whatever is ahead on its route if that one brakes fully. With a sound plan it never cuts;
+whatever is ahead on its route if that one brakes fully, and it does not enter the junction
+while a standing queue leaves no room behind it past the junction (a network run's spillback
+from a downstream junction: "don't block the box"). With a sound plan it never cuts;
 each cut is counted (`interventions`). The rear-end gaps of same-lane CAVs are compared with
 a time-gap barrier (the CBF-QP's, or 1.8 s for other controllers) and their minimum kept.
 """
@@ -21,6 +23,7 @@ BARRIER_TOL_M = 0.05
 SAFETY_MARGIN_M = 0.05
 SAFETY_LOOKAHEAD_M = 200.0
 SAFETY_LOG_MAX = 1000  # cuts kept in the record (all are counted)
+STANDING_MPS = 0.5  # a vehicle ahead slower than this past the junction is a standing queue
 
 
 class SafetyMonitor:
@@ -45,9 +48,21 @@ class SafetyMonitor:
         if barrier < -BARRIER_TOL_M:
             self.barrier_violations += 1
 
-    def safe_speed(self, vid: str, speed: float, wanted: float, dt: float, t: float) -> float:
+    def safe_speed(
+        self,
+        vid: str,
+        speed: float,
+        wanted: float,
+        dt: float,
+        t: float,
+        *,
+        to_line: float | None = None,
+        path_length: float = 0.0,
+    ) -> float:
         """`wanted`, or less so that the CAV can still stop behind whatever vehicle is ahead on its
-        route (controlled or not) if that one brakes fully."""
+        route (controlled or not) if that one brakes fully. Before the junction (`to_line`: its
+        distance to the stop line, `path_length`: its path through the junction) a CAV whose exit
+        is blocked by a standing queue stops at the line instead of entering the junction."""
         found = sumo.vehicle.getLeader(vid, SAFETY_LOOKAHEAD_M)
         if not found or not found[0]:
             return wanted
@@ -56,6 +71,11 @@ class SafetyMonitor:
         a_min = self.setup.sc.vehicle.a_min
         b = -a_min
         v_lead = sumo.vehicle.getSpeed(leader)
+        if to_line is not None and v_lead < STANDING_MPS and gap > to_line:
+            veh = self.setup.sc.vehicle
+            room = gap - to_line - path_length  # behind the standing vehicle, past the junction
+            if room < veh.length_m + veh.min_gap_m and to_line >= speed * speed / (2 * b) - 0.5:
+                gap, v_lead = to_line - SAFETY_MARGIN_M, 0.0  # do not block the junction: stop at the line
         # largest v' with gap - (v + v')/2 dt + v_lead^2 / 2b >= v'^2 / 2b (ballistic step, then full braking)
         c = gap - speed * dt / 2 + v_lead * v_lead / (2 * b)
         disc = (b * dt / 2) ** 2 + 2 * b * max(c, 0.0)

@@ -17,6 +17,8 @@ from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
 from cavsumo.sim.records import APPROACH, DONE, JUNCTION, Passage, Pending, Tracked, TrajectoryRow
 
+SLOWED_MPS = 0.5  # a CAV in the junction this much below its crossing speed is off its schedule
+
 
 def interpolate(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: float, target: float) -> float:
     """Time within a ballistic step at which position reaches `target`."""
@@ -292,9 +294,15 @@ class ZoneTracker:
 
     def on_my_path(self, vid: str, leader: str) -> bool:
         """Whether `leader` is on vid's own lanes (SUMO also reports foes approaching a merge on
-        other internal lanes of the junction as leaders; those are kept apart by the schedule)."""
+        other internal lanes of the junction as leaders; those are kept apart by the schedule,
+        unless the foe has been slowed down in the junction)."""
         lane = sumo.vehicle.getLaneID(leader)
         if lane not in self.setup.junction_lanes:
             return True
         r = self.active.get(vid) or self.exiting.get(vid)
-        return r is not None and lane in self.setup.model.movements[r.movement].via
+        if r is not None and lane in self.setup.model.movements[r.movement].via:
+            return True
+        # a foe slowed down inside the junction (by a slow vehicle past it, in a network run) no longer
+        # keeps the schedule's headway: it counts as ahead on the path it merges into
+        lead = self.active.get(leader)
+        return lead is not None and lead.phase == JUNCTION and lead.speed < lead.vc - SLOWED_MPS

@@ -53,7 +53,7 @@ def test_an_unconstrained_queue_collides_and_the_run_says_so(tmp_path, monkeypat
         return energy_optimal(**kw)
 
     monkeypatch.setattr(analytic, "follow_plan", unconstrained)
-    monkeypatch.setattr(safety.SafetyMonitor, "safe_speed", lambda self, vid, speed, wanted, dt, t: wanted)
+    monkeypatch.setattr(safety.SafetyMonitor, "safe_speed", lambda self, vid, speed, wanted, dt, t, **kw: wanted)
     out = tmp_path / "run"
     code = main(["run", "--rate", "800", "--duration", "300", "--seed", "1", "--out", str(out)])
     err = capsys.readouterr().err
@@ -79,7 +79,7 @@ def test_sweeps_keep_unsafe_runs_and_the_report_flags_them(tmp_path, monkeypatch
     fifo = next(d for d in runs.iterdir() if d.is_dir() and load_scenario(d / "config.toml").strategy.name == "fifo")
     # the same member once more, without the rear-end constraint and the safety check: it collides
     monkeypatch.setattr(analytic, "follow_plan", lambda plan, *, leader, spacing, **kw: energy_optimal(**kw))
-    monkeypatch.setattr(safety.SafetyMonitor, "safe_speed", lambda self, vid, speed, wanted, dt, t: wanted)
+    monkeypatch.setattr(safety.SafetyMonitor, "safe_speed", lambda self, vid, speed, wanted, dt, t, **kw: wanted)
     assert main(["run", "--scenario", str(fifo / "config.toml"), "--out", str(fifo), "--force"]) == EXIT_UNSAFE
     monkeypatch.undo()
     capsys.readouterr()

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import shutil
 import sys
 import time
 import warnings
@@ -212,8 +213,8 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
             )
         for w in caught:
             _warn(str(w.message))
-        flows = _plannable(flows, sites)
         crossed_by = {site.junction: junction_passages(flows, site.model, site.zones) for site in sites}
+        flows, crossed_by = _plannable(flows, crossed_by)
         for site in [site for site in sites if not crossed_by[site.junction]]:
             _warn(f"junction {site.junction}: no trip of the demand crosses it")
         sites = [site for site in sites if crossed_by[site.junction]]
@@ -272,8 +273,6 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
             (staging / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
             commit_out_dir(staging, out_dir)
     except BaseException:
-        import shutil
-
         shutil.rmtree(staging, ignore_errors=True)
         raise
     if summary["status"] == "partial":
@@ -283,23 +282,21 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
     return RunResult(out_dir, tables["vehicles.csv"], tables["decisions.csv"], summary, tables["headways.csv"])
 
 
-def _plannable(flows, sites: list[Site]):
-    """The trips every controlled junction on their route can plan: a passage by a movement the
-    junction does not model would cross it uncontrolled among controlled CAVs, so such a route
-    is left out (a route may cross a junction twice: turn bans make some paths loop round a block)."""
-    keep = [
-        f
-        for f in flows
-        if all(p.turn for site in sites for p in junction_passages([f], site.model, site.zones).get(f.route_id, ()))
-    ]
-    if len(keep) < len(flows):
+def _plannable(flows, crossed_by: dict[str, dict]) -> tuple[list, dict[str, dict]]:
+    """The trips every controlled junction on their route can plan (and each junction's passages
+    of them): a passage by a movement the junction does not model would cross it uncontrolled
+    among controlled CAVs, so such a route is left out (a route may cross a junction twice: turn
+    bans make some paths loop round a block)."""
+    bad = {route for passages in crossed_by.values() for route, ps in passages.items() if not all(p.turn for p in ps)}
+    if bad:
         _warn(
-            f"{len(flows) - len(keep)} of {len(flows)} origin-destination routes cross a controlled junction by a "
+            f"{len(bad)} of {len(flows)} origin-destination routes cross a controlled junction by a "
             "movement it does not model: left out of the demand"
         )
-    if not keep:
+    if len(bad) == len(flows):
         raise NetworkError("no origin-destination route can be planned by every junction it crosses")
-    return keep
+    keep = [f for f in flows if f.route_id not in bad]
+    return keep, {j: {r: ps for r, ps in passages.items() if r not in bad} for j, passages in crossed_by.items()}
 
 
 def _depart_lanes(flows, sites: list[Site], crossed_by: dict) -> dict[str, int]:

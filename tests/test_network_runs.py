@@ -6,14 +6,14 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import pandas as pd
 import pytest
 
 from cavsumo.config import NetworkConfig, PluginConfig, RunConfig, Scenario, sumo_net
-from cavsumo.demand.trips import fringe_edges, junction_passages, trip_flows
+from cavsumo.demand.trips import junction_passages, trip_flows
 from cavsumo.errors import ConfigError
+from cavsumo.network_run import build_sites, fringe_edges_of
 from cavsumo.pipeline import run_scenario
 
 GRID6 = sumo_net("grid6")
@@ -51,7 +51,6 @@ def test_every_accepted_junction_coordinated_for_600_s_without_a_collision(tmp_p
     flows = {
         f.route_id: f for f in trip_flows(net, rates_veh_h=dict.fromkeys(origins, rate), destinations=destinations)
     }
-    from cavsumo.network_run import build_sites
 
     (tmp_path / "again").mkdir()
     _, sites = build_sites(sc, tmp_path / "again")
@@ -64,12 +63,6 @@ def test_every_accepted_junction_coordinated_for_600_s_without_a_collision(tmp_p
                 assert planned.get((vid, site.junction), 0) == passes, (vid, site.junction)
                 checked += 1
     assert checked > 100
-
-
-def fringe_edges_of(net: Path):
-    import sumolib
-
-    return fringe_edges(sumolib.net.readNet(str(net)))
 
 
 def test_the_same_seed_gives_the_same_network_run(tmp_path):

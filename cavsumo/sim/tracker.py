@@ -152,10 +152,10 @@ class ZoneTracker:
             self.claimed.add(vid)
         return rec
 
-    def arrivals(self, t: float, departed: tuple[str, ...] | None = None) -> list[str]:
+    def arrivals(self, t: float, departed: tuple[str, ...]) -> list[str]:
         """Note new insertions (`departed`: SUMO's list this step, read once for every junction)
         and take control of the CAVs that reached their zone this step."""
-        for vid in sumo.simulation.getDepartedIDList() if departed is None else departed:
+        for vid in departed:
             self._depart(vid)
         if not self.pending:
             return []
@@ -265,12 +265,10 @@ class ZoneTracker:
             self.claimed.discard(vid)
         return r
 
-    def drop_vanished(self, gone: set[str] | None = None) -> None:
+    def drop_vanished(self, gone: set[str]) -> None:
         """CAVs that SUMO removed while controlled (route end, teleport, another client) end their
         tracking here and are counted, instead of failing the run at the next getter. `gone`:
         SUMO's arrived and teleporting vehicles this step (read once for every junction)."""
-        if gone is None:
-            gone = vanished_now()
         for vid in gone:
             if vid in self.active:
                 r = self.finish(vid)

@@ -439,10 +439,16 @@ def _fmt(v: Any, spec: str = ".3f") -> str:
 
 
 def _print_network_summary(s: dict, out_dir: Path) -> None:
-    """A network run: the totals, then a line per junction."""
+    """A network run: the totals, then a line per junction (with its strategy / controller when
+    `[network.site]` gives some junctions their own)."""
     fmt = _fmt
+    own = {j["junction"]: f"{j['strategy']} / {j['controller']}" for j in s["junctions"] if "strategy" in j}
+    mixed = len(set(own.values())) > 1 or s.get("per_junction", False)
     rows = [
-        ("strategy / controller", f"{s['strategy']} / {s['controller']}"),
+        (
+            "strategy / controller",
+            f"{s['strategy']} / {s['controller']}" + (" (default; per junction below)" if mixed else ""),
+        ),
         ("seed, simulated time", f"{s['seed']}, {s['duration_s']:g} s"),
         ("junctions controlled", f"{s['junctions_controlled']} of {s['network']}"),
         ("vehicles departed / throughput (veh/h)", f"{s['vehicles_departed']} / {fmt(s['throughput_veh_h'], '.0f')}"),
@@ -457,10 +463,13 @@ def _print_network_summary(s: dict, out_dir: Path) -> None:
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"{k:<{width}}  {v}")
-    print("junction  crossed  mean delay (s)  crossing speed (m/s)  collisions  safety interventions")
+    plugins = max([len("strategy / controller"), *map(len, own.values())]) if mixed else 0
+    head = f"{'strategy / controller':<{plugins}}  " if mixed else ""
+    print(f"junction  {head}crossed  mean delay (s)  crossing speed (m/s)  collisions  safety interventions")
     for j in s["junctions"]:
+        cell = f"{own.get(j['junction'], '-'):<{plugins}}  " if mixed else ""
         print(
-            f"{j['junction']:<8}  {j['vehicles_crossed']:>7}  {fmt(j['mean_delay_s'], '>14.3f')}  "
+            f"{j['junction']:<8}  {cell}{j['vehicles_crossed']:>7}  {fmt(j['mean_delay_s'], '>14.3f')}  "
             f"{j['crossing_speed']:>20g}  {j['collisions']:>10}  {j['safety_interventions']:>20}"
         )
     print(f"results: {out_dir}  (each number defined, with its unit, in docs/measures.md)")

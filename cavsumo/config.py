@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -78,6 +79,8 @@ class NetworkConfig:
     )
     # several junctions of `net` at once (docs/networks.md); ["all"]: every candidate that can be controlled
     junctions: tuple[str, ...] = ()
+    # network runs: a strategy and/or controller of its own for some junctions (`[network.site.<id>]`)
+    site: tuple[SiteConfig, ...] = ()
 
     @property
     def custom(self) -> bool:
@@ -124,6 +127,24 @@ class NetworkConfig:
             '"all" stands alone (every junction that can be controlled)',
         )
         _check(not ((self.junction or self.lonlat) and not self.net), "network", "junction and lonlat need a net")
+        _check(
+            all(isinstance(s, SiteConfig) for s in self.site)
+            and len({s.junction for s in self.site}) == len(self.site),
+            "network.site",
+            "must be one SiteConfig per junction id",
+        )
+        object.__setattr__(self, "site", tuple(sorted(self.site, key=lambda s: s.junction)))  # one order: one value
+        _check(
+            not self.site or bool(self.junctions),
+            "network.site",
+            "a strategy or controller per junction needs a network run (network.junctions)",
+        )
+        for s in self.site:
+            _check(
+                self.junctions == ("all",) or s.junction in self.junctions,
+                f"network.site.{s.junction}",
+                f"junction {s.junction!r} is not among network.junctions ({', '.join(self.junctions)})",
+            )
 
         for name, length in (
             ("zone_length_m", self.zone_length_m),
@@ -312,6 +333,28 @@ class PluginConfig:
         return dict(self.params)
 
 
+@dataclass(frozen=True)
+class SiteConfig:
+    """One junction of a network run with its own strategy and/or controller
+    (`[network.site.<junction>]`); None: the scenario's `[strategy]` / `[controller]`."""
+
+    junction: str
+    strategy: PluginConfig | None = None
+    controller: PluginConfig | None = None
+
+    def __post_init__(self) -> None:
+        where = f"network.site.{self.junction}"
+        _check(isinstance(self.junction, str) and bool(self.junction), "network.site", "junction ids must be strings")
+        for kind in ("strategy", "controller"):
+            plugin = getattr(self, kind)
+            _check(
+                plugin is None or (isinstance(plugin, PluginConfig) and isinstance(plugin.name, str) and plugin.name),
+                f"{where}.{kind}",
+                f"must be a PluginConfig with a name, got {plugin!r}",
+            )
+        _check(self.strategy is not None or self.controller is not None, where, "give a strategy and/or a controller")
+
+
 def _strategy_default() -> PluginConfig:
     return PluginConfig("fifo")
 
@@ -422,6 +465,8 @@ _SECTIONS = {
 def _coerce(value: Any, hint: Any, where: str) -> Any:
     """Check a TOML value against a dataclass field type (ints accepted for floats)."""
     text = str(hint)
+    if hint == tuple[SiteConfig, ...]:
+        return _sites(value, where)
     if text.startswith("tuple[tuple[str"):
         if value == []:
             return ()
@@ -466,12 +511,16 @@ def _section(cls: type, data: Any, name: str) -> Any:
     return cls(**kwargs)
 
 
-def _plugin(data: Any, name: str, default: PluginConfig) -> PluginConfig:
+def _plugin(data: Any, name: str, default: PluginConfig | None) -> PluginConfig:
+    """A plug-in given by name or as a table of `name` and its parameters (`name` defaults to
+    `default`'s; without a default it is required)."""
     if isinstance(data, str):
+        _check(bool(data), name, "must be a plug-in name, got ''")
         return PluginConfig(data)
-    _check(isinstance(data, dict), name, "must be a table with a 'name' key")
+    _check(isinstance(data, dict), name, "must be a name or a table with a 'name' key")
     data = dict(data)
-    plugin_name = data.pop("name", default.name)
+    _check("name" in data or default is not None, f"{name}.name", "missing (the plug-in's registry name)")
+    plugin_name = data.pop("name", default.name if default is not None else "")
     _check(isinstance(plugin_name, str), f"{name}.name", f"must be a string, got {plugin_name!r}")
     for key, value in data.items():
         _check(
@@ -480,6 +529,36 @@ def _plugin(data: Any, name: str, default: PluginConfig) -> PluginConfig:
             f"must be a number, boolean or string, got {value!r}",
         )
     return PluginConfig(plugin_name, tuple(sorted(data.items())))
+
+
+def _sites(value: Any, where: str) -> tuple[SiteConfig, ...]:
+    """`[network.site.<junction>]` tables: `strategy` and/or `controller`, each a name or a
+    table of `name` and the plug-in's parameters."""
+    if value == []:
+        return ()
+    _check(
+        isinstance(value, dict), where, f"must be a table of junction id = {{ strategy, controller }}, got {value!r}"
+    )
+    out = []
+    for junction, table in value.items():
+        here = f"{where}.{junction}"
+        _check(isinstance(table, dict), here, f"must be a table with strategy and/or controller, got {table!r}")
+        for key in table:
+            _check(key in ("strategy", "controller"), f"{here}.{key}", "unknown key (known: strategy, controller)")
+        out.append(SiteConfig(str(junction), **{k: _plugin(v, f"{here}.{k}", None) for k, v in table.items()}))
+    return tuple(sorted(out, key=lambda s: s.junction))
+
+
+def _site_tables(sites: tuple[SiteConfig, ...]) -> dict[str, Any]:
+    """`network.site` as TOML-ready tables (each plug-in as `name` plus its parameters)."""
+    return {
+        s.junction: {
+            kind: {"name": plugin.name, **dict(plugin.params)}
+            for kind in ("strategy", "controller")
+            if (plugin := getattr(s, kind)) is not None
+        }
+        for s in sites
+    }
 
 
 def scenario_from_dict(data: dict[str, Any]) -> Scenario:
@@ -540,7 +619,9 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name in _SECTIONS:
         section = dataclasses.asdict(getattr(scenario, name))
-        out[name] = {k: _plain(v) for k, v in section.items()}
+        out[name] = {k: _plain(v) for k, v in section.items() if not (name == "network" and k == "site")}
+    if scenario.network.site:  # only when given: every other config.toml (and sweep run id) stays as it was
+        out["network"]["site"] = _site_tables(scenario.network.site)
     for name in ("strategy", "controller"):
         plugin: PluginConfig = getattr(scenario, name)
         out[name] = {"name": plugin.name, **dict(plugin.params)}
@@ -573,14 +654,23 @@ def overrides(scenario: Scenario, items: Iterable[tuple[str, Any]], *, where: st
     """The scenario with every (key, value) of `items` set, in order, validated by the dataclasses:
     `strategy`, `controller` (names; a new name drops the old one's parameters, the same name
     keeps them), `strategy.<param>`, `controller.<param>`, `<section>.<field>`, `demand.rate`
-    (all four approaches). A section is validated once with all its new fields, so fields that
-    constrain each other (vehicle.v_max and vehicle.entry_speed) change together. The one
-    override function of the CLI, sweeps and the Python API; `where` prefixes errors."""
+    (all four approaches), and one junction's plug-ins of a network run as
+    `network.site.<junction>.strategy` (or `.controller`, the same rules) and
+    `network.site.<junction>.strategy.<param>`. A section is validated once with all its new
+    fields, so fields that constrain each other (vehicle.v_max and vehicle.entry_speed, or
+    network.junctions and network.site) change together. The one override function of the CLI,
+    sweeps and the Python API; `where` prefixes errors."""
     plugins = {"strategy": scenario.strategy, "controller": scenario.controller}
     fields: dict[str, dict[str, Any]] = {}
+    sites: dict[str, SiteConfig] | None = None  # network.site, once an item changes it
     for key, value in items:
         section, _, name = key.partition(".")
-        if key in plugins:
+        if key == "network.site":
+            sites = {s.junction: s for s in _sites(value, f"{where}.{key}")}
+        elif key.startswith("network.site."):
+            sites = {s.junction: s for s in scenario.network.site} if sites is None else sites
+            _site_override(sites, key, value, where)
+        elif key in plugins:
             if not isinstance(value, str):
                 raise ConfigError(f"{where}.{key}: values must be names, got {value!r}")
             current = plugins[key]
@@ -603,6 +693,34 @@ def overrides(scenario: Scenario, items: Iterable[tuple[str, Any]], *, where: st
                 f"{where}: unknown key {key!r} (use strategy, controller, strategy.<param>, <section>.<field>, "
                 "demand.rate)"
             )
+    if sites is not None:
+        fields.setdefault("network", {})["site"] = tuple(sites.values())
     changes: dict[str, Any] = {s: dataclasses.replace(getattr(scenario, s), **f) for s, f in fields.items()}
     changes.update({k: v for k, v in plugins.items() if v != getattr(scenario, k)})
     return dataclasses.replace(scenario, **changes) if changes else scenario
+
+
+def _site_override(sites: dict[str, SiteConfig], key: str, value: Any, where: str) -> None:
+    """Apply `network.site.<junction>.strategy[.<param>]` (or `.controller`) to `sites`."""
+    match = re.fullmatch(r"network\.site\.(.+)\.(strategy|controller)(?:\.([^.]+))?", key)
+    if match is None:
+        raise ConfigError(f"{where}.{key}: use network.site.<junction>.strategy (or .controller), or .strategy.<param>")
+    junction, kind, param = match.groups()
+    site = sites.get(junction)
+    current: PluginConfig | None = getattr(site, kind) if site is not None else None
+    if param is None:
+        if not isinstance(value, str) or not value:
+            raise ConfigError(f"{where}.{key}: values must be names, got {value!r}")
+        plugin = PluginConfig(value, current.params if current is not None and current.name == value else ())
+    else:
+        if current is None:
+            raise ConfigError(f"{where}.{key}: name the plug-in first (network.site.{junction}.{kind})")
+        _check(
+            isinstance(value, (int, float, bool, str)),
+            f"{where}.{key}",
+            f"must be a number, boolean or string, got {value!r}",
+        )
+        plugin = PluginConfig(current.name, tuple(sorted({**current.param_dict(), param: value}.items())))
+    sites[junction] = (
+        SiteConfig(junction, **{kind: plugin}) if site is None else dataclasses.replace(site, **{kind: plugin})
+    )

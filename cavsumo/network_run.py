@@ -55,8 +55,9 @@ MIN_CROSSING_SPEED = 3.0  # m/s: a junction whose zones allow no faster crossing
 
 @dataclass(frozen=True)
 class Site:
-    """One controlled junction: its model, zones and the scenario it is planned with (the
-    crossing speed lowered where its zones are short)."""
+    """One controlled junction: its model, zones and the scenario it is planned with (its own
+    strategy and controller where `[network.site.<id>]` gives them, the crossing speed lowered
+    where its zones are short)."""
 
     junction: str
     model: IntersectionModel
@@ -81,6 +82,23 @@ def pick_junctions(net: Path, scenario: Scenario) -> list[str]:
     return list(wanted)
 
 
+def site_scenario(scenario: Scenario, junction: str) -> Scenario:
+    """The scenario junction `junction` is planned with: its `[network.site]` strategy and
+    controller, the scenario's where it gives none."""
+    site = next((s for s in scenario.network.site if s.junction == junction), None)
+    if site is None:
+        return scenario
+    return dataclasses.replace(
+        scenario, strategy=site.strategy or scenario.strategy, controller=site.controller or scenario.controller
+    )
+
+
+def _left_to_sumo(junction: str, reason: str, scenario: Scenario) -> None:
+    named = any(s.junction == junction for s in scenario.network.site)
+    unused = f" (its [network.site.{junction}] strategy and controller are not used)" if named else ""
+    _warn(f"junction {junction} is left to SUMO's right of way: {reason}{unused}")
+
+
 def _crossing_speed(rows, vehicle) -> float:
     """The highest crossing speed every approach's zone allows: a CAV entering at v_max must be
     able to stop and then reach the crossing speed before the line (zones.required_length)."""
@@ -100,6 +118,12 @@ def build_sites(scenario: Scenario, out_dir: Path) -> tuple[Path, list[Site]]:
     if not source.exists():
         raise NetworkError(f"network.net: {source} does not exist")
     ids = pick_junctions(source, scenario)
+    for site in cfg.site:  # listed junctions are checked by NetworkConfig, ["all"] only now
+        if site.junction not in ids:
+            raise ConfigError(
+                f"network.site.{site.junction}: {site.junction!r} is not one of the junctions "
+                f'network.junctions = ["all"] picks on {source.name} (three to five car arms: `cavsumo osm scan`)'
+            )
     net = osm.signal_free(source, ids, out_dir)
     sites = []
     for j in ids:
@@ -112,7 +136,7 @@ def build_sites(scenario: Scenario, out_dir: Path) -> tuple[Path, list[Site]]:
             with warnings.catch_warnings(record=True):
                 warnings.simplefilter("always")  # truncated zones are the rule in a network: summarised below
                 zones = control_zones(net, model, lengths, stop_at=frozenset(ids) - {j})
-            sc = scenario
+            sc = site_scenario(scenario, j)
             rows = zone_rows(model, zones, sc.vehicle, road_speeds=cfg.road_speeds, step_s=sc.run.step_s)
             if not all(row.ok for row in rows):
                 vc = _crossing_speed(rows, sc.vehicle)
@@ -126,7 +150,7 @@ def build_sites(scenario: Scenario, out_dir: Path) -> tuple[Path, list[Site]]:
                 _warn(f"junction {j}: its zones are short, CAVs cross it at {sc.vehicle.crossing_speed:g} m/s")
             sites.append(Site(j, model, zones, sc))
         except (NetworkError, ConfigError) as exc:
-            _warn(f"junction {j} is left to SUMO's right of way: {exc}")
+            _left_to_sumo(j, str(exc), scenario)
     if not sites:
         raise NetworkError(f"no junction of {source.name} can be controlled (see the warnings)")
     return net, sites
@@ -216,7 +240,7 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
         crossed_by = {site.junction: junction_passages(flows, site.model, site.zones) for site in sites}
         flows, crossed_by = _plannable(flows, crossed_by)
         for site in [site for site in sites if not crossed_by[site.junction]]:
-            _warn(f"junction {site.junction}: no trip of the demand crosses it")
+            _left_to_sumo(site.junction, "no trip of the demand crosses it", scenario)
         sites = [site for site in sites if crossed_by[site.junction]]
         seed = scenario.run.seed
         claimed: set[str] = set()
@@ -339,6 +363,8 @@ def _measure(scenario, sites, controls, end, staging: Path) -> tuple[dict, dict[
         per_junction.append(
             {
                 "junction": site.junction,
+                "strategy": site.scenario.strategy.name,
+                "controller": site.scenario.controller.name,
                 "crossing_speed": site.scenario.vehicle.crossing_speed,
                 **summarise(vehicles=v, decisions=d, gaps=g, record=record, collisions=mine),
             }
@@ -351,12 +377,18 @@ def _measure(scenario, sites, controls, end, staging: Path) -> tuple[dict, dict[
     all_decisions = pd.concat(decisions, ignore_index=True)
     trips = network_trips(staging / "tripinfo.xml")
     done = trips[trips["finished"]]
+    plugins = [(site.scenario.strategy, site.scenario.controller) for site in sites]
     status = end.status
     if status == "complete" and crashes:
         status = "unsafe"
     summary = {
+        # the scenario's [strategy] and [controller]; with [network.site] every one in use (per
+        # junction: `junctions`), and `per_junction` true when some junction differs
         "strategy": scenario.strategy.name,
         "controller": scenario.controller.name,
+        "strategies": sorted({j["strategy"] for j in per_junction}),
+        "controllers": sorted({j["controller"] for j in per_junction}),
+        "per_junction": any(own != (scenario.strategy, scenario.controller) for own in plugins),
         "seed": scenario.run.seed,
         "duration_s": scenario.run.duration_s,
         "network": Path(scenario.network.net).name,

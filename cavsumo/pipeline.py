@@ -8,6 +8,7 @@ directory with what was measured, marked "failed" or "partial" (docs/reliability
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -26,7 +27,7 @@ checkpoint("imports")  # test hook (cavsumo.checkpoints): a Ctrl-C in the middle
 import cavsumo  # noqa: E402
 from cavsumo import control as _control  # noqa: F401  (registers controllers)
 from cavsumo import strategies as _strategies  # noqa: F401  (registers strategies)
-from cavsumo.config import APPROACHES, PluginConfig, Scenario, dump_scenario
+from cavsumo.config import APPROACHES, PluginConfig, Scenario, SiteConfig, dump_scenario
 from cavsumo.control.base import CONTROLLERS
 from cavsumo.demand.poisson import approach_rates, make_flows, poisson_arrivals, write_routes
 from cavsumo.errors import CavsumoError, ConfigError, NetworkError, SimulationError
@@ -70,17 +71,31 @@ class RunResult:
 
 
 def resolve(scenario: Scenario) -> Scenario:
-    """The scenario with every plug-in parameter spelled out (defaults filled in)."""
-    strategy = STRATEGIES.defaults(scenario.strategy.name) | scenario.strategy.param_dict()
-    controller = CONTROLLERS.defaults(scenario.controller.name) | scenario.controller.param_dict()
-    STRATEGIES.create(scenario.strategy.name, scenario.strategy.param_dict(), seed=scenario.run.seed)
-    CONTROLLERS.create(
-        scenario.controller.name, scenario.controller.param_dict(), seed=scenario.run.seed, vehicle=scenario.vehicle
-    )
+    """The scenario with every plug-in parameter spelled out (defaults filled in), its own and
+    each `[network.site]` junction's; an unknown name or parameter is a ConfigError."""
+    sites = []
+    for site in scenario.network.site:
+        plugins = {}
+        for kind, registry in (("strategy", STRATEGIES), ("controller", CONTROLLERS)):
+            plugin = getattr(site, kind)
+            if plugin is not None:
+                try:
+                    plugins[kind] = _resolved(registry, plugin, scenario)
+                except ConfigError as exc:
+                    raise ConfigError(f"network.site.{site.junction}.{kind}: {exc}") from None
+        sites.append(SiteConfig(site.junction, **plugins))
     return scenario.replace(
-        strategy=PluginConfig(scenario.strategy.name, tuple(sorted(strategy.items()))),
-        controller=PluginConfig(scenario.controller.name, tuple(sorted(controller.items()))),
+        strategy=_resolved(STRATEGIES, scenario.strategy, scenario),
+        controller=_resolved(CONTROLLERS, scenario.controller, scenario),
+        **({"network": dataclasses.replace(scenario.network, site=tuple(sites))} if sites else {}),
     )
+
+
+def _resolved(registry, plugin: PluginConfig, scenario: Scenario) -> PluginConfig:
+    """`plugin` with its registry's defaults filled in, once it is known to build."""
+    registry.create(plugin.name, plugin.param_dict(), seed=scenario.run.seed, vehicle=scenario.vehicle)
+    params = registry.defaults(plugin.name) | plugin.param_dict()
+    return PluginConfig(plugin.name, tuple(sorted(params.items())))
 
 
 def prepare_out_dir(out_dir: Path, *, overwrite: bool) -> Path:

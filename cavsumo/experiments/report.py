@@ -13,7 +13,9 @@ the paper's), any sweep by parameter, and the figures.
   does): sweep_report.py's table of the main measures per combination of the swept
   parameters, figures of the measures against each numeric parameter and, when it sweeps
   strategies and Table I's rates besides other parameters, the fit of every combination to
-  Table I (fit.py).
+  Table I (fit.py); a sweep of network runs also gets a network map per strategy
+  (network_map.py: each junction's mean delay over the seeds at the highest demand level, one
+  colour scale for all strategies).
 
 Every report starts with the safety totals over every run (safety_totals.py: CAVs crossed,
 SUMO collisions, safety interventions, unsafe and failed runs). Our values are means over
@@ -21,7 +23,8 @@ seeds with a 95 % confidence interval (Student t, stats.py). `root/study.json` (
 study.py) says which delay is compared with the paper's: {"delay": "stop_line" | "exit",
 "profile": name, "why": sentence}.
 
-`plot_dir(path)` draws a run directory's figures (plots.py) or a sweep directory's.
+`plot_dir(path)` draws a run directory's figures (plots.py) or a sweep directory's, and for
+network runs their network maps.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import pandas as pd
 
 from cavsumo.errors import CavsumoError
 from cavsumo.experiments import paper_values as paper
+from cavsumo.experiments.network_map import demand_note, plot_network_map, plot_sweep_maps, sweep_maps
 from cavsumo.experiments.paper_figures import (
     decisions_by_size,
     plot_computation,
@@ -386,6 +390,47 @@ def _paper_intro(study: dict) -> list[str]:
     ]
 
 
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def network_maps_section(sweep_dir: Path, *, name: str, out: Path, link: str, heading: str) -> tuple[list[str], dict]:
+    """Markdown of a network sweep's maps (one per strategy, and all of them side by side) and
+    their values for conclusions.json; nothing when the sweep has no finished network run."""
+    maps = sweep_maps(sweep_dir)
+    if maps is None or not maps.nets:
+        return [], {}
+    files = plot_sweep_maps(maps, out, name=name)
+    lo, hi = maps.scale
+    level = demand_note(maps)
+    md = [
+        f"{heading}# Network map",
+        "",
+        "Each controlled junction coloured by its mean delay per junction passage (`mean_delay_s` of the run's "
+        "`junctions` table, mean over the seeds)"
+        + (f", at {level}" if level else "")
+        + f"; one colour scale for every map ({lo:.3g}–{hi:.3g} s). Hollow circles: junctions left to SUMO; red "
+        "ring: SUMO collisions at the junction (any seed). Runs that failed or have no junctions table are left out.",
+        "",
+    ]
+    combined = [f for f in files if f.name == "network_maps.png"]
+    singles = [f for f in files if f.name != "network_maps.png"]
+    shown = combined or singles[:1]
+    md += [f"![network map]({link}{f.name})" for f in shown] + [""]
+    if combined:
+        md += ["One map per strategy: " + ", ".join(f"[{maps.labels[f.stem[4:]]}]({link}{f.name})" for f in singles)
+               + ".", ""]  # fmt: skip
+    conclusions = {
+        "demand": {maps.demand_key: maps.demand_level} if maps.demand_key else None,
+        "scale_s": [lo, hi],
+        "files": {f.stem[4:]: f.name for f in singles},
+        "runs": maps.runs,
+        "mean_delay_s": {g: {j: _finite(v) for j, v in d.items()} for g, d in maps.delays.items()},
+        "collisions": maps.collisions,
+    }
+    return md, conclusions
+
+
 def _sweep_dirs(root: Path) -> list[tuple[str, Path]]:
     """`root` itself when it is a sweep directory, else its subdirectories that are."""
     if (root / "results.csv").exists():
@@ -452,6 +497,12 @@ def build_report(root: Path, out: Path) -> dict:
         )
         md += sec_md
         conclusions.setdefault("sweeps", {})[name] = {k: v for k, v in sec_conc.items() if k != "fit"}
+        map_md, map_conc = network_maps_section(
+            path, name=name, out=sub_out, link=link, heading="##" if single else "###"
+        )
+        md += map_md
+        if map_conc:
+            conclusions["sweeps"][name]["network_maps"] = map_conc
         fits += [{"sweep": name, **row} for row in sec_conc.get("fit", [])]
     if fits:
         conclusions["fit"] = fits
@@ -463,12 +514,19 @@ def build_report(root: Path, out: Path) -> dict:
 
 
 def plot_dir(path: Path, out: Path | None = None) -> list[Path]:
-    """`cavsumo plot`: a run directory's figures, or a sweep directory's."""
+    """`cavsumo plot`: a run directory's figures, or a sweep directory's; a network run's also
+    network_map.png, a network sweep's the maps per strategy."""
     path = Path(path)
     if (path / "vehicles.csv").exists():
-        return plot_run(path, out)
+        written = plot_run(path, out)
+        net_map = plot_network_map(path, out)
+        return written + ([net_map] if net_map else [])
     if (path / "results.csv").exists():
-        return plot_sweep(path, out)
+        written = plot_sweep(path, out)
+        maps = sweep_maps(path)
+        if maps is not None and maps.nets:
+            written += plot_sweep_maps(maps, Path(out) if out else path / "figures", name=path.resolve().name)
+        return written
     hint = (
         "; it holds sweeps: use cavsumo report"
         if path.is_dir() and any((p / "results.csv").exists() for p in path.iterdir())

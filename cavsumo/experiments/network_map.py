@@ -134,20 +134,6 @@ def group_slug(values: dict) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", "_".join(parts)).strip("_") or "all"
 
 
-def _run_folders(sweep_dir: Path, raw: pd.DataFrame) -> dict[str, Path]:
-    """run_id -> run directory (runs/index.csv's folder, else runs/<run_id>)."""
-    folders = {str(r): sweep_dir / "runs" / str(r) for r in raw.get("run_id", pd.Series(dtype=str)).astype(str)}
-    index = sweep_dir / "runs" / "index.csv"
-    if index.exists():
-        try:
-            idx = pd.read_csv(index, dtype={"run_id": str})
-        except (pd.errors.EmptyDataError, ValueError):
-            idx = None
-        if idx is not None and {"run_id", "folder"} <= set(idx.columns):
-            folders.update({str(r): sweep_dir / str(f) for r, f in zip(idx["run_id"], idx["folder"])})
-    return folders
-
-
 def sweep_maps(sweep_dir: Path) -> SweepMaps | None:
     """The per-strategy junction delays of a sweep of network runs (None: no finished network run).
 
@@ -161,7 +147,7 @@ def sweep_maps(sweep_dir: Path) -> SweepMaps | None:
     if raw is None or df is None or df.empty or "run_id" not in df.columns:
         return None
     df = df.astype({"run_id": str})
-    folders = _run_folders(sweep_dir, raw)
+    folders = {str(r): sweep_dir / "runs" / str(r) for r in raw.get("run_id", pd.Series(dtype=str)).astype(str)}
     summaries = {rid: read_summary(folders[rid]) for rid in df["run_id"] if rid in folders}
     df = df[df["run_id"].map(lambda r: summaries.get(r) is not None)]
     if df.empty:

@@ -407,6 +407,8 @@ def _measure(scenario, sites, controls, end, staging: Path) -> tuple[dict, dict[
         "decision_ms_mean": _mean(all_decisions, "wall_ms"),
         "collisions": len(crashes),
         "safety_interventions": int(sum(j["safety_interventions"] for j in per_junction)),
+        "slots_lost": int(sum(j["slots_lost"] for j in per_junction)),
+        "restarts": int(sum(j["restarts"] for j in per_junction)),
         "emergency_brakes": count_emergency_brakes(staging / "sumo.log"),
         "steps": end.steps,
         "loop_wall_s": end.wall_s,

@@ -254,6 +254,20 @@ SUMMARY = (
         "Strategy plans that put a CAV past its latest arrival; the current plan with the new CAVs appended was "
         "kept instead.",
     ),
+    _m(
+        "slots_lost",
+        "count",
+        "CAVs sequenced again because they could not keep their planned arrival (held before the junction by "
+        "the last line of defence, or a plan the controller could not meet), counting the planned CAVs behind "
+        "them on their lanes. 0 in a one-junction run with sound plans; traffic past the junction causes them "
+        "in a network run.",
+    ),
+    _m(
+        "restarts",
+        "count",
+        "Of `slots_lost`, the CAVs that lost their slot too close to the stop line to reach the crossing speed: "
+        "they cross slower, reserving every resource of their path until they have cleared the junction.",
+    ),
     _m("steps", "count", "Simulation steps run."),
     _m(
         "loop_wall_s",
@@ -332,7 +346,12 @@ VEHICLES = (
 
 DECISIONS = (
     _m("t_s", "s", "Simulation time of the decision."),
-    _m("reason", "text", "arrival (a CAV entered the zone) or period (a replanning instant)."),
+    _m(
+        "reason",
+        "text",
+        "arrival (a CAV entered the zone), period (a replanning instant) or late (a CAV could not keep its "
+        "planned arrival and is sequenced again).",
+    ),
     _m("n_vehicles", "count", "Controlled CAVs in the snapshot (in the zone or the junction), new ones included."),
     _m("wall_ms", "ms", "Wall-clock time of the strategy's `plan` call; depends on the machine."),
     _m("sequences_evaluated", "count", "Complete crossing sequences the strategy evaluated for this decision."),

@@ -191,6 +191,8 @@ def summarise(
         "admission": record.admission,
         "admission_late": int(record.admission_late),
         "plans_rejected": int(record.plans_rejected),
+        "slots_lost": int(record.slots_lost),
+        "restarts": int(record.restarts),
         "steps": int(record.steps),
         "loop_wall_s": _f(record.wall_s),
     }

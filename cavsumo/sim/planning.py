@@ -22,12 +22,17 @@ from cavsumo.scheduling.schedule import feasible
 from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
 from cavsumo.sim.records import APPROACH, Decision, Tracked
-from cavsumo.sim.safety import SafetyMonitor
-from cavsumo.sim.tracker import ZoneTracker
+from cavsumo.sim.safety import STOP_SLACK_M, SafetyMonitor
+from cavsumo.sim.tracker import SLOWED_MPS, ZoneTracker
 from cavsumo.strategies.base import CrossingPlan, Strategy, ZoneSnapshot, ZoneVehicle, append_new
 
 TRACKING_TOL_M = 0.1  # a CAV this far off its planned position gets its plan re-solved
+LATE_TOL_S = 0.05  # a CAV whose plan slips this far from its slot has lost it: it is sequenced again
+RESTART_SHARE = 0.9  # a CAV too slow to reach its crossing speed by the line is planned to this share of what it can
+RESTART_ACCEL_SHARE = 0.8  # of a_max, for the time a restarted CAV takes to clear the junction (SUMO's own rate varies)
 REAR_END_STEP_S, REAR_END_SEARCH_S = 0.5, 10.0  # later arrivals tried when none keeps the distance
+REQUEUE_RETRY_S = 1.0  # a CAV that lost its slot again this soon waits (held) before it is sequenced again
+BEHIND_RETRY_S = 1.0  # a CAV's earliest arrival behind its leader is searched again no sooner than this
 
 
 class Planner:
@@ -53,6 +58,14 @@ class Planner:
         self.tracking_replans = 0
         self.rear_end_plans = 0
         self.rear_end_unresolved = 0
+        # CAVs that lost their slot since the last decision (held back by the safety monitor, or a plan
+        # the controller could not meet): the next decision sequences them (and their lane followers) again
+        self.late: set[str] = set()
+        self.slots_lost = 0
+        self.restarts = 0
+        veh = setup.sc.vehicle
+        self.body_m = veh.length_m + veh.min_gap_m + 0.5
+        self.resources = [frozenset(z for z, _ in uses) for uses in setup.conflicts.uses]
 
     # ---- snapshot and plan --------------------------------------------------------
     def snapshot(self, t: float, reason: str, new: list[str]) -> tuple[ZoneSnapshot, list[Tracked]]:
@@ -62,7 +75,8 @@ class Planner:
         cavs = []
         for r in recs:
             in_junction = r.phase != APPROACH
-            lo, hi = (r.t_arrive, r.t_arrive) if in_junction else self.window(r, t)
+            arrived = self.arrived(r, t) if in_junction else None
+            lo, hi = (arrived, arrived) if in_junction else self.window(r, t)
             cavs.append(
                 ZoneCav(
                     lane=r.lane,
@@ -74,7 +88,7 @@ class Planner:
                     uses=r.time_uses(),
                     clearance=r.clearance,
                     planned=r.planned,
-                    arrived=r.t_arrive if in_junction else None,
+                    arrived=arrived,
                     # the last plan could not stay behind the leader sooner; or vehicle.earliest_arrival
                     floor=max(r.behind, r.floor),
                 )
@@ -106,8 +120,95 @@ class Planner:
         )
         return snap, recs
 
+    @staticmethod
+    def arrived(r: Tracked, t: float) -> float:
+        """The stop-line arrival the schedule keeps for a CAV in the junction: its real one, or,
+        once it has been slowed down there, the one that fits where it is now at the crossing speed
+        (its conflicts are then still ahead of it)."""
+        if r.speed < r.vc - SLOWED_MPS and not r.restart_vc:
+            return max(r.t_arrive, t - (r.travelled - r.zone_length) / r.vc)
+        return r.t_arrive
+
+    def requeue(self, t: float) -> list[str]:
+        """The CAVs that lost their slot, with every planned CAV behind them on their lanes, taken out
+        of the plan (in plan order) to be sequenced again as new CAVs. One that can no longer stop
+        before the stop line keeps its place (it is crossing)."""
+        tracker = self.tracker
+        lost: set[str] = set()
+        wait: set[str] = set()
+        brake = -self.setup.sc.vehicle.a_min
+        for vid in self.late:
+            r = tracker.active.get(vid)
+            if r is None or r.phase != APPROACH:
+                continue
+            if r.speed * r.speed / (2 * brake) > r.zone_length - r.travelled + STOP_SLACK_M:
+                continue  # too close to stop before the line: it crosses now, as near its slot as it can
+            queue = tracker.lane_queue[r.lane]
+            if not self._requeue_now(r, t, queue):
+                wait.add(vid)  # held meanwhile
+                continue
+            lost.update(v for v in queue[queue.index(vid) :] if tracker.active[v].planned is not None)
+        self.late = wait
+        again = []
+        for vid in [v for v in tracker.order if v in lost]:
+            r = tracker.active[vid]
+            before = (r.restart_vc, r.uses, r.clearance)
+            restarted = self._restart(r)
+            if not math.isfinite(self.window(r, t)[0]):  # no arrival it can be planned to: it is crossing
+                r.restart_vc, r.uses, r.clearance = before
+                continue
+            self.restarts += restarted
+            r.planned = None
+            r.slots_lost += 1
+            r.requeued = t
+            self.slots_lost += 1
+            again.append(vid)
+        tracker.order = [v for v in tracker.order if v not in again]
+        return again
+
+    def requeue_due(self, t: float) -> bool:
+        """Whether a CAV that lost its slot is to be sequenced again now."""
+        active = self.tracker.active
+        return any(
+            self._requeue_now(active[v], t, self.tracker.lane_queue[active[v].lane]) for v in self.late if v in active
+        )
+
+    def _requeue_now(self, r: Tracked, t: float, queue: list[str]) -> bool:
+        """A CAV that lost its slot is sequenced again once its exit is clear (a new slot while it
+        is still held would be lost again), not sooner than a second after the last time, and not
+        while a CAV ahead on its lane waits for that too (that one's turn takes it along)."""
+        if r.phase != APPROACH or r.vid in self.safety.blocked or t < r.requeued + REQUEUE_RETRY_S:
+            return False
+        ahead = queue[: queue.index(r.vid)]
+        return not any(v in self.late for v in ahead)
+
+    def _restart(self, r: Tracked) -> bool:
+        """A CAV that can no longer reach its crossing speed by the stop line (held close to it)
+        crosses slower: planned to what it can reach, it reserves every resource of its path from
+        its arrival until its body has cleared the junction (accelerating back to the crossing speed)."""
+        lim = r.limits
+        dist = max(r.zone_length - r.travelled, 0.0)
+        reach = math.sqrt(r.speed * r.speed + 2 * lim.a_max * dist)
+        if reach >= r.line_speed:
+            return False
+        v0 = max(RESTART_SHARE * reach, 0.05)
+        a = RESTART_ACCEL_SHARE * lim.a_max
+        length = r.path_length + self.body_m
+        ramp = (r.vc * r.vc - v0 * v0) / (2 * a)
+        if ramp >= length:
+            clear = (math.sqrt(v0 * v0 + 2 * a * length) - v0) / a
+        else:
+            clear = (r.vc - v0) / a + (length - ramp) / r.vc
+        r.restart_vc = v0
+        r.uses = tuple((z, 0.0) for z, _ in r.uses)
+        r.clearance = max(r.clearance, clear)
+        return True
+
     def decide(self, t: float, reason: str, new: list[str]) -> None:
-        """Call the strategy and re-plan every CAV whose arrival (or leader's plan) changed."""
+        """Call the strategy and re-plan every CAV whose arrival (or leader's plan) changed; CAVs that
+        lost their slot are sequenced again (before the new ones: they are nearer the line)."""
+        if self.late:
+            new = self.requeue(t) + new
         snap, recs = self.snapshot(t, reason, new)
         t0 = time.perf_counter()
         plan: CrossingPlan = self.strategy.plan(snap)
@@ -171,34 +272,49 @@ class Planner:
         """Earliest and latest stop-line arrival at the crossing speed from the current state."""
         lim = r.limits
         dist = r.zone_length - r.travelled
+        vc = r.line_speed
         lo = t + earliest_trackable_arrival(
-            distance=dist, speed=r.speed, crossing_speed=r.vc, v_max=lim.v_max, a_max=lim.a_max, a_min=lim.a_min
+            distance=dist, speed=r.speed, crossing_speed=vc, v_max=lim.v_max, a_max=lim.a_max, a_min=lim.a_min
         )
         hi = t + latest_arrival(
-            distance=dist, speed=r.speed, crossing_speed=r.vc, v_min=lim.v_min, a_max=lim.a_max, a_min=lim.a_min
+            distance=dist, speed=r.speed, crossing_speed=vc, v_min=lim.v_min, a_max=lim.a_max, a_min=lim.a_min
         )
         return lo, hi
 
     def _earliest_behind(self, r: Tracked, a: float, kw: dict) -> float:
-        """The first arrival after `a` (every 0.5 s, up to 10 s later and the latest feasible) with
-        a plan that keeps the distance behind the leader; `a` itself when there is none."""
+        """The first arrival after `a` (on a 0.5 s grid, up to 10 s later and the latest feasible)
+        with a plan that keeps the distance behind the leader; `a` itself when there is none.
+        Later arrivals keep it more easily, so the grid is searched by doubling, then bisection."""
         _, hi = self.window(r, kw["t0"])
-        target = a + REAR_END_STEP_S
-        while target <= min(hi, a + REAR_END_SEARCH_S):
+        last = int(math.floor((min(hi, a + REAR_END_SEARCH_S) - a) / REAR_END_STEP_S + 1e-9))
+
+        def keeps(k: int) -> bool:
             try:
-                self.controller.plan(arrival_time=target, **kw)
-                return target
+                self.controller.plan(arrival_time=a + k * REAR_END_STEP_S, **kw)
+                return True
             except InfeasibleError:
-                target += REAR_END_STEP_S
-        return a
+                return False
+
+        lo, k = 0, 1  # lo: the last step known not to keep the distance
+        while k <= last and not keeps(k):
+            lo, k = k, (last if k < last < 2 * k else 2 * k)
+        if k > last:
+            return a
+        while k - lo > 1:
+            mid = (lo + k) // 2
+            lo, k = (lo, mid) if keeps(mid) else (mid, k)
+        return a + k * REAR_END_STEP_S
 
     def _retarget(self, r: Tracked, t: float, a: float) -> None:
-        """Plan CAV r's trajectory to arrive at `a` (or the closest feasible time)."""
+        """Plan CAV r's trajectory to arrive at `a` (or the closest feasible time: then r has lost
+        its slot, and the next decision sequences it again)."""
         traj = self._trajectory(r, t, a)
         if traj is not r.trajectory:
             r.trajectory = traj
             r.traj_x0 = r.travelled
         r.planned = traj.end  # = a unless the target was impossible (counted)
+        if abs(traj.end - a) > LATE_TOL_S:
+            self.late.add(r.vid)
 
     def _trajectory(self, r: Tracked, t: float, a: float) -> Trajectory:
         """The controller's plan to arrive at `a` behind r's leader; an impossible target is
@@ -210,7 +326,7 @@ class Planner:
             t0=t,
             distance=dist,
             speed=r.speed,
-            final_speed=r.vc,
+            final_speed=r.line_speed,
             limits=r.limits,
             leader=leader,
             spacing=self.setup.spacing,
@@ -227,10 +343,15 @@ class Planner:
             if same:
                 return r.trajectory  # already the unconstrained plan to this time
             self.rear_end_unresolved += 1
-            r.behind = self._earliest_behind(r, a, kw)
+            if t >= r.behind_searched + BEHIND_RETRY_S:  # the search is costly: not every step of a hold
+                r.behind = self._earliest_behind(r, a, kw)
+                r.behind_searched = t
             return exc.free
         except InfeasibleError:
             if same:  # millimetres of tracking error off a plan at its earliest: keep following it
+                lo, hi = self.window(r, t)
+                if not lo - LATE_TOL_S <= a <= hi + LATE_TOL_S:  # more than that: it lost its slot
+                    self.late.add(r.vid)
                 return r.trajectory
             self.infeasible_plans += 1
             r.fallbacks += 1
@@ -269,15 +390,33 @@ class Planner:
                 gone.append(vid)
         for vid in gone:
             del self.tracker.exiting[vid]
+        slowed = self._slowed_in_junction()
+        self.safety.blocked.clear()
         for queue in self.tracker.lane_queue.values():
             prev: Tracked | None = None
             for vid in queue:
                 r = active[vid]
-                if r.phase != APPROACH or r.trajectory is None:
+                if r.phase != APPROACH:
                     set_speed(vid, safe_speed(vid, r.speed, r.vc, dt, t))
                     prev = r
                     continue
                 dist = r.zone_length - r.travelled
+                gate = dict(
+                    to_line=dist,
+                    path_length=r.path_length,
+                    crossing_speed=r.line_speed,
+                    # held: a foe slowed down in the junction blocks its path, or it lost its slot and
+                    # waits to be sequenced again
+                    hold=vid in self.late or (bool(slowed) and self._foe_slowed(r, slowed)),
+                )
+                if prev is not None and prev.phase != APPROACH:
+                    # its lane leader in the junction, perhaps on a path that diverges from r's: SUMO
+                    # shows no leader there, but their bodies overlap where the paths start
+                    gate["lane_leader"] = (dist - (prev.zone_length - prev.travelled) - vlen, prev.speed)
+                if r.trajectory is None:
+                    set_speed(vid, safe_speed(vid, r.speed, r.line_speed, dt, t, **gate))
+                    prev = r
+                    continue
                 gap = lead_v = None
                 if prev is not None:
                     gap = dist - (prev.zone_length - prev.travelled) - vlen
@@ -301,8 +440,24 @@ class Planner:
                     limits=r.limits,
                 )
                 wanted = max(0.0, r.speed + u * dt)
-                set_speed(vid, safe_speed(vid, r.speed, wanted, dt, t, to_line=dist, path_length=r.path_length))
+                set_speed(vid, safe_speed(vid, r.speed, wanted, dt, t, **gate))
                 prev = r
+
+    def _slowed_in_junction(self) -> list[Tracked]:
+        """CAVs in the junction slowed down below their crossing speed (by traffic past it): they
+        block their conflicts for longer than the schedule allowed."""
+        return [
+            r
+            for r in self.tracker.active.values()
+            if r.phase != APPROACH and r.speed < r.vc - SLOWED_MPS and not r.restart_vc
+        ]
+
+    def _foe_slowed(self, r: Tracked, slowed: list[Tracked]) -> bool:
+        """Whether a CAV slowed down in the junction shares a conflict resource with r's path, or
+        came from r's lane (paths that diverge from one lane overlap where they start, and SUMO
+        shows no leader on the other path)."""
+        mine = self.resources[r.movement]
+        return any(f.vid != r.vid and (f.lane == r.lane or mine & self.resources[f.movement]) for f in slowed)
 
 
 def path_of(lead: Tracked, t: float, *, base: float) -> LeaderPath:

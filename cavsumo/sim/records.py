@@ -49,7 +49,16 @@ class Tracked:
     fallbacks: int = 0
     traj_x0: float = 0.0  # distance travelled when the current trajectory was planned
     behind: float = -math.inf  # earliest arrival found to keep the distance behind its leader
+    behind_searched: float = -math.inf  # when that was last searched
+    requeued: float = -math.inf  # when it was last sequenced again after losing its slot
     floor: float = -math.inf  # vehicle.earliest_arrival = "entry_speed": no sooner than at the entry speed
+    slots_lost: int = 0  # times it could not keep its planned arrival and was sequenced again
+    restart_vc: float = 0.0  # > 0: lost its slot too close to the line to reach vc; planned to this speed there
+
+    @property
+    def line_speed(self) -> float:
+        """The speed it is planned to cross the stop line at."""
+        return self.restart_vc or self.vc
 
     def time_uses(self) -> tuple[tuple[int, float], ...]:
         """`uses` as (resource, time offset s from the stop line) at the crossing speed."""
@@ -139,5 +148,7 @@ class RunRecord:
     admission: str = "insertion"  # the point queue: SUMO's insertion, or the runner's feasible admission
     admission_late: int = 0  # feasible admission: CAVs SUMO inserted later than the step they were admitted for
     plans_rejected: int = 0  # strategy plans with a CAV past its latest arrival (the current plan was kept)
+    slots_lost: int = 0  # CAVs (and lane followers) sequenced again after they could not keep their arrival
+    restarts: int = 0  # of those, CAVs too close to the line to reach the crossing speed (cross slower)
     status: str = "complete"  # or "partial" (interrupted) / "failed" (SUMO error): what was measured until then
     error: str = ""

@@ -121,8 +121,9 @@ class JunctionControl:
         if queue is not None and new:
             queue.entered(new, t)
         crossed = tracker.measure(t, dt, new)
-        if tracker.active and (new or t >= self.next_period - 1e-9):
-            reason = "arrival" if new and (period is None or t < self.next_period - 1e-9) else "period"
+        due = t >= self.next_period - 1e-9
+        if tracker.active and (new or due or (planner.late and planner.requeue_due(t))):
+            reason = "period" if due else "arrival" if new else "late"
             planner.decide(t, reason, new)
         while t >= self.next_period - 1e-9:
             self.next_period += period  # type: ignore[operator]
@@ -163,6 +164,8 @@ class JunctionControl:
             admission="feasible" if queue is not None else "insertion",
             admission_late=queue.late if queue is not None else 0,
             plans_rejected=planner.plans_rejected,
+            slots_lost=planner.slots_lost,
+            restarts=planner.restarts,
         )
 
 

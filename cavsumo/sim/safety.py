@@ -24,6 +24,9 @@ SAFETY_MARGIN_M = 0.05
 SAFETY_LOOKAHEAD_M = 200.0
 SAFETY_LOG_MAX = 1000  # cuts kept in the record (all are counted)
 STANDING_MPS = 0.5  # a vehicle ahead slower than this past the junction is a standing queue
+HOLD_MARGIN_M = 1.0  # beyond the distance a CAV needs to reach its crossing speed from a stop
+STOP_SLACK_M = 0.5  # a stop target this much inside the braking distance is still taken (SUMO brakes harder)
+DECIDE_M = 2.0  # the exit is checked for slower traffic ahead this close to the last point to hold
 
 
 class SafetyMonitor:
@@ -37,6 +40,7 @@ class SafetyMonitor:
         self.barrier_violations = 0  # steps a follower was below the barrier by more than 5 cm
         self.interventions = 0
         self.log: list[SafetyCut] = []
+        self.blocked: set[str] = set()  # CAVs held this step because they could not clear the junction
 
     def observe(self, gap: float, speed: float) -> None:
         """A follower at `speed` is `gap` metres (bumper to bumper) behind its same-lane leader."""
@@ -58,31 +62,88 @@ class SafetyMonitor:
         *,
         to_line: float | None = None,
         path_length: float = 0.0,
+        crossing_speed: float = 0.0,
+        hold: bool = False,
+        lane_leader: tuple[float, float] | None = None,
     ) -> float:
         """`wanted`, or less so that the CAV can still stop behind whatever vehicle is ahead on its
-        route (controlled or not) if that one brakes fully. Before the junction (`to_line`: its
-        distance to the stop line, `path_length`: its path through the junction) a CAV whose exit
-        is blocked by a standing queue stops at the line instead of entering the junction."""
+        route (controlled or not) if that one brakes fully.
+
+        Before the junction (`to_line`: its distance to the stop line, `path_length`: its path
+        through the junction, `crossing_speed`: its speed there, `lane_leader`: bumper gap and
+        speed of the CAV ahead from its lane, now in the junction) a CAV does not enter when it
+        could not clear the junction (a standing queue leaves no room past it, or a slower vehicle
+        ahead would slow it down inside it) or the planner holds it (`hold`: a foe of its path
+        slowed down in the junction, or it lost its slot and waits to be sequenced again). It
+        stops at its hold point, where it can still reach the crossing speed by the line, or else
+        at the line; the planner then sequences it again."""
         found = sumo.vehicle.getLeader(vid, SAFETY_LOOKAHEAD_M)
-        if not found or not found[0]:
+        leader, gap = found if found and found[0] else ("", math.inf)
+        if not leader and not hold and lane_leader is None:
             return wanted
-        leader, gap = found
         gap -= SAFETY_MARGIN_M  # getLeader's gap is net of the min gap, below which SUMO counts a collision
         a_min = self.setup.sc.vehicle.a_min
         b = -a_min
-        v_lead = sumo.vehicle.getSpeed(leader)
-        if to_line is not None and v_lead < STANDING_MPS and gap > to_line:
-            veh = self.setup.sc.vehicle
-            room = gap - to_line - path_length  # behind the standing vehicle, past the junction
-            if room < veh.length_m + veh.min_gap_m and to_line >= speed * speed / (2 * b) - 0.5:
-                gap, v_lead = to_line - SAFETY_MARGIN_M, 0.0  # do not block the junction: stop at the line
+        v_lead = sumo.vehicle.getSpeed(leader) if leader else 0.0
+        held = mine = False
+        if lane_leader is not None and lane_leader[0] - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M < gap:
+            gap, v_lead = lane_leader[0] - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M, lane_leader[1]
+            leader, mine = "lane leader", True  # on its path whatever SUMO says
+        if to_line is not None:
+            stop = self._hold(vid, speed, gap, v_lead, b, to_line, path_length, crossing_speed, hold, dt)
+            if stop is not None and stop < gap:
+                gap, v_lead, held = stop - SAFETY_MARGIN_M, 0.0, True
+        if not math.isfinite(gap):
+            return wanted
         # largest v' with gap - (v + v')/2 dt + v_lead^2 / 2b >= v'^2 / 2b (ballistic step, then full braking)
         c = gap - speed * dt / 2 + v_lead * v_lead / (2 * b)
         disc = (b * dt / 2) ** 2 + 2 * b * max(c, 0.0)
         v_safe = max(0.0, -b * dt / 2 + math.sqrt(disc))
-        if wanted <= v_safe + 1e-9 or not self.tracker.on_my_path(vid, leader):
+        if wanted <= v_safe + 1e-9 or not (held or mine or self.tracker.on_my_path(vid, leader)):
             return wanted  # safe, or a foe still on another lane of the junction: the schedule's business
         self.interventions += 1
         if len(self.log) < SAFETY_LOG_MAX:
-            self.log.append(SafetyCut(t, vid, leader, gap, wanted - v_safe))
+            cause = f"hold ({leader or 'junction'})" if held else leader
+            self.log.append(SafetyCut(t, vid, cause, gap, wanted - v_safe))
         return max(v_safe, speed + a_min * dt * 3)  # never brake harder than SUMO's emergency rate
+
+    def _hold(
+        self,
+        vid: str,
+        speed: float,
+        gap: float,
+        v_lead: float,
+        b: float,
+        to_line: float,
+        path_length: float,
+        crossing_speed: float,
+        hold: bool,
+        dt: float,
+    ) -> float | None:
+        """Where a CAV before the junction must stop (distance ahead) because it could not clear the
+        junction, or None. The earlier checks (a slower vehicle ahead) apply only while it can still
+        stop at its hold point; past that point only a standing queue or a slowed foe holds it."""
+        veh = self.setup.sc.vehicle
+        braking = speed * speed / (2 * b)
+        at_hold = to_line - (crossing_speed * crossing_speed / (2 * veh.a_max) + HOLD_MARGIN_M)  # to the hold point
+        can_hold = at_hold >= braking - STOP_SLACK_M
+        can_stop = to_line >= braking - STOP_SLACK_M
+        ahead = math.isfinite(gap) and gap > to_line  # the vehicle ahead is past the stop line
+        blocked = False
+        if ahead:
+            room = gap - to_line - path_length  # behind the vehicle ahead, past the junction
+            blocked = v_lead < STANDING_MPS and room < veh.length_m + veh.min_gap_m
+            if not blocked and can_hold and at_hold <= braking + speed * dt + DECIDE_M and v_lead < crossing_speed:
+                # at the last point where it can still stop at its hold point: would the vehicle ahead
+                # (holding its speed) slow it down before its rear has left the junction?
+                clear = to_line + path_length + veh.length_m
+                travel = clear / max(crossing_speed, 1e-6)
+                left = gap + v_lead * travel - clear
+                blocked = left < (crossing_speed**2 - v_lead**2) / (2 * b) + crossing_speed * dt + HOLD_MARGIN_M
+        if blocked:
+            self.blocked.add(vid)  # the planner waits for the exit to clear before it plans it again
+        elif not hold:
+            return None
+        if can_hold:
+            return max(at_hold, 0.0)
+        return max(to_line, 0.0) if can_stop else None

@@ -223,10 +223,13 @@ class Planner:
         self.decisions.append(Decision(t, reason, len(recs), wall_ms, plan.sequences_evaluated, plan.objective_s))
         self.tracker.order = [recs[i].vid for i in plan.order]
         changed: set[str] = set()
+        held_lanes = {self.tracker.active[v].lane for v in self.late if v in self.tracker.active}
         for i, a in zip(plan.order, plan.arrivals):  # crossing order keeps lane order: leaders first
             r = recs[i]
             if r.phase != APPROACH:
                 continue
+            if r.lane in held_lanes and r.planned is not None and self._behind_late(r):
+                continue  # it (or a CAV ahead on its lane) waits to be sequenced again: a new plan is in vain
             if (
                 r.planned is None
                 or abs(a - r.planned) > 1e-9
@@ -236,6 +239,11 @@ class Planner:
                     r.plan_changes += 1
                 self._retarget(r, t, a)
                 changed.add(r.vid)
+
+    def _behind_late(self, r: Tracked) -> bool:
+        """Whether r or a CAV ahead of it on its lane lost its slot and waits to be sequenced again."""
+        queue = self.tracker.lane_queue[r.lane]
+        return any(v in self.late for v in queue[: queue.index(r.vid) + 1])
 
     def _leader_changed(self, r: Tracked, changed: set[str]) -> bool:
         lead = self.tracker.leader(r)
@@ -366,6 +374,10 @@ class Planner:
                 pass
         if r.trajectory is not None:
             return r.trajectory
+        if self._restart(r):  # too slow, too near the line to reach its crossing speed: it crosses slower
+            self.restarts += 1
+            self.late.add(r.vid)  # and is sequenced again with the path it now reserves
+            return self._trajectory(r, t, a)
         raise SimulationError(
             f"no feasible trajectory for {r.vid} at t={t:.1f} s ({dist:.2f} m left at {r.speed:.2f} m/s)"
         )
@@ -394,6 +406,7 @@ class Planner:
         self.safety.blocked.clear()
         for queue in self.tracker.lane_queue.values():
             prev: Tracked | None = None
+            late_ahead = False  # a CAV ahead on this lane lost its slot and waits to be sequenced again
             for vid in queue:
                 r = active[vid]
                 if r.phase != APPROACH:
@@ -413,10 +426,13 @@ class Planner:
                     # its lane leader in the junction, perhaps on a path that diverges from r's: SUMO
                     # shows no leader there, but their bodies overlap where the paths start
                     gate["lane_leader"] = (dist - (prev.zone_length - prev.travelled) - vlen, prev.speed)
-                if r.trajectory is None:
-                    set_speed(vid, safe_speed(vid, r.speed, r.line_speed, dt, t, **gate))
+                if r.trajectory is None or late_ahead:
+                    # no plan yet, or one it cannot keep behind a CAV that waits for a new slot (it is
+                    # sequenced again with that one): it drives up to what is ahead
+                    set_speed(vid, safe_speed(vid, r.speed, r.line_speed, dt, t, following=late_ahead, **gate))
                     prev = r
                     continue
+                late_ahead = vid in self.late
                 gap = lead_v = None
                 if prev is not None:
                     gap = dist - (prev.zone_length - prev.travelled) - vlen
@@ -427,7 +443,8 @@ class Planner:
                     # the controller deviated (e.g. a barrier held it back): re-solve to the same time
                     self.tracking_replans += 1
                     self._retarget(r, t, r.planned)
-                    self._cascade(r, t)
+                    if vid not in self.late:  # the CAVs behind one that lost its slot follow it (above)
+                        self._cascade(r, t)
                     traj = r.trajectory
                 u = command(
                     t=t,

@@ -65,6 +65,7 @@ class SafetyMonitor:
         crossing_speed: float = 0.0,
         hold: bool = False,
         lane_leader: tuple[float, float] | None = None,
+        following: bool = False,
     ) -> float:
         """`wanted`, or less so that the CAV can still stop behind whatever vehicle is ahead on its
         route (controlled or not) if that one brakes fully.
@@ -76,7 +77,8 @@ class SafetyMonitor:
         ahead would slow it down inside it) or the planner holds it (`hold`: a foe of its path
         slowed down in the junction, or it lost its slot and waits to be sequenced again). It
         stops at its hold point, where it can still reach the crossing speed by the line, or else
-        at the line; the planner then sequences it again."""
+        at the line; the planner then sequences it again. A CAV `following` (no plan to keep: it
+        waits behind one that lost its slot) just drives up to what is ahead: not an intervention."""
         found = sumo.vehicle.getLeader(vid, SAFETY_LOOKAHEAD_M)
         leader, gap = found if found and found[0] else ("", math.inf)
         if not leader and not hold and lane_leader is None:
@@ -101,6 +103,8 @@ class SafetyMonitor:
         v_safe = max(0.0, -b * dt / 2 + math.sqrt(disc))
         if wanted <= v_safe + 1e-9 or not (held or mine or self.tracker.on_my_path(vid, leader)):
             return wanted  # safe, or a foe still on another lane of the junction: the schedule's business
+        if following:
+            return max(v_safe, speed + a_min * dt * 3)
         self.interventions += 1
         if len(self.log) < SAFETY_LOG_MAX:
             cause = f"hold ({leader or 'junction'})" if held else leader

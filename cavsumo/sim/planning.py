@@ -31,7 +31,9 @@ LATE_TOL_S = 0.05  # a CAV whose plan slips this far from its slot has lost it: 
 RESTART_SHARE = 0.9  # a CAV too slow to reach its crossing speed by the line is planned to this share of what it can
 RESTART_ACCEL_SHARE = 0.8  # of a_max, for the time a restarted CAV takes to clear the junction (SUMO's own rate varies)
 REAR_END_STEP_S, REAR_END_SEARCH_S = 0.5, 10.0  # later arrivals tried when none keeps the distance
-REQUEUE_RETRY_S = 1.0  # a CAV that lost its slot again this soon waits (held) before it is sequenced again
+REQUEUE_RETRY_S = 1.0  # a CAV that lost its slot waits this long (doubled each time it lost it again, up
+REQUEUE_RETRY_MAX_S = 8.0  # to this) before it is sequenced again: stop-and-go past the junction costs re-plans
+EXIT_CLEAR_S = 1.0  # and its exit has been clear this long
 BEHIND_RETRY_S = 1.0  # a CAV's earliest arrival behind its leader is searched again no sooner than this
 
 
@@ -177,7 +179,9 @@ class Planner:
         """A CAV that lost its slot is sequenced again once its exit is clear (a new slot while it
         is still held would be lost again), not sooner than a second after the last time, and not
         while a CAV ahead on its lane waits for that too (that one's turn takes it along)."""
-        if r.phase != APPROACH or r.vid in self.safety.blocked or t < r.requeued + REQUEUE_RETRY_S:
+        if r.phase != APPROACH or r.vid in self.safety.blocked or t < r.blocked_at + EXIT_CLEAR_S:
+            return False
+        if t < r.requeued + min(REQUEUE_RETRY_S * 2 ** max(r.slots_lost - 1, 0), REQUEUE_RETRY_MAX_S):
             return False
         ahead = queue[: queue.index(r.vid)]
         return not any(v in self.late for v in ahead)
@@ -303,11 +307,11 @@ class Planner:
             except InfeasibleError:
                 return False
 
-        lo, k = 0, 1  # lo: the last step known not to keep the distance
-        while k <= last and not keeps(k):
-            lo, k = k, (last if k < last < 2 * k else 2 * k)
-        if k > last:
+        if last < 1 or not keeps(last):  # not even the latest: none (one call instead of a search)
             return a
+        lo, k = 0, 1  # lo: the last step known not to keep the distance
+        while k < last and not keeps(k):
+            lo, k = k, min(2 * k, last)
         while k - lo > 1:
             mid = (lo + k) // 2
             lo, k = (lo, mid) if keeps(mid) else (mid, k)
@@ -351,7 +355,9 @@ class Planner:
             if same:
                 return r.trajectory  # already the unconstrained plan to this time
             self.rear_end_unresolved += 1
-            if t >= r.behind_searched + BEHIND_RETRY_S:  # the search is costly: not every step of a hold
+            # the search is costly: not every step of a hold, and not behind a CAV that lost its slot
+            # (that one's plan is not what it will do)
+            if t >= r.behind_searched + BEHIND_RETRY_S and not self._behind_late(r):
                 r.behind = self._earliest_behind(r, a, kw)
                 r.behind_searched = t
             return exc.free
@@ -397,7 +403,8 @@ class Planner:
         gone = []
         for vid, r in self.tracker.exiting.items():
             try:
-                set_speed(vid, safe_speed(vid, get_speed(vid), r.vc, dt, t))
+                v = get_speed(vid)
+                set_speed(vid, safe_speed(vid, v, min(r.vc, v + r.limits.a_max * dt), dt, t))
             except sumo.TraCIException:  # removed by someone else: nothing left to control
                 gone.append(vid)
         for vid in gone:
@@ -410,7 +417,8 @@ class Planner:
             for vid in queue:
                 r = active[vid]
                 if r.phase != APPROACH:
-                    set_speed(vid, safe_speed(vid, r.speed, r.vc, dt, t))
+                    # back to the crossing speed no faster than a_max (SUMO's speed mode would let it jump)
+                    set_speed(vid, safe_speed(vid, r.speed, min(r.vc, r.speed + r.limits.a_max * dt), dt, t))
                     prev = r
                     continue
                 dist = r.zone_length - r.travelled
@@ -420,7 +428,7 @@ class Planner:
                     crossing_speed=r.line_speed,
                     # held: a foe slowed down in the junction blocks its path, or it lost its slot and
                     # waits to be sequenced again
-                    hold=vid in self.late or (bool(slowed) and self._foe_slowed(r, slowed)),
+                    hold=vid in self.late or self._early(r, t) or (bool(slowed) and self._foe_slowed(r, slowed)),
                 )
                 if prev is not None and prev.phase != APPROACH:
                     # its lane leader in the junction, perhaps on a path that diverges from r's: SUMO
@@ -459,6 +467,19 @@ class Planner:
                 wanted = max(0.0, r.speed + u * dt)
                 set_speed(vid, safe_speed(vid, r.speed, wanted, dt, t, **gate))
                 prev = r
+        for vid in self.safety.blocked:
+            active[vid].blocked_at = t
+
+    @staticmethod
+    def _early(r: Tracked, t: float) -> bool:
+        """Whether a restarted CAV (crossing slower, near the line) could reach the line before its
+        slot: its plan to the slot may be clamped to what it can do over the few metres left, so the
+        gate keeps it back until it can no longer be early."""
+        if not r.restart_vc or r.planned is None:
+            return False
+        a, v, d = r.limits.a_max, r.speed, max(r.zone_length - r.travelled, 0.0)
+        eta = (math.sqrt(v * v + 2 * a * d) - v) / a  # full acceleration to the line
+        return t + eta < r.planned - LATE_TOL_S
 
     def _slowed_in_junction(self) -> list[Tracked]:
         """CAVs in the junction slowed down below their crossing speed (by traffic past it): they

@@ -51,6 +51,7 @@ class Tracked:
     behind: float = -math.inf  # earliest arrival found to keep the distance behind its leader
     behind_searched: float = -math.inf  # when that was last searched
     requeued: float = -math.inf  # when it was last sequenced again after losing its slot
+    blocked_at: float = -math.inf  # when the entry gate last found its exit blocked
     floor: float = -math.inf  # vehicle.earliest_arrival = "entry_speed": no sooner than at the entry speed
     slots_lost: int = 0  # times it could not keep its planned arrival and was sequenced again
     restart_vc: float = 0.0  # > 0: lost its slot too close to the line to reach vc; planned to this speed there

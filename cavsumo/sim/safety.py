@@ -87,28 +87,36 @@ class SafetyMonitor:
         a_min = self.setup.sc.vehicle.a_min
         b = -a_min
         v_lead = sumo.vehicle.getSpeed(leader) if leader else 0.0
-        held = mine = False
-        if lane_leader is not None and lane_leader[0] - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M < gap:
-            gap, v_lead = lane_leader[0] - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M, lane_leader[1]
-            leader, mine = "lane leader", True  # on its path whatever SUMO says
+        limits = []  # (gap, speed of what is ahead, cause, always on its path)
+        if leader:
+            limits.append((gap, v_lead, leader, False))
+        if lane_leader is not None:
+            lane_gap = lane_leader[0] - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
+            limits.append((lane_gap, lane_leader[1], "lane leader", True))  # on its path whatever SUMO says
+            if lane_gap < gap:
+                gap, v_lead = lane_gap, lane_leader[1]
         if to_line is not None:
             stop = self._hold(vid, speed, gap, v_lead, b, to_line, path_length, crossing_speed, hold, dt)
-            if stop is not None and stop < gap:
-                gap, v_lead, held = stop - SAFETY_MARGIN_M, 0.0, True
-        if not math.isfinite(gap):
+            if stop is not None:
+                limits.append((stop - SAFETY_MARGIN_M, 0.0, f"hold ({leader or 'junction'})", True))
+        # each limit on its own (a closer but faster vehicle ahead does not lift a stop further on)
+        binding = []
+        for g, v_ahead, cause, mine in limits:
+            if not math.isfinite(g):
+                continue
+            # largest v' with g - (v + v')/2 dt + v_ahead^2 / 2b >= v'^2 / 2b (ballistic step, then full braking)
+            c = g - speed * dt / 2 + v_ahead * v_ahead / (2 * b)
+            v_safe = max(0.0, -b * dt / 2 + math.sqrt((b * dt / 2) ** 2 + 2 * b * max(c, 0.0)))
+            if wanted > v_safe + 1e-9 and (mine or self.tracker.on_my_path(vid, cause)):
+                binding.append((v_safe, cause, g))  # else safe, or a foe on another lane: the schedule's business
+        if not binding:
             return wanted
-        # largest v' with gap - (v + v')/2 dt + v_lead^2 / 2b >= v'^2 / 2b (ballistic step, then full braking)
-        c = gap - speed * dt / 2 + v_lead * v_lead / (2 * b)
-        disc = (b * dt / 2) ** 2 + 2 * b * max(c, 0.0)
-        v_safe = max(0.0, -b * dt / 2 + math.sqrt(disc))
-        if wanted <= v_safe + 1e-9 or not (held or mine or self.tracker.on_my_path(vid, leader)):
-            return wanted  # safe, or a foe still on another lane of the junction: the schedule's business
+        v_safe, cause, g = min(binding)
         if following:
             return max(v_safe, speed + a_min * dt * 3)
         self.interventions += 1
         if len(self.log) < SAFETY_LOG_MAX:
-            cause = f"hold ({leader or 'junction'})" if held else leader
-            self.log.append(SafetyCut(t, vid, cause, gap, wanted - v_safe))
+            self.log.append(SafetyCut(t, vid, cause, g, wanted - v_safe))
         return max(v_safe, speed + a_min * dt * 3)  # never brake harder than SUMO's emergency rate
 
     def _hold(

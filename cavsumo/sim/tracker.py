@@ -171,8 +171,14 @@ class ZoneTracker:
             except sumo.TraCIException:  # left the network uncontrolled (never found a usable lane)
                 gone.append(vid)
                 continue
-            if d < -1.0:  # past its stop line and never controlled (never on a lane of its movement)
-                gone.append(vid)
+            if d < -1.0:
+                # past its stop line and never controlled (never on a lane of its movement); or, on
+                # an approach whose lanes differ in length, still on it, waiting to change to its
+                # movement's lane behind a queue: it is taken over once it is there
+                if sumo.vehicle.getRoadID(vid) != self.setup.zones[flow.approach].edge_id:
+                    gone.append(vid)
+                else:
+                    entered.append(vid)
             elif d <= self.setup.zones[flow.approach].length + 1e-6:
                 entered.append(vid)
         for vid in gone:

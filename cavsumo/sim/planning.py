@@ -31,6 +31,7 @@ LATE_TOL_S = 0.05  # a CAV whose plan slips this far from its slot has lost it: 
 RESTART_SHARE = 0.9  # a CAV too slow to reach its crossing speed by the line is planned to this share of what it can
 RESTART_ACCEL_SHARE = 0.8  # of a_max, for the time a restarted CAV takes to clear the junction (SUMO's own rate varies)
 REAR_END_STEP_S, REAR_END_SEARCH_S = 0.5, 10.0  # later arrivals tried when none keeps the distance
+RESTART_MIN_M = 0.5  # a CAV nearer the line than this is not planned any more: it drives on
 REQUEUE_RETRY_S = 1.0  # a CAV that lost its slot waits this long (doubled each time it lost it again, up
 REQUEUE_RETRY_MAX_S = 8.0  # to this) before it is sequenced again: stop-and-go past the junction costs re-plans
 EXIT_CLEAR_S = 1.0  # and its exit has been clear this long
@@ -325,8 +326,8 @@ class Planner:
             r.trajectory = traj
             r.traj_x0 = r.travelled
         r.planned = traj.end  # = a unless the target was impossible (counted)
-        if abs(traj.end - a) > LATE_TOL_S:
-            self.late.add(r.vid)
+        if abs(traj.end - a) > LATE_TOL_S and self.safety.was_held(r.vid):
+            self.late.add(r.vid)  # the gate held it: not a controller trailing its plan
 
     def _trajectory(self, r: Tracked, t: float, a: float) -> Trajectory:
         """The controller's plan to arrive at `a` behind r's leader; an impossible target is
@@ -364,8 +365,8 @@ class Planner:
         except InfeasibleError:
             if same:  # millimetres of tracking error off a plan at its earliest: keep following it
                 lo, hi = self.window(r, t)
-                if not lo - LATE_TOL_S <= a <= hi + LATE_TOL_S:  # more than that: it lost its slot
-                    self.late.add(r.vid)
+                if not lo - LATE_TOL_S <= a <= hi + LATE_TOL_S and self.safety.was_held(r.vid):
+                    self.late.add(r.vid)  # more than that, held by the gate: it lost its slot
                 return r.trajectory
             self.infeasible_plans += 1
             r.fallbacks += 1
@@ -380,10 +381,14 @@ class Planner:
                 pass
         if r.trajectory is not None:
             return r.trajectory
-        if self._restart(r):  # too slow, too near the line to reach its crossing speed: it crosses slower
+        if r.zone_length - r.travelled > RESTART_MIN_M and self._restart(r):
+            # too slow, too near the line to reach its crossing speed: it crosses slower, and is
+            # sequenced again with the path it now reserves
             self.restarts += 1
-            self.late.add(r.vid)  # and is sequenced again with the path it now reserves
+            self.late.add(r.vid)
             return self._trajectory(r, t, a)
+        if r.zone_length - r.travelled <= RESTART_MIN_M:  # at the line: it drives on
+            return constant_speed(t0=t, speed=r.speed)
         raise SimulationError(
             f"no feasible trajectory for {r.vid} at t={t:.1f} s ({dist:.2f} m left at {r.speed:.2f} m/s)"
         )
@@ -410,7 +415,7 @@ class Planner:
         for vid in gone:
             del self.tracker.exiting[vid]
         slowed = self._slowed_in_junction()
-        self.safety.blocked.clear()
+        self.safety.new_step()
         for queue in self.tracker.lane_queue.values():
             prev: Tracked | None = None
             late_ahead = False  # a CAV ahead on this lane lost its slot and waits to be sequenced again

@@ -41,6 +41,17 @@ class SafetyMonitor:
         self.interventions = 0
         self.log: list[SafetyCut] = []
         self.blocked: set[str] = set()  # CAVs held this step because they could not clear the junction
+        self.held: set[str] = set()  # CAVs a hold limit cut this step
+        self.held_before: set[str] = set()  # and the step before
+
+    def new_step(self) -> None:
+        """Start a step's bookkeeping of holds."""
+        self.blocked.clear()
+        self.held_before, self.held = self.held, set()
+
+    def was_held(self, vid: str) -> bool:
+        """Whether a hold limit cut this CAV's speed in this step or the one before."""
+        return vid in self.held or vid in self.held_before
 
     def observe(self, gap: float, speed: float) -> None:
         """A follower at `speed` is `gap` metres (bumper to bumper) behind its same-lane leader."""
@@ -112,6 +123,8 @@ class SafetyMonitor:
         if not binding:
             return wanted
         v_safe, cause, g = min(binding)
+        if cause.startswith("hold"):
+            self.held.add(vid)
         if following:
             return max(v_safe, speed + a_min * dt * 3)
         self.interventions += 1

@@ -66,8 +66,6 @@ class Planner:
         self.late: set[str] = set()
         self.slots_lost = 0
         self.restarts = 0
-        veh = setup.sc.vehicle
-        self.body_m = veh.length_m + veh.min_gap_m + 0.5
         self.resources = [frozenset(z for z, _ in uses) for uses in setup.conflicts.uses]
 
     # ---- snapshot and plan --------------------------------------------------------
@@ -80,6 +78,14 @@ class Planner:
             in_junction = r.phase != APPROACH
             arrived = self.arrived(r, t) if in_junction else None
             lo, hi = (arrived, arrived) if in_junction else self.window(r, t)
+            if not math.isfinite(lo) and r.planned is not None:
+                lo = hi = r.planned  # a hair below its crossing speed near the line: it keeps its arrival
+            elif not math.isfinite(lo) and r.zone_length - r.travelled > RESTART_MIN_M and self._restart(r):
+                # too slow, too near the line to reach its crossing speed: planned to what it can reach
+                self.restarts += 1
+                lo, hi = self.window(r, t)
+            if not math.isfinite(lo):  # at the line below its crossing speed: it drives on as it is
+                lo = hi = t + max(r.zone_length - r.travelled, 0.0) / max(r.speed, 0.1)
             cavs.append(
                 ZoneCav(
                     lane=r.lane,
@@ -190,7 +196,8 @@ class Planner:
     def _restart(self, r: Tracked) -> bool:
         """A CAV that can no longer reach its crossing speed by the stop line (held close to it)
         crosses slower: planned to what it can reach, it reserves every resource of its path from
-        its arrival until its body has cleared the junction (accelerating back to the crossing speed)."""
+        its arrival until its front has passed the end of its path (accelerating back to the crossing
+        speed), then for its movement's own clearance (the body and the lateral headway)."""
         lim = r.limits
         dist = max(r.zone_length - r.travelled, 0.0)
         reach = math.sqrt(r.speed * r.speed + 2 * lim.a_max * dist)
@@ -198,15 +205,15 @@ class Planner:
             return False
         v0 = max(RESTART_SHARE * reach, 0.05)
         a = RESTART_ACCEL_SHARE * lim.a_max
-        length = r.path_length + self.body_m
+        length = r.path_length
         ramp = (r.vc * r.vc - v0 * v0) / (2 * a)
         if ramp >= length:
-            clear = (math.sqrt(v0 * v0 + 2 * a * length) - v0) / a
+            front = (math.sqrt(v0 * v0 + 2 * a * length) - v0) / a
         else:
-            clear = (r.vc - v0) / a + (length - ramp) / r.vc
+            front = (r.vc - v0) / a + (length - ramp) / r.vc
         r.restart_vc = v0
         r.uses = tuple((z, 0.0) for z, _ in r.uses)
-        r.clearance = max(r.clearance, clear)
+        r.clearance = front + self.setup.clearance(self.setup.model.movements[r.movement])
         return True
 
     def decide(self, t: float, reason: str, new: list[str]) -> None:
@@ -344,6 +351,10 @@ class Planner:
             leader=leader,
             spacing=self.setup.spacing,
         )
+        if not math.isfinite(a):  # no arrival to keep (it cannot reach its crossing speed): the earliest it can
+            a = self.window(r, t)[0]
+            if not math.isfinite(a):
+                return constant_speed(t0=t, speed=r.speed)
         same = r.trajectory is not None and abs(r.trajectory.end - a) <= 1e-9  # a re-plan to the time it has
         try:
             traj = plan(arrival_time=a, **kw)
@@ -433,7 +444,11 @@ class Planner:
                     crossing_speed=r.line_speed,
                     # held: a foe slowed down in the junction blocks its path, or it lost its slot and
                     # waits to be sequenced again
-                    hold=vid in self.late or self._early(r, t) or (bool(slowed) and self._foe_slowed(r, slowed)),
+                    # (so does a CAV behind one that lost its slot: it is sequenced again with that one)
+                    hold=vid in self.late
+                    or late_ahead
+                    or self._early(r, t)
+                    or (bool(slowed) and self._foe_slowed(r, slowed)),
                 )
                 if prev is not None and prev.phase != APPROACH:
                     # its lane leader in the junction, perhaps on a path that diverges from r's: SUMO

@@ -123,10 +123,9 @@ class SafetyMonitor:
         if not binding:
             return wanted
         v_safe, cause, g = min(binding)
-        if cause.startswith("hold"):
-            self.held.add(vid)
         if following:
             return max(v_safe, speed + a_min * dt * 3)
+        self.held.add(vid)
         self.interventions += 1
         if len(self.log) < SAFETY_LOG_MAX:
             self.log.append(SafetyCut(t, vid, cause, g, wanted - v_safe))

@@ -28,6 +28,7 @@ def test_cbf_qp_every_strategy_450(tmp_path, name, seed):
     crossed = v[v["crossed"]]
     assert (crossed["arrival_error_s"].abs() <= 0.1).mean() >= 0.99
     assert s["cbf_infeasible"] == 0
+    assert s["slots_lost"] == 0 and s["restarts"] == 0  # the CBF's deviations from a plan are not lost slots
     assert crossed["fuel_mg"].gt(0).all() and s["mean_fuel_mg"] > 0
 
 

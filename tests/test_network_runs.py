@@ -27,7 +27,9 @@ def _scenario(strategy: str = "fifo", *, duration: float = 240.0, rate: float = 
     return sc.replace(strategy=PluginConfig(strategy, PARAMS.get(strategy, ())), demand__rate=rate)
 
 
-NETWORKS = {"grid6": (10, 300.0), "ingolstadt": (1, 200.0)}  # junctions controlled (the scan's accepted), rate
+# junctions controlled (the scan's accepted), rate: grid6 at 600 veh/h per origin, where FIFO and
+# modified FIFO collided before CAVs held by traffic past a junction were sequenced again
+NETWORKS = {"grid6": (10, 600.0), "ingolstadt": (1, 200.0)}
 
 
 @pytest.mark.parametrize("strategy", ["fifo", "modified-fifo", "dr", "mcts", "exact"])
@@ -41,6 +43,8 @@ def test_every_accepted_junction_coordinated_for_600_s_without_a_collision(tmp_p
     assert s["junctions_controlled"] == controlled and len(s["junctions"]) == controlled
     assert all(j["vehicles_crossed"] > 0 and j["collisions"] == 0 for j in s["junctions"])
     assert all(j["vehicles_uncontrolled"] == 0 and j["vehicles_lost"] == 0 for j in s["junctions"])
+    # queues spill back past the junctions: CAVs are held, lose their slots and get new ones
+    assert s["slots_lost"] == sum(j["slots_lost"] for j in s["junctions"]) > 0
     assert s["vehicles_departed"] > 100 and s["throughput_veh_h"] > 0
     assert s["network_travel_time_p95_s"] >= s["network_travel_time_mean_s"] > 0
     # every CAV that finished its trip was planned by each junction its route crosses, once per passage

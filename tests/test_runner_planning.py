@@ -76,3 +76,38 @@ def test_an_arrival_too_close_behind_the_leader_raises_the_earliest(runner):
 def test_constant_speed_leader_path_is_the_junction_hold():
     path = constant_speed(t0=3.0, speed=12.0)
     assert path.position(5.0) == pytest.approx(24.0) and path.velocity(100.0) == 12.0
+
+
+def test_a_cav_too_slow_near_the_line_restarts_and_reserves_its_whole_path(runner):
+    """Held 2 m before the line it cannot reach its crossing speed there: it is planned to what it
+    can reach, holds every resource from its arrival, and for longer than the path takes."""
+    planner = runner.planner
+    r = _cav(runner, "held", travelled=248.0, speed=0.0)
+    r.uses = ((0, 5.0), (3, 12.0))
+    runner.tracker.active = {"held": r}
+    runner.tracker.lane_queue = {0: ["held"]}
+    base = runner.setup.clearance(runner.setup.model.movements[r.movement])
+    lo, _ = planner.window(r, 0.0)
+    assert lo == float("inf")  # no arrival at the crossing speed from here
+    assert planner._restart(r)
+    assert 0.0 < r.line_speed < r.vc and r.uses == ((0, 0.0), (3, 0.0))
+    assert r.clearance > r.path_length / r.vc + base  # accelerating from below vc takes longer
+    lo, hi = planner.window(r, 0.0)
+    assert lo < float("inf") and hi >= lo
+    traj = planner._trajectory(r, 0.0, lo)
+    assert traj.end == pytest.approx(lo) and traj.velocity(traj.end) == pytest.approx(r.line_speed, abs=1e-6)
+    # a second restart keeps the reservation it made (no growing clearance)
+    clearance = r.clearance
+    planner._restart(r)
+    assert r.clearance == pytest.approx(clearance, rel=0.05)
+
+
+def test_an_infinite_arrival_is_planned_to_the_earliest(runner):
+    """A strategy that gets no finite earliest arrival for a CAV may hand back inf: the CAV is
+    planned to its earliest instead of failing the run."""
+    r = _cav(runner, "f", travelled=100.0, speed=10.0)
+    runner.tracker.active = {"f": r}
+    runner.tracker.lane_queue = {0: ["f"]}
+    lo, _ = runner.planner.window(r, 5.0)
+    traj = runner.planner._trajectory(r, 5.0, float("inf"))
+    assert traj.end == pytest.approx(lo)

@@ -32,14 +32,6 @@ def interpolate(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: f
     return t_prev + min(max(tau, 0.0), dt)
 
 
-def merged_ahead(r: Tracked, lead: Tracked) -> bool:
-    """Whether `lead` has passed every conflict it shares with r's path: past the merge, it is
-    ahead of r on the same road, and only the gap keeps them apart."""
-    mine = {z for z, _ in r.uses}
-    shared = mine.intersection(z for z, _ in lead.uses)
-    return bool(shared) and shared <= {z for z, _ in lead.uses[: lead.passed]}
-
-
 def vanished_now() -> set[str]:
     """The vehicles SUMO removed (route end) or started teleporting this step."""
     return set(sumo.simulation.getArrivedIDList()) | set(sumo.simulation.getStartingTeleportIDList())
@@ -317,9 +309,4 @@ class ZoneTracker:
         # a foe slowed down inside the junction (by a slow vehicle past it, in a network run) no longer
         # keeps the schedule's headway: it counts as ahead on the path it merges into
         lead = self.active.get(leader)
-        if lead is None or lead.phase != JUNCTION:
-            return False
-        if lead.speed < lead.vc - SLOWED_MPS:
-            return True
-        # a foe past the merge into vid's path is ahead of it there (a faster follower closes in)
-        return r is not None and merged_ahead(r, lead)
+        return lead is not None and lead.phase == JUNCTION and lead.speed < lead.vc - SLOWED_MPS

@@ -257,10 +257,10 @@ SUMMARY = (
     _m(
         "slots_lost",
         "count",
-        "CAVs sequenced again because they could not keep their planned arrival (held before the junction by "
-        "the last line of defence, or a plan the controller could not meet), counting the planned CAVs behind "
-        "them on their lanes. 0 in a one-junction run with sound plans; traffic past the junction causes them "
-        "in a network run.",
+        "CAVs sequenced again because they could not keep their planned arrival after the last line of defence "
+        "cut their speed (traffic past the junction holds them), counting the planned CAVs behind them on their "
+        "lanes. 0 in a one-junction run with sound plans; spillback past the junction causes them in a network "
+        "run.",
     ),
     _m(
         "restarts",

@@ -61,8 +61,8 @@ class Planner:
         self.tracking_replans = 0
         self.rear_end_plans = 0
         self.rear_end_unresolved = 0
-        # CAVs that lost their slot since the last decision (held back by the safety monitor, or a plan
-        # the controller could not meet): the next decision sequences them (and their lane followers) again
+        # CAVs that lost their slot since the last decision (the safety monitor cut them, and their plan
+        # can no longer meet their arrival): the next decision sequences them (and their lane followers) again
         self.late: set[str] = set()
         self.slots_lost = 0
         self.restarts = 0
@@ -333,8 +333,8 @@ class Planner:
             r.trajectory = traj
             r.traj_x0 = r.travelled
         r.planned = traj.end  # = a unless the target was impossible (counted)
-        if abs(traj.end - a) > LATE_TOL_S and self.safety.was_held(r.vid):
-            self.late.add(r.vid)  # the gate held it: not a controller trailing its plan
+        if abs(traj.end - a) > LATE_TOL_S and self.safety.was_cut(r.vid):
+            self.late.add(r.vid)  # the last line of defence held it back: not a controller trailing its plan
 
     def _trajectory(self, r: Tracked, t: float, a: float) -> Trajectory:
         """The controller's plan to arrive at `a` behind r's leader; an impossible target is
@@ -376,8 +376,8 @@ class Planner:
         except InfeasibleError:
             if same:  # millimetres of tracking error off a plan at its earliest: keep following it
                 lo, hi = self.window(r, t)
-                if not lo - LATE_TOL_S <= a <= hi + LATE_TOL_S and self.safety.was_held(r.vid):
-                    self.late.add(r.vid)  # more than that, held by the gate: it lost its slot
+                if not lo - LATE_TOL_S <= a <= hi + LATE_TOL_S and self.safety.was_cut(r.vid):
+                    self.late.add(r.vid)  # more than that, after a cut: it lost its slot
                 return r.trajectory
             self.infeasible_plans += 1
             r.fallbacks += 1

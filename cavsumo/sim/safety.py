@@ -41,17 +41,18 @@ class SafetyMonitor:
         self.interventions = 0
         self.log: list[SafetyCut] = []
         self.blocked: set[str] = set()  # CAVs held this step because they could not clear the junction
-        self.held: set[str] = set()  # CAVs a hold limit cut this step
-        self.held_before: set[str] = set()  # and the step before
+        self.cut: set[str] = set()  # CAVs a limit cut this step (an intervention: not a CAV `following`)
+        self.cut_before: set[str] = set()  # and the step before
 
     def new_step(self) -> None:
-        """Start a step's bookkeeping of holds."""
+        """Start a step's bookkeeping of holds and cuts."""
         self.blocked.clear()
-        self.held_before, self.held = self.held, set()
+        self.cut_before, self.cut = self.cut, set()
 
-    def was_held(self, vid: str) -> bool:
-        """Whether a hold limit cut this CAV's speed in this step or the one before."""
-        return vid in self.held or vid in self.held_before
+    def was_cut(self, vid: str) -> bool:
+        """Whether a limit of the last line of defence cut this CAV's speed in this step or the one before
+        (as an intervention): a CAV held back so, not a controller trailing its plan."""
+        return vid in self.cut or vid in self.cut_before
 
     def observe(self, gap: float, speed: float) -> None:
         """A follower at `speed` is `gap` metres (bumper to bumper) behind its same-lane leader."""
@@ -125,7 +126,7 @@ class SafetyMonitor:
         v_safe, cause, g = min(binding)
         if following:
             return max(v_safe, speed + a_min * dt * 3)
-        self.held.add(vid)
+        self.cut.add(vid)
         self.interventions += 1
         if len(self.log) < SAFETY_LOG_MAX:
             self.log.append(SafetyCut(t, vid, cause, g, wanted - v_safe))

@@ -26,7 +26,6 @@ SAFETY_LOG_MAX = 1000  # cuts kept in the record (all are counted)
 STANDING_MPS = 0.5  # a vehicle ahead slower than this past the junction is a standing queue
 HOLD_MARGIN_M = 1.0  # beyond the distance a CAV needs to reach its crossing speed from a stop
 STOP_SLACK_M = 0.5  # a stop target this much inside the braking distance is still taken (SUMO brakes harder)
-DECIDE_M = 2.0  # the exit is checked for slower traffic ahead this close to the last point to hold
 
 
 class SafetyMonitor:
@@ -85,9 +84,9 @@ class SafetyMonitor:
         Before the junction (`to_line`: its distance to the stop line, `path_length`: its path
         through the junction, `crossing_speed`: its speed there, `lane_leader`: bumper gap and
         speed of the CAV ahead from its lane, now in the junction) a CAV does not enter when it
-        could not clear the junction (a standing queue leaves no room past it, or a slower vehicle
-        ahead would slow it down inside it) or the planner holds it (`hold`: a foe of its path
-        slowed down in the junction, or it lost its slot and waits to be sequenced again). It
+        could not clear the junction (a standing queue leaves no room past it) or the planner holds
+        it (`hold`: a foe of its path slowed down in the junction, or it or a CAV ahead on its lane
+        lost its slot and waits to be sequenced again). It
         stops at its hold point, where it can still reach the crossing speed by the line, or else
         at the line; the planner then sequences it again. A CAV `following` (no plan to keep: it
         waits behind one that lost its slot) just drives up to what is ahead: not an intervention."""
@@ -108,7 +107,7 @@ class SafetyMonitor:
             if lane_gap < gap:
                 gap, v_lead = lane_gap, lane_leader[1]
         if to_line is not None:
-            stop = self._hold(vid, speed, gap, v_lead, b, to_line, path_length, crossing_speed, hold, dt)
+            stop = self._hold(vid, speed, gap, v_lead, b, to_line, path_length, crossing_speed, hold)
             if stop is not None:
                 limits.append((stop - SAFETY_MARGIN_M, 0.0, f"hold ({leader or 'junction'})", True))
         # each limit on its own (a closer but faster vehicle ahead does not lift a stop further on)
@@ -143,11 +142,11 @@ class SafetyMonitor:
         path_length: float,
         crossing_speed: float,
         hold: bool,
-        dt: float,
     ) -> float | None:
         """Where a CAV before the junction must stop (distance ahead) because it could not clear the
-        junction, or None. The earlier checks (a slower vehicle ahead) apply only while it can still
-        stop at its hold point; past that point only a standing queue or a slowed foe holds it."""
+        junction (a standing queue leaves no room past it) or the planner holds it, or None. Traffic
+        ahead that is merely slower does not hold it: a CAV it slows down in the junction is
+        scheduled from where it is, and holds the CAVs whose paths it blocks (cavsumo/sim/planning.py)."""
         veh = self.setup.sc.vehicle
         braking = speed * speed / (2 * b)
         at_hold = to_line - (crossing_speed * crossing_speed / (2 * veh.a_max) + HOLD_MARGIN_M)  # to the hold point
@@ -158,13 +157,6 @@ class SafetyMonitor:
         if ahead:
             room = gap - to_line - path_length  # behind the vehicle ahead, past the junction
             blocked = v_lead < STANDING_MPS and room < veh.length_m + veh.min_gap_m
-            if not blocked and can_hold and at_hold <= braking + speed * dt + DECIDE_M and v_lead < crossing_speed:
-                # at the last point where it can still stop at its hold point: would the vehicle ahead
-                # (holding its speed) slow it down before its rear has left the junction?
-                clear = to_line + path_length + veh.length_m
-                travel = clear / max(crossing_speed, 1e-6)
-                left = gap + v_lead * travel - clear
-                blocked = left < (crossing_speed**2 - v_lead**2) / (2 * b) + crossing_speed * dt + HOLD_MARGIN_M
         if blocked:
             self.blocked.add(vid)  # the planner waits for the exit to clear before it plans it again
         elif not hold:

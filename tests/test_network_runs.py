@@ -43,8 +43,11 @@ def test_every_accepted_junction_coordinated_for_600_s_without_a_collision(tmp_p
     assert s["junctions_controlled"] == controlled and len(s["junctions"]) == controlled
     assert all(j["vehicles_crossed"] > 0 and j["collisions"] == 0 for j in s["junctions"])
     assert all(j["vehicles_uncontrolled"] == 0 and j["vehicles_lost"] == 0 for j in s["junctions"])
-    # queues spill back past the junctions: CAVs are held, lose their slots and get new ones
-    assert s["slots_lost"] == sum(j["slots_lost"] for j in s["junctions"]) > 0
+    # queues spill back past the junctions: CAVs are held, lose their slots and get new ones (FIFO,
+    # which never re-plans, always loses some here)
+    assert s["slots_lost"] == sum(j["slots_lost"] for j in s["junctions"]) >= (strategy == "fifo")
+    if name == "ingolstadt":  # holding CAVs behind traffic that is only slower crossed 137-152 here
+        assert s["junctions"][0]["vehicles_crossed"] >= 165
     assert s["vehicles_departed"] > 100 and s["throughput_veh_h"] > 0
     assert s["network_travel_time_p95_s"] >= s["network_travel_time_mean_s"] > 0
     # every CAV that finished its trip was planned by each junction its route crosses, once per passage

@@ -23,7 +23,7 @@ from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
 from cavsumo.sim.records import APPROACH, Decision, Tracked
 from cavsumo.sim.safety import STOP_SLACK_M, SafetyMonitor
-from cavsumo.sim.tracker import SLOWED_MPS, ZoneTracker
+from cavsumo.sim.tracker import ZoneTracker
 from cavsumo.strategies.base import CrossingPlan, Strategy, ZoneSnapshot, ZoneVehicle, append_new
 
 TRACKING_TOL_M = 0.1  # a CAV this far off its planned position gets its plan re-solved
@@ -134,7 +134,7 @@ class Planner:
         """The stop-line arrival the schedule keeps for a CAV in the junction: its real one, or,
         once it has been slowed down there, the one that fits where it is now at the crossing speed
         (its conflicts are then still ahead of it)."""
-        if r.speed < r.vc - SLOWED_MPS and not r.restart_vc:
+        if r.slowed:
             return max(r.t_arrive, t - (r.travelled - r.zone_length) / r.vc)
         return r.t_arrive
 
@@ -504,11 +504,7 @@ class Planner:
     def _slowed_in_junction(self) -> list[Tracked]:
         """CAVs in the junction slowed down below their crossing speed (by traffic past it): they
         block their conflicts for longer than the schedule allowed."""
-        return [
-            r
-            for r in self.tracker.active.values()
-            if r.phase != APPROACH and r.speed < r.vc - SLOWED_MPS and not r.restart_vc
-        ]
+        return [r for r in self.tracker.active.values() if r.phase != APPROACH and r.slowed]
 
     def _foe_slowed(self, r: Tracked, slowed: list[Tracked]) -> bool:
         """Whether a CAV slowed down in the junction shares a conflict resource with r's path, or

@@ -15,6 +15,7 @@ from cavsumo.demand.poisson import Flow
 from cavsumo.scheduling.admission import Reservation
 
 APPROACH, JUNCTION, DONE = 0, 1, 2  # Tracked.phase: before the stop line, in the junction, measured
+SLOWED_MPS = 0.5  # a CAV in the junction this much below its crossing speed is off its schedule
 
 
 @dataclass
@@ -55,6 +56,12 @@ class Tracked:
     floor: float = -math.inf  # vehicle.earliest_arrival = "entry_speed": no sooner than at the entry speed
     slots_lost: int = 0  # times it could not keep its planned arrival and was sequenced again
     restart_vc: float = 0.0  # > 0: lost its slot too close to the line to reach vc; planned to this speed there
+
+    @property
+    def slowed(self) -> bool:
+        """Below its crossing speed by more than SLOWED_MPS, not planned to cross slower (a restart):
+        in the junction, traffic past it slowed it down and it blocks its conflicts for longer."""
+        return self.speed < self.vc - SLOWED_MPS and not self.restart_vc
 
     @property
     def line_speed(self) -> float:

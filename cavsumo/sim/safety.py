@@ -148,19 +148,19 @@ class SafetyMonitor:
         ahead that is merely slower does not hold it: a CAV it slows down in the junction is
         scheduled from where it is, and holds the CAVs whose paths it blocks (cavsumo/sim/planning.py)."""
         veh = self.setup.sc.vehicle
-        braking = speed * speed / (2 * b)
-        at_hold = to_line - (crossing_speed * crossing_speed / (2 * veh.a_max) + HOLD_MARGIN_M)  # to the hold point
-        can_hold = at_hold >= braking - STOP_SLACK_M
-        can_stop = to_line >= braking - STOP_SLACK_M
-        ahead = math.isfinite(gap) and gap > to_line  # the vehicle ahead is past the stop line
-        blocked = False
-        if ahead:
-            room = gap - to_line - path_length  # behind the vehicle ahead, past the junction
-            blocked = v_lead < STANDING_MPS and room < veh.length_m + veh.min_gap_m
+        # a standing vehicle ahead past the stop line, with no room for the CAV's body behind it
+        blocked = (
+            v_lead < STANDING_MPS
+            and math.isfinite(gap)
+            and gap > to_line
+            and gap - to_line - path_length < veh.length_m + veh.min_gap_m
+        )
         if blocked:
             self.blocked.add(vid)  # the planner waits for the exit to clear before it plans it again
         elif not hold:
             return None
-        if can_hold:
+        braking = speed * speed / (2 * b)
+        at_hold = to_line - (crossing_speed * crossing_speed / (2 * veh.a_max) + HOLD_MARGIN_M)  # to the hold point
+        if at_hold >= braking - STOP_SLACK_M:
             return max(at_hold, 0.0)
-        return max(to_line, 0.0) if can_stop else None
+        return max(to_line, 0.0) if to_line >= braking - STOP_SLACK_M else None

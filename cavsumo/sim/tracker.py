@@ -15,9 +15,7 @@ from cavsumo.demand.poisson import Flow
 from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival
 from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
-from cavsumo.sim.records import APPROACH, DONE, JUNCTION, Passage, Pending, Tracked, TrajectoryRow
-
-SLOWED_MPS = 0.5  # a CAV in the junction this much below its crossing speed is off its schedule
+from cavsumo.sim.records import APPROACH, DONE, JUNCTION, SLOWED_MPS, Passage, Pending, Tracked, TrajectoryRow
 
 
 def interpolate(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: float, target: float) -> float:

@@ -214,8 +214,16 @@ class DemandConfig:
     # fringe edge of the net, each origin at `demand.rate` veh/h (docs/networks.md)
     origins: tuple[tuple[str, float], ...] = ()  # origin edge -> veh/h
     destinations: tuple[str, ...] = ()
+    # network runs: the share of trips driven by uncontrolled vehicles (SUMO's own driver model, not
+    # CAVs); the CAVs treat them as obstacles and as fixed reservations (docs/networks.md)
+    background_share: float = 0.0
 
     def __post_init__(self) -> None:
+        _check(
+            _finite(self.background_share) and 0 <= self.background_share < 1,
+            "demand.background_share",
+            f"must be in [0, 1) (a share of the trips), got {self.background_share}",
+        )
         for name, rate in self.origins:
             _check(
                 _finite(rate) and 0 <= rate <= 3600,
@@ -399,6 +407,11 @@ class Scenario:
                 "network.lengths_m",
                 f"{name} control zone {length:g} m is too short to reach the crossing speed",
             )
+        _check(
+            self.demand.background_share == 0 or self.network.multi,
+            "demand.background_share",
+            "background traffic needs a network run (network.junctions, e.g. --junctions all)",
+        )
         _check(
             not (self.demand.admission == "feasible" and self.network.custom),
             "demand.admission",

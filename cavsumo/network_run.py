@@ -28,7 +28,7 @@ import pandas as pd
 import cavsumo
 from cavsumo.config import Scenario, dump_scenario
 from cavsumo.control.base import CONTROLLERS
-from cavsumo.demand.poisson import write_routes
+from cavsumo.demand.poisson import BACKGROUND_VTYPE, write_routes
 from cavsumo.demand.trips import fringe_edges, junction_passages, trip_flows
 from cavsumo.errors import ConfigError, NetworkError, SimulationError
 from cavsumo.metrics.measures import (
@@ -183,6 +183,7 @@ def network_trips(tripinfo: Path) -> pd.DataFrame:
                     "stops": int(el.get("waitingCount")),
                     "route_length_m": float(el.get("routeLength")),
                     "fuel_mg": float(em.get("fuel_abs")) if em is not None else math.nan,
+                    "background": el.get("vType") == BACKGROUND_VTYPE,
                 }
             )
     return pd.DataFrame(
@@ -197,6 +198,7 @@ def network_trips(tripinfo: Path) -> pd.DataFrame:
             "stops",
             "route_length_m",
             "fuel_mg",
+            "background",
         ],
     )
 
@@ -242,6 +244,8 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
         for site in [site for site in sites if not crossed_by[site.junction]]:
             _left_to_sumo(site.junction, "no trip of the demand crosses it", scenario)
         sites = [site for site in sites if crossed_by[site.junction]]
+        if scenario.demand.background_share > 0:
+            sites = _take_the_mix(scenario, sites, crossed_by, net)
         seed = scenario.run.seed
         claimed: set[str] = set()
         controls = []
@@ -262,7 +266,9 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
             tau=tau,
             at_zone_start=False,
             depart_lanes=_depart_lanes(flows, sites, crossed_by),
+            background_share=scenario.demand.background_share,
         )
+        sumo_net = _read(net) if scenario.demand.background_share > 0 else None
         junction_controls = [
             JunctionControl(
                 scenario=site.scenario,
@@ -274,6 +280,7 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
                 controller=controller,
                 claimed=claimed,
                 release=True,
+                yields=right_of_way(sumo_net, site.model) if sumo_net is not None else frozenset(),
             )
             for site, strategy, controller in controls
         ]
@@ -304,6 +311,71 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
     if end.status == "failed":
         raise SimulationError(f"{end.error} (results so far in {out_dir}, marked failed)")
     return RunResult(out_dir, tables["vehicles.csv"], tables["decisions.csv"], summary, tables["headways.csv"])
+
+
+def _take_the_mix(scenario: Scenario, sites: list[Site], crossed_by: dict, net: Path) -> list[Site]:
+    """The junctions that can take uncontrolled vehicles among their CAVs: where none starts its
+    trip so close that it could reach a conflict before a CAV that can no longer stop has cleared
+    it (cavsumo.sim.background). The others are left to SUMO's right of way, with a warning."""
+    from cavsumo.sim.background import BackgroundWatch
+    from cavsumo.sim.context import LoopSetup
+
+    length = {e.getID(): e.getLength() for e in _read(net).getEdges()}
+    keep = []
+    for site in sites:
+        sc = site.scenario
+        controller = CONTROLLERS.create(sc.controller.name, sc.controller.param_dict(), seed=0, vehicle=sc.vehicle)
+        passages = crossed_by[site.junction]
+        setup = LoopSetup.build(
+            scenario=sc, model=site.model, zones=site.zones, routes={r: p[0] for r, p in passages.items()},
+            controller=controller,
+        )  # fmt: skip
+        watch = BackgroundWatch(setup, passages)
+        close = None
+        for first, *_ in passages.values():
+            edge = site.zones[first.approach].edge_id
+            start = sum(length[e] for e in first.edges[: first.edges.index(edge) + 1])
+            if watch.too_close(start, first.approach, first.to_edge):
+                close = (first.edges[0], start)
+                break
+        if close is None:
+            keep.append(site)
+        else:
+            _left_to_sumo(
+                site.junction,
+                f"uncontrolled vehicles start {close[1]:.0f} m before it (edge {close[0]}): too close for CAVs "
+                "that can no longer stop to keep clear of them (demand.background_share)",
+                scenario,
+            )
+    if not keep:
+        raise NetworkError(
+            "no junction can take uncontrolled vehicles among its CAVs (see the warnings): "
+            "demand.background_share = 0, or give [demand] origins farther from the junctions"
+        )
+    return keep
+
+
+def _read(net: Path):
+    import sumolib
+
+    return sumolib.net.readNet(str(net), withInternal=False)
+
+
+def right_of_way(net, model: IntersectionModel) -> frozenset[tuple[int, int]]:
+    """(movement, movement it must yield to) at a junction under SUMO's right of way (the
+    junction's request matrix in the signal-free net: right before left). Uncontrolled vehicles
+    yield so to CAVs (cavsumo.sim.background)."""
+    node = net.getNode(model.junction_id)
+    conn = {}
+    for m in model.movements:
+        lane = net.getLane(m.from_lane)
+        conn[m.index] = next((c for c in lane.getOutgoing() if c.getToLane().getID() == m.to_lane), None)
+    return frozenset(
+        (a.index, b.index)
+        for a in model.movements
+        for b in model.movements
+        if a.index != b.index and conn[a.index] and conn[b.index] and node.forbids(conn[b.index], conn[a.index])
+    )
 
 
 def _plannable(flows, crossed_by: dict[str, dict]) -> tuple[list, dict[str, dict]]:
@@ -400,6 +472,11 @@ def _measure(scenario, sites, controls, end, staging: Path) -> tuple[dict, dict[
         "network_delay_mean_s": float(done["delay_s"].mean()) if len(done) else None,
         "network_stops_mean": float(done["stops"].mean()) if len(done) else None,
         "network_fuel_mean_mg": float(done["fuel_mg"].mean()) if len(done) else None,
+        # with uncontrolled vehicles (demand.background_share): their trips and the CAVs' apart
+        "background_share": scenario.demand.background_share,
+        "background_departed": int(trips["background"].sum()),
+        "cav_travel_time_mean_s": _mean(done[~done["background"]], "travel_time_s"),
+        "background_travel_time_mean_s": _mean(done[done["background"]], "travel_time_s"),
         "vehicles_crossed": int(sum(j["vehicles_crossed"] for j in per_junction)),
         # over every junction passage, as a one-junction run's (docs/measures.md)
         "mean_delay_s": _mean(crossed_rows, "delay_s"),

@@ -26,6 +26,9 @@ from cavsumo.errors import ConfigError, NetworkError
 from cavsumo.network.model import IntersectionModel, check_approach_names
 
 VTYPE_ID = "cav"
+BACKGROUND_VTYPE = "background"  # uncontrolled vehicles of a network run, driven by SUMO
+BACKGROUND_PREFIX = "bg."  # their flow (and so vehicle) ids start with this
+BACKGROUND_BRAKE = 9.0  # m/s^2: their emergency deceleration (SUMO's driver may brake so hard)
 VCLASS = "passenger"  # the vehicle class of the CAV type (SUMO's default)
 
 RouteGap = Callable[[tuple[str, ...]], "tuple[str, str] | None"]
@@ -193,12 +196,33 @@ def poisson_arrivals(flows: list[Flow], *, duration_s: float, seed: int) -> dict
     return {a: sorted(v, key=lambda x: (x.t, x.vid)) for a, v in out.items()}
 
 
-def vtype_xml(vehicle: VehicleConfig, *, tau: float = 1.0) -> str:
-    """The CAV type; `tau` sets the gap SUMO's insertion (the point queue) admits."""
+def vtype_xml(vehicle: VehicleConfig, *, tau: float = 1.0, mixed: bool = False) -> str:
+    """The CAV type; `tau` sets the gap SUMO's insertion (the point queue) admits. `mixed`: with
+    uncontrolled vehicles, whose drivers are told a CAV may brake at its emergency rate (SUMO's
+    apparentDecel), since a CAV braking for one of them may have to."""
+    apparent = f' apparentDecel="{emergency_brake(vehicle):g}"' if mixed else ""
     return (
         f'    <vType id="{VTYPE_ID}" length="{vehicle.length_m}" minGap="{vehicle.min_gap_m}" tau="{tau:g}" '
         f'maxSpeed="{vehicle.v_max}" accel="{vehicle.a_max}" decel="{-vehicle.a_min}" '
-        f'emergencyDecel="{max(9.0, -vehicle.a_min)}" sigma="0" speedDev="0" speedFactor="1"/>\n'
+        f'emergencyDecel="{max(9.0, -vehicle.a_min)}"{apparent} sigma="0" speedDev="0" speedFactor="1"/>\n'
+    )
+
+
+def emergency_brake(vehicle: VehicleConfig) -> float:
+    """The hardest any vehicle of a run brakes (m/s², > 0): SUMO's emergency deceleration."""
+    return max(BACKGROUND_BRAKE, -vehicle.a_min)
+
+
+def background_vtype_xml(vehicle: VehicleConfig, *, tau: float = 1.0) -> str:
+    """The uncontrolled vehicles: the CAVs' size and limits, SUMO's own Krauss driver with its
+    default imperfection (sigma 0.5) and speed spread (speedDev 0.1). They never grow impatient
+    (SUMO's impatience would let one push into a CAV's right of way), and their followers are told
+    they may brake at the emergency rate (apparentDecel), as they do when a junction foe appears."""
+    brake = emergency_brake(vehicle)
+    return (
+        f'    <vType id="{BACKGROUND_VTYPE}" length="{vehicle.length_m}" minGap="{vehicle.min_gap_m}" tau="{tau:g}" '
+        f'maxSpeed="{vehicle.v_max}" accel="{vehicle.a_max}" decel="{-vehicle.a_min}" '
+        f'emergencyDecel="{brake:g}" apparentDecel="{brake:g}" impatience="off" color="0.6,0.6,0.6"/>\n'
     )
 
 
@@ -212,6 +236,7 @@ def write_routes(
     at_zone_start: bool = True,
     with_flows: bool = True,
     depart_lanes: dict[str, int] | None = None,
+    background_share: float = 0.0,
 ) -> dict[str, Flow]:
     """Write the route file; returns route id -> flow. A CAV is admitted only when SUMO's
     car following with reaction time `tau` allows it (the point queue keeps the rear-end
@@ -220,8 +245,12 @@ def write_routes(
     the lane and speed, and they enter the zone in motion. `with_flows=False` writes the
     type and routes only: the runner adds the CAVs itself (feasible admission). `depart_lanes`:
     route id -> the lane its CAVs start on (a trip starting on a controlled approach with a lane
-    per movement)."""
-    lines = ['<?xml version="1.0" encoding="UTF-8"?>\n', "<routes>\n", vtype_xml(vehicle, tau=tau)]
+    per movement). `background_share`: that share of each flow is uncontrolled vehicles (type
+    `background`, ids `bg.<route>.<k>`): each part of a Poisson stream is Poisson."""
+    mixed = background_share > 0
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>\n', "<routes>\n", vtype_xml(vehicle, tau=tau, mixed=mixed)]
+    if mixed:
+        lines.append(background_vtype_xml(vehicle, tau=tau))
     for f in flows:
         lines.append(f"    <route id={quoteattr(f.route_id)} edges={quoteattr(' '.join(f.edges))}/>\n")
     depart = (
@@ -232,11 +261,15 @@ def write_routes(
     for f in flows if with_flows else ():
         lane = (depart_lanes or {}).get(f.route_id)
         how = depart if lane is None else depart.replace('departLane="best"', f'departLane="{lane}"')
-        lines.append(
-            f'    <flow id={quoteattr(f.route_id)} type="{VTYPE_ID}" route={quoteattr(f.route_id)} '
-            f'begin="0" end="{duration_s:g}" '
-            f'period="exp({f.rate:.12g})" {how}/>\n'
-        )
+        parts = [(f.route_id, VTYPE_ID, f.rate * (1 - background_share))]
+        if background_share > 0:
+            parts.append((BACKGROUND_PREFIX + f.route_id, BACKGROUND_VTYPE, f.rate * background_share))
+        for fid, vtype, rate in parts:
+            lines.append(
+                f'    <flow id={quoteattr(fid)} type="{vtype}" route={quoteattr(f.route_id)} '
+                f'begin="0" end="{duration_s:g}" '
+                f'period="exp({rate:.12g})" {how}/>\n'
+            )
     lines.append("</routes>\n")
     path.write_text("".join(lines), encoding="utf-8")
     return {f.route_id: f for f in flows}

@@ -20,6 +20,7 @@ from cavsumo.scheduling.bounds import earliest_trackable_arrival, latest_arrival
 from cavsumo.scheduling.problem import ZoneCav, build_problem, committed_prefix
 from cavsumo.scheduling.schedule import feasible
 from cavsumo.sim import sumo
+from cavsumo.sim.background import BackgroundWatch, earliest_time
 from cavsumo.sim.context import LoopSetup
 from cavsumo.sim.records import APPROACH, Decision, Tracked
 from cavsumo.sim.safety import STOP_SLACK_M, SafetyMonitor
@@ -49,8 +50,12 @@ class Planner:
         *,
         strategy: Strategy,
         controller: Controller,
+        background: BackgroundWatch | None = None,
     ) -> None:
         self.setup = setup
+        self.background = background  # uncontrolled vehicles near the junction (None: there are none)
+        self.bg_held: dict[str, float] = {}  # CAVs kept back (until then) so the traffic behind them waits
+        self._step_cache: dict[str, int] | None = None
         self.tracker = tracker
         self.safety = safety
         self.strategy = strategy
@@ -98,8 +103,9 @@ class Planner:
                     clearance=r.clearance,
                     planned=r.planned,
                     arrived=arrived,
-                    # the last plan could not stay behind the leader sooner; or vehicle.earliest_arrival
-                    floor=max(r.behind, r.floor),
+                    # the last plan could not stay behind the leader sooner; or vehicle.earliest_arrival;
+                    # or after the uncontrolled vehicles that share a conflict with it (their reservations)
+                    floor=max(r.behind, r.floor, self._background_floor(r, t)),
                 )
             )
         committed = committed_prefix(cavs, range(len(cavs)), brake=-self.setup.sc.vehicle.a_min)
@@ -163,6 +169,9 @@ class Planner:
             r = tracker.active[vid]
             before = (r.restart_vc, r.uses, r.clearance)
             restarted = self._restart(r)
+            if not restarted and math.isfinite(self.window(r, t)[1]):
+                # too fast to wait for a slot after the others at its crossing speed: it may stop first
+                restarted = self._restart(r, after_stop=True)
             if not math.isfinite(self.window(r, t)[0]):  # no arrival it can be planned to: it is crossing
                 r.restart_vc, r.uses, r.clearance = before
                 continue
@@ -193,14 +202,20 @@ class Planner:
         ahead = queue[: queue.index(r.vid)]
         return not any(v in self.late for v in ahead)
 
-    def _restart(self, r: Tracked) -> bool:
+    def _restart(self, r: Tracked, *, after_stop: bool = False) -> bool:
         """A CAV that can no longer reach its crossing speed by the stop line (held close to it)
         crosses slower: planned to what it can reach, it reserves every resource of its path from
         its arrival until its front has passed the end of its path (accelerating back to the crossing
         speed), then for its movement's own clearance (the body and the lateral headway)."""
         lim = r.limits
         dist = max(r.zone_length - r.travelled, 0.0)
-        reach = math.sqrt(r.speed * r.speed + 2 * lim.a_max * dist)
+        if after_stop:  # what it can reach by the line from a full stop on the way
+            room = dist - r.speed * r.speed / (2 * -lim.a_min) - STOP_SLACK_M
+            if room <= 0:
+                return False
+            reach = math.sqrt(2 * lim.a_max * room)
+        else:
+            reach = math.sqrt(r.speed * r.speed + 2 * lim.a_max * dist)
         if reach >= r.line_speed:
             return False
         v0 = max(RESTART_SHARE * reach, 0.05)
@@ -426,6 +441,8 @@ class Planner:
         for vid in gone:
             del self.tracker.exiting[vid]
         slowed = self._slowed_in_junction()
+        bg = self.background
+        self._step_cache = None
         self.safety.new_step()
         for queue in self.tracker.lane_queue.values():
             prev: Tracked | None = None
@@ -448,7 +465,8 @@ class Planner:
                     hold=vid in self.late
                     or late_ahead
                     or self._early(r, t)
-                    or (bool(slowed) and self._foe_slowed(r, slowed)),
+                    or (bool(slowed) and self._foe_slowed(r, slowed))
+                    or (bg is not None and self._background_holds(r, t, dt)),
                 )
                 if prev is not None and prev.phase != APPROACH:
                     # its lane leader in the junction, perhaps on a path that diverges from r's: SUMO
@@ -489,6 +507,73 @@ class Planner:
                 prev = r
         for vid in self.safety.blocked:
             active[vid].blocked_at = t
+
+    def _background_floor(self, r: Tracked, t: float) -> float:
+        bg = self.background
+        if bg is None or not bg.near or r.phase != APPROACH:
+            return -math.inf
+        return bg.floor(r, t, self._earliest(r, t))
+
+    def _background_holds(self, r: Tracked, t: float, dt: float) -> bool:
+        """Whether r waits before the junction for uncontrolled vehicles (cavsumo.sim.background):
+        one could reach a conflict of its path before r has cleared it, or r is kept back so that
+        one queued behind it does not reach a CAV planned before r. One queued behind a CAV
+        planned after r is kept behind that CAV instead (it is held until r has cleared its path),
+        so that two CAVs never wait for the traffic queued behind each other."""
+        bg = self.background
+        held = self.bg_held.get(r.vid)
+        if held is not None:
+            if t < held:
+                return True
+            del self.bg_held[r.vid]
+        if not bg.near:
+            return False
+        tracker = self.tracker
+        if self._step_cache is None:  # once per step: the plan positions
+            self._step_cache = {v: k for k, v in enumerate(tracker.order)}
+        pos = self._step_cache
+        mine = pos.get(r.vid, math.inf)
+        brake = -self.setup.sc.vehicle.a_min
+        keep: list[Tracked] = []
+
+        def leader_bound(w, depth: int = 0) -> float | None:
+            """The earliest stop-line arrival of what w follows (-inf: nothing that holds it back;
+            None: it stays behind r, or behind a CAV kept back for r)."""
+            lead = tracker.active.get(w.ahead) if w.ahead else None
+            if lead is not None and lead.phase == APPROACH:
+                if lead is r:
+                    return None
+                to_line = lead.zone_length - lead.travelled
+                if pos.get(lead.vid, math.inf) > mine and lead.speed**2 / (2 * brake) + lead.speed * dt < to_line:
+                    keep.append(lead)  # planned after r, and it can still stop: w stays behind it
+                    return None
+                return self._earliest(lead, t)
+            ahead = bg.ahead_of(w)
+            if ahead is None or depth > 10:
+                return -math.inf
+            behind = leader_bound(ahead, depth + 1)
+            if behind is None:
+                return None
+            own = t + earliest_time(max(ahead.distance, 0.0), ahead.speed, a_max=bg.a_max, v_max=bg.v_max)
+            return max(behind, own)
+
+        arrival = self._expected(r, t)
+        if bg.blocks(r, t, arrival, leader_bound):
+            return True
+        until = bg.clear_time(r, t, arrival)
+        for lead in keep:
+            self.bg_held[lead.vid] = max(self.bg_held.get(lead.vid, -math.inf), until)
+        return False
+
+    def _earliest(self, r: Tracked, t: float) -> float:
+        """The earliest r can reach the stop line (at its speed, if it cannot reach its crossing speed)."""
+        lo = self.window(r, t)[0]
+        return lo if math.isfinite(lo) else t + max(r.zone_length - r.travelled, 0.0) / max(r.speed, 0.1)
+
+    def _expected(self, r: Tracked, t: float) -> float:
+        """When r is to reach the stop line: its plan, unless it can no longer be there that soon."""
+        lo = self._earliest(r, t)
+        return lo if r.planned is None else max(r.planned, lo)
 
     @staticmethod
     def _early(r: Tracked, t: float) -> bool:

@@ -59,9 +59,12 @@ class Tracked:
 
     @property
     def slowed(self) -> bool:
-        """Below its crossing speed by more than SLOWED_MPS, not planned to cross slower (a restart):
-        in the junction, traffic past it slowed it down and it blocks its conflicts for longer."""
-        return self.speed < self.vc - SLOWED_MPS and not self.restart_vc
+        """Below its crossing speed by more than SLOWED_MPS (one planned to cross slower, a restart:
+        all but stopped): in the junction, traffic past it slowed it down and it blocks its
+        conflicts for longer than its reservation."""
+        if self.restart_vc:
+            return self.speed < min(SLOWED_MPS, self.restart_vc / 2)
+        return self.speed < self.vc - SLOWED_MPS
 
     @property
     def line_speed(self) -> float:

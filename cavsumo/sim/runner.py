@@ -21,6 +21,7 @@ from cavsumo.demand.poisson import Arrival, Flow
 from cavsumo.network.model import IntersectionModel
 from cavsumo.network.zones import ControlZone
 from cavsumo.sim import sumo
+from cavsumo.sim.background import BackgroundWatch
 from cavsumo.sim.context import LoopSetup
 from cavsumo.sim.planning import Planner
 from cavsumo.sim.point_queue import PointQueue
@@ -80,7 +81,9 @@ INTERRUPTED = "interrupted (Ctrl-C)"
 
 class JunctionControl:
     """One junction's control: its tracker, planner, safety monitor and (feasible admission) point
-    queue. `claimed`, `release` and `passages` are for network runs (cavsumo.sim.tracker.ZoneTracker)."""
+    queue. `claimed`, `release` and `passages` are for network runs (cavsumo.sim.tracker.ZoneTracker);
+    `yields` (movement, movement it yields to under SUMO's right of way) for their uncontrolled
+    vehicles (cavsumo.sim.background)."""
 
     def __init__(
         self,
@@ -95,11 +98,18 @@ class JunctionControl:
         claimed: set[str] | None = None,
         release: bool = False,
         passages: dict[str, tuple[Flow, ...]] | None = None,
+        yields: frozenset[tuple[int, int]] = frozenset(),
     ) -> None:
         self.setup = LoopSetup.build(scenario=scenario, model=model, zones=zones, routes=routes, controller=controller)
         self.tracker = ZoneTracker(self.setup, claimed=claimed, release=release, passages=passages)
         self.safety = SafetyMonitor(self.setup, self.tracker)
-        self.planner = Planner(self.setup, self.tracker, self.safety, strategy=strategy, controller=controller)
+        # uncontrolled vehicles in the demand (a network run's demand.background_share): watched here
+        self.background = (
+            BackgroundWatch(self.setup, passages or {}, yields=yields) if scenario.demand.background_share > 0 else None
+        )
+        self.planner = Planner(
+            self.setup, self.tracker, self.safety, strategy=strategy, controller=controller, background=self.background
+        )
         # feasible admission: the runner's own point queue per approach (None: SUMO inserts the flows)
         self.point_queue = (
             PointQueue(self.setup, self.tracker, controller=controller, arrivals=arrivals)
@@ -121,9 +131,10 @@ class JunctionControl:
         if queue is not None and new:
             queue.entered(new, t)
         crossed = tracker.measure(t, dt, new)
+        seen = self.background.update(t, departed, gone) if self.background is not None else False
         due = t >= self.next_period - 1e-9
-        if tracker.active and (new or due or (planner.late and planner.requeue_due(t))):
-            reason = "period" if due else "arrival" if new else "late"
+        if tracker.active and (new or due or seen or (planner.late and planner.requeue_due(t))):
+            reason = "period" if due else "arrival" if new else "background" if seen else "late"
             planner.decide(t, reason, new)
         while t >= self.next_period - 1e-9:
             self.next_period += period  # type: ignore[operator]

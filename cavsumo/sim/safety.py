@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+from cavsumo.demand.poisson import emergency_brake
 from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
 from cavsumo.sim.records import SafetyCut
@@ -42,6 +43,10 @@ class SafetyMonitor:
         self.blocked: set[str] = set()  # CAVs held this step because they could not clear the junction
         self.cut: set[str] = set()  # CAVs a limit cut this step (an intervention: not a CAV `following`)
         self.cut_before: set[str] = set()  # and the step before
+        # uncontrolled vehicles in the run: a leader's speed counts as what its emergency braking leaves
+        veh = setup.sc.vehicle
+        self.mixed = setup.sc.demand.background_share > 0
+        self.lead_scale = math.sqrt(-veh.a_min / emergency_brake(veh))
 
     def new_step(self) -> None:
         """Start a step's bookkeeping of holds and cuts."""
@@ -98,14 +103,19 @@ class SafetyMonitor:
         a_min = self.setup.sc.vehicle.a_min
         b = -a_min
         v_lead = sumo.vehicle.getSpeed(leader) if leader else 0.0
+        if self.mixed:
+            # with uncontrolled vehicles any leader may brake at the emergency rate (SUMO's driver for a
+            # junction foe, a CAV for one of those): keep the gap to stop behind that
+            v_lead *= self.lead_scale
         limits = []  # (gap, speed of what is ahead, cause, always on its path)
         if leader:
             limits.append((gap, v_lead, leader, False))
         if lane_leader is not None:
             lane_gap = lane_leader[0] - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
-            limits.append((lane_gap, lane_leader[1], "lane leader", True))  # on its path whatever SUMO says
+            lane_v = lane_leader[1] * self.lead_scale if self.mixed else lane_leader[1]
+            limits.append((lane_gap, lane_v, "lane leader", True))  # on its path whatever SUMO says
             if lane_gap < gap:
-                gap, v_lead = lane_gap, lane_leader[1]
+                gap, v_lead = lane_gap, lane_v
         if to_line is not None:
             stop = self._hold(vid, speed, gap, v_lead, b, to_line, path_length, crossing_speed, hold)
             if stop is not None:

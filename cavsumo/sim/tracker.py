@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 
-from cavsumo.demand.poisson import Flow
+from cavsumo.demand.poisson import BACKGROUND_PREFIX, Flow
 from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival
 from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
@@ -76,6 +76,8 @@ class ZoneTracker:
     # ---- entry --------------------------------------------------------------------
     def _depart(self, vid: str) -> None:
         """A CAV was inserted: remember how far it has to its approach's stop line."""
+        if vid.startswith(BACKGROUND_PREFIX):  # uncontrolled: watched (cavsumo.sim.background), never planned
+            return
         V = sumo.vehicle
         flow = self.setup.routes.get(V.getRouteID(vid))
         if flow is None:  # a network trip that does not cross this junction

@@ -1,0 +1,280 @@
+"""Uncontrolled (background) vehicles at one controlled junction (docs/networks.md "Background traffic").
+
+SUMO drives them, with its own car following and right of way; the junction only watches them.
+Each step it knows how far each one near the junction has to the stop line and how fast it
+goes, so it knows the earliest time it could reach each conflict of its path: full acceleration
+to the CAVs' v_max, which SUMO's driver cannot beat. Two rules keep the CAVs clear of them:
+
+- **A fixed reservation.** At a decision every CAV whose path shares a conflict with one of them
+  is scheduled after that one is expected to have cleared it (`floor`).
+- **The last line of defence.** A CAV is held before the junction while one of them could reach
+  a conflict the CAV shares before the CAV has cleared it (`blocks`).
+
+A CAV past the point where it can still stop crosses. So a junction takes the mix only where
+no uncontrolled vehicle can appear (be inserted) so close that it reaches a conflict before such
+a CAV has cleared it (`too_close`); cavsumo.network_run leaves the others to SUMO.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from cavsumo.demand.poisson import BACKGROUND_PREFIX, Flow, edge_of
+from cavsumo.sim import sumo
+from cavsumo.sim.context import LoopSetup
+from cavsumo.sim.records import Tracked
+
+MARGIN_S = 1.0  # a CAV must have cleared a conflict this long before an uncontrolled vehicle could reach it
+CLEAR_M = 2.0  # an uncontrolled vehicle's rear this far past a conflict point has cleared it
+EXPECTED_ACCEL_SHARE = 0.5  # of a_max: how fast one is expected to clear its path (its reservation)
+DIVERGE_M = 10.0  # paths that leave one lane overlap this far past the stop line
+STANDING_MPS = 0.1  # one slower than this within AT_LINE_M of the stop line stands there
+AT_LINE_M = 5.0
+LEADER_LOOKAHEAD_M = 150.0  # how far ahead of one the vehicle it follows is looked for
+
+
+def earliest_time(distance: float, speed: float, *, a_max: float, v_max: float) -> float:
+    """The least time to cover `distance` from `speed`, at full acceleration `a_max` up to `v_max`."""
+    if distance <= 0:
+        return 0.0
+    top = max(v_max, speed)
+    ramp_t = (top - speed) / a_max
+    ramp_d = (speed + top) / 2 * ramp_t
+    if ramp_d >= distance:
+        return (math.sqrt(speed * speed + 2 * a_max * distance) - speed) / a_max
+    return ramp_t + (distance - ramp_d) / top
+
+
+def is_background(vid: str) -> bool:
+    return vid.startswith(BACKGROUND_PREFIX)
+
+
+@dataclass
+class Watched:
+    """One uncontrolled vehicle on a route through the junction, for one of its passages."""
+
+    vid: str
+    passage: int  # index into its route's passages of this junction
+    approach: str
+    moves: tuple[int, ...]  # the movements it may take here (one per lane it may cross from)
+    path_m: float  # its longest path through the junction
+    d0: float  # distance to the stop line when its odometer read odo0
+    odo0: float
+    distance: float = math.inf  # to the stop line now (negative: in the junction)
+    speed: float = 0.0
+    lane: int | None = None  # its approach lane, once it is on the approach edge
+    read_at: float = -math.inf  # next time it could be near enough to matter
+    entered: bool = False  # it has been inside the zone
+    ahead: str = ""  # the vehicle SUMO sees ahead of it on its route ("" none)
+
+
+class BackgroundWatch:
+    """The uncontrolled vehicles whose routes cross one controlled junction: where each is and
+    when it could reach the junction's conflicts."""
+
+    def __init__(
+        self,
+        setup: LoopSetup,
+        passages: dict[str, tuple[Flow, ...]],
+        *,
+        yields: frozenset[tuple[int, int]] = frozenset(),
+    ) -> None:
+        self.setup = setup
+        self.passages = passages
+        self.yields = yields  # (movement, movement it must yield to) under SUMO's right of way
+        veh = setup.sc.vehicle
+        self.a_max, self.v_max, self.length, self.min_gap = veh.a_max, veh.v_max, veh.length_m, veh.min_gap_m
+        self.watched: dict[str, Watched] = {}
+        self.near: list[Watched] = []
+        uses = setup.conflicts.uses
+        n = len(uses)
+        # (CAV movement, its movement) -> shared conflicts: (resource, CAV's offset m, its offset m)
+        self.shared: dict[tuple[int, int], tuple[tuple[int, float, float], ...]] = {}
+        for a in range(n):
+            for b in range(n):
+                theirs = dict(uses[b])
+                self.shared[a, b] = tuple((z, off, theirs[z]) for z, off in uses[a] if z in theirs)
+        self.moves_of: dict[tuple[str, str], tuple[int, ...]] = {}
+        for m in setup.model.movements:
+            key = (m.approach, edge_of(m.to_lane))
+            self.moves_of[key] = self.moves_of.get(key, ()) + (m.index,)
+        self.path_of = {m.index: m.path_length for m in setup.model.movements}
+        self.approach_of = {m.index: m.approach for m in setup.model.movements}
+        # no CAV takes longer than this from where it can still stop to clearing its path: an
+        # uncontrolled vehicle farther away than v_max times this cannot matter yet
+        self.horizon_m = self.v_max * (self.commit_time() + MARGIN_S) + max(self.path_of.values())
+
+    def commit_time(self) -> float:
+        """The longest a CAV takes from the last point where it can stop before the line to having
+        cleared its path's conflicts: (braking distance at v_max + path) at the crossing speed, plus
+        the lateral headway."""
+        b = -self.setup.sc.vehicle.a_min
+        worst = 0.0
+        for m in self.setup.model.movements:
+            limits, vc = self.setup.speeds[m.approach]
+            stop = limits.v_max**2 / (2 * b)
+            worst = max(worst, (stop + m.path_length) / vc + self.setup.clearance(m))
+        return worst
+
+    def too_close(self, start_m: float, approach: str, to_edge: str) -> bool:
+        """Whether an uncontrolled vehicle inserted `start_m` before this approach's stop line (at
+        v_max) could reach a conflict before a CAV that could no longer stop has cleared it."""
+        b = -self.setup.sc.vehicle.a_min
+        for m in self.moves_of.get((approach, to_edge), ()):
+            for cav in self.setup.model.movements:
+                limits, vc = self.setup.speeds[cav.approach]
+                stop = limits.v_max**2 / (2 * b)
+                for _, off_cav, off_them in self.shared[cav.index, m]:
+                    clear = (stop + off_cav) / vc + self.setup.clearance(cav) + MARGIN_S
+                    if (start_m + off_them) / self.v_max < clear:
+                        return True
+        return False
+
+    # ---- each step ----------------------------------------------------------------
+    def depart(self, vid: str) -> None:
+        """An uncontrolled vehicle was inserted: watch it if its route crosses this junction."""
+        passages = self.passages.get(sumo.vehicle.getRouteID(vid))
+        if passages:
+            self._start(vid, passages, 0)
+
+    def _start(self, vid: str, passages: tuple[Flow, ...], k: int) -> None:
+        V = sumo.vehicle
+        flow = passages[k]
+        zone = self.setup.zones[flow.approach]
+        d0 = V.getDrivingDistance(vid, zone.edge_id, self.setup.edge_length[zone.edge_id])
+        if not 0.0 <= d0 < 1e7:  # SUMO finds no such edge ahead (its INVALID_DOUBLE_VALUE)
+            self.watched.pop(vid, None)
+            return
+        moves = self.moves_of.get((flow.approach, flow.to_edge), ())
+        self.watched[vid] = Watched(
+            vid=vid,
+            passage=k,
+            approach=flow.approach,
+            moves=moves,
+            path_m=max((self.path_of[m] for m in moves), default=0.0),
+            d0=d0,
+            odo0=V.getDistance(vid),
+        )
+
+    def update(self, t: float, departed: tuple[str, ...], gone: set[str]) -> bool:
+        """Read where the watched vehicles are; True when one entered the control zone this step
+        (the strategy then schedules around it)."""
+        for vid in departed:
+            if is_background(vid):
+                self.depart(vid)
+        for vid in gone:
+            self.watched.pop(vid, None)
+        self.near = []
+        if not self.watched:
+            return False
+        V = sumo.vehicle
+        entered = False
+        done = []
+        for vid, w in self.watched.items():
+            if t < w.read_at:
+                continue
+            try:
+                d = w.d0 - (V.getDistance(vid) - w.odo0)
+                v = V.getSpeed(vid)
+            except sumo.TraCIException:
+                done.append(vid)
+                continue
+            w.distance, w.speed = d, v
+            if d < -(w.path_m + self.length + CLEAR_M):  # past the junction
+                done.append(vid)
+                continue
+            if d > self.horizon_m:  # not yet: read again when it could first be within reach
+                w.read_at = t + (d - self.horizon_m) / self.v_max
+                continue
+            zone = self.setup.zones[w.approach]
+            if d > 0 and V.getRoadID(vid) == zone.edge_id:
+                w.lane = self.setup.lane_index.get(V.getLaneID(vid), w.lane)
+            found = V.getLeader(vid, LEADER_LOOKAHEAD_M) if d > 0 else None
+            w.ahead = found[0] if found and found[0] else ""
+            if d <= zone.length and not w.entered:
+                w.entered = entered = True
+            self.near.append(w)
+        for vid in done:
+            w = self.watched.pop(vid)
+            passages = self.passages.get(V.getRouteID(vid)) if vid not in gone else None
+            if passages and w.passage + 1 < len(passages):
+                try:
+                    self._start(vid, passages, w.passage + 1)
+                except sumo.TraCIException:
+                    pass
+        return entered
+
+    # ---- what the CAVs keep clear of ------------------------------------------------
+    def _foes(self, r: Tracked):
+        """The watched vehicles near the junction that r must keep clear of, each with the
+        conflicts they share: not one behind r on its lane (that one follows r)."""
+        to_line = r.zone_length - r.travelled
+        approach = self.approach_of[r.movement]
+        for w in self.near:
+            same_lane = w.approach == approach and (w.lane is None or w.lane == r.lane)
+            if same_lane and w.distance > to_line:
+                continue
+            shared = [s for m in w.moves for s in self.shared[r.movement, m]]
+            if same_lane and w.distance <= 0 and r.movement not in w.moves:
+                shared.append((-1, 0.0, DIVERGE_M))  # ahead of r from its lane, in the junction on another path
+            if shared:
+                yield w, shared
+
+    def ahead_of(self, w: Watched) -> Watched | None:
+        """The watched uncontrolled vehicle w follows, if it is near the junction too."""
+        return self.watched.get(w.ahead) if w.ahead else None
+
+    def yielding(self, w: Watched, r: Tracked) -> bool:
+        """Whether w waits at the stop line for r: it stands there, and SUMO's right of way makes
+        every path it may take yield to r's (it stays until r has passed)."""
+        return (
+            w.speed < STANDING_MPS
+            and 0 < w.distance <= AT_LINE_M
+            and all((m, r.movement) in self.yields for m in w.moves)
+        )
+
+    def blocks(self, r: Tracked, t: float, arrival: float, leader_bound) -> bool:
+        """Whether an uncontrolled vehicle could reach a conflict of r's path before r, arriving at
+        the stop line at `arrival`, has cleared it (and has not cleared it itself).
+        `leader_bound(w)`: the earliest stop-line arrival of the CAV ahead of w on its lane that
+        w is held behind (-inf: none; None: w is kept behind it, r need not wait for w)."""
+        for w, shared in self._foes(r):
+            if self.yielding(w, r):
+                continue
+            behind = leader_bound(w)
+            if behind is None:
+                continue
+            for _, off_cav, off_them in shared:
+                if w.distance + off_them + self.length + CLEAR_M < 0:
+                    continue  # its rear has passed that conflict
+                reach = t + earliest_time(w.distance + off_them, w.speed, a_max=self.a_max, v_max=self.v_max)
+                reach = max(reach, behind + (off_them + self.length + self.min_gap) / self.v_max)
+                if arrival + off_cav / r.vc + r.clearance + MARGIN_S > reach:
+                    return True
+        return False
+
+    def clear_time(self, r: Tracked, t: float, arrival: float) -> float:
+        """When r, arriving at `arrival`, has cleared every conflict of its path (plus the margin)."""
+        last = max((off for _, off in r.uses), default=0.0)
+        return arrival + last / r.vc + r.clearance + MARGIN_S
+
+    def floor(self, r: Tracked, t: float, earliest: float) -> float:
+        """The earliest stop-line arrival a strategy may plan for r: after every uncontrolled vehicle
+        with nothing ahead of it that shares a conflict with r's path is expected to have cleared it
+        (its reservation; one following another vehicle comes after that one). Not one that r,
+        arriving at its `earliest`, clears the conflict before: r may go first."""
+        out = -math.inf
+        for w, shared in self._foes(r):
+            if w.ahead or self.yielding(w, r):
+                continue  # it follows another vehicle: it comes after that one
+            for _, off_cav, off_them in shared:
+                past = w.distance + off_them + self.length + CLEAR_M
+                if past < 0:
+                    continue
+                reach = t + earliest_time(w.distance + off_them, w.speed, a_max=self.a_max, v_max=self.v_max)
+                if earliest + off_cav / r.vc + r.clearance + MARGIN_S <= reach:
+                    continue
+                cleared = t + earliest_time(past, w.speed, a_max=EXPECTED_ACCEL_SHARE * self.a_max, v_max=self.v_max)
+                out = max(out, cleared - off_cav / r.vc)
+        return out

@@ -118,3 +118,119 @@ def test_ingolstadt_with_uncontrolled_vehicles_has_no_collision(tmp_path):
     # CAVs wait for the uncontrolled vehicles at gneJ21 (docs/networks.md: the cost of the mix)
     assert s["junctions_controlled"] == 1 and s["junctions"][0]["vehicles_crossed"] > 20
     assert s["background_departed"] > 20
+
+
+# ---- the rules, without SUMO (the generated cross) ---------------------------------------------
+@pytest.fixture(scope="module")
+def cross(tmp_path_factory):
+    from cavsumo.control.analytic import AnalyticController
+    from cavsumo.network.build import build_cross
+    from cavsumo.network.reader import load_intersection
+    from cavsumo.network.zones import control_zones
+    from cavsumo.sim.runner import Runner
+    from cavsumo.strategies.fifo import Fifo
+
+    net = build_cross(lengths=(250.0,) * 4, out_dir=tmp_path_factory.mktemp("cross"))
+    model = load_intersection(net)
+    zones = control_zones(net, model, {a.name: 250.0 for a in model.approaches})
+    runner = Runner(
+        scenario=Scenario(), model=model, zones=zones, routes={}, strategy=Fifo(), controller=AnalyticController()
+    )
+    return runner.setup
+
+
+def _mv(setup, approach, turn):
+    return setup.model.movement_for(approach, turn)
+
+
+def _cav(setup, movement, *, to_line, speed):
+    from cavsumo.sim.records import Tracked
+
+    limits, vc = setup.speeds[movement.approach]
+    return Tracked(
+        vid="cav", movement=movement.index, lane=setup.lane_index[movement.from_lane], zone_length=250.0,
+        path_length=movement.path_length, odo0=0.0, t_intended=0.0, t_enter=0.0, sigma=0.0, sigma_hat=0.0,
+        uses=setup.conflicts.uses[movement.index], clearance=1.5, limits=limits, vc=vc,
+        travelled=250.0 - to_line, speed=speed,
+    )  # fmt: skip
+
+
+def _human(setup, movement, *, distance, speed, ahead=""):
+    from cavsumo.sim.background import Watched
+
+    return Watched(
+        vid="bg.h", passage=0, approach=movement.approach, moves=(movement.index,), path_m=movement.path_length,
+        d0=distance, odo0=0.0, distance=distance, speed=speed, lane=setup.lane_index[movement.from_lane],
+        ahead=ahead,
+    )  # fmt: skip
+
+
+def _watch(setup, *humans, yields=frozenset()):
+    from cavsumo.sim.background import BackgroundWatch
+
+    watch = BackgroundWatch(setup, {}, yields=yields)
+    watch.near = list(humans)
+    return watch
+
+
+def free(_w):
+    return -math.inf
+
+
+def test_a_cav_waits_for_an_uncontrolled_vehicle_that_could_reach_a_shared_conflict_first(cross):
+    cav = _cav(cross, _mv(cross, "N", "straight"), to_line=100.0, speed=15.0)
+    arrival = 100.0 / 15.0
+    near = _human(cross, _mv(cross, "E", "straight"), distance=60.0, speed=15.0)  # at the conflict in ~5 s
+    far = _human(cross, _mv(cross, "E", "straight"), distance=400.0, speed=15.0)  # ~27 s away
+    assert _watch(cross, near).blocks(cav, 0.0, arrival, free)
+    assert not _watch(cross, far).blocks(cav, 0.0, arrival, free)
+    # one on a path that shares no conflict (it turns right from the north too: behind it on its lane)
+    behind = _human(cross, _mv(cross, "N", "right"), distance=150.0, speed=15.0)
+    assert not _watch(cross, behind).blocks(cav, 0.0, arrival, free)
+    # kept behind a CAV planned after this one (leader_bound None), or waiting at the line for it
+    assert not _watch(cross, near).blocks(cav, 0.0, arrival, lambda w: None)
+    standing = _human(cross, _mv(cross, "E", "straight"), distance=1.0, speed=0.0)
+    assert _watch(cross, standing).blocks(cav, 0.0, arrival, free)
+    pair = (_mv(cross, "E", "straight").index, _mv(cross, "N", "straight").index)
+    assert not _watch(cross, standing, yields=frozenset({pair})).blocks(cav, 0.0, arrival, free)
+    # it has passed the conflict: nothing to wait for
+    gone = _human(cross, _mv(cross, "E", "straight"), distance=-40.0, speed=15.0)
+    assert not _watch(cross, gone).blocks(cav, 0.0, arrival, free)
+
+
+def test_the_reservation_puts_a_cav_after_an_uncontrolled_vehicle_it_cannot_beat(cross):
+    cav = _cav(cross, _mv(cross, "N", "straight"), to_line=100.0, speed=15.0)
+    # one standing 50 m before its line: it could be at the conflict in about 6 s, and is expected
+    # to have cleared it (at half its acceleration) in about 9 s
+    near = _human(cross, _mv(cross, "E", "straight"), distance=50.0, speed=0.0)
+    floor = _watch(cross, near).floor(cav, 0.0, 100.0 / 15.0)
+    assert 100.0 / 15.0 + 1.0 < floor < 12.0  # later than the CAV could be there
+    # one far away: the CAV clears the conflict long before, so it goes first
+    far = _human(cross, _mv(cross, "E", "straight"), distance=400.0, speed=15.0)
+    assert _watch(cross, far).floor(cav, 0.0, 100.0 / 15.0) == -math.inf
+    # one following another vehicle comes after that one: no reservation of its own
+    queued = _human(cross, _mv(cross, "E", "straight"), distance=60.0, speed=15.0, ahead="x")
+    assert _watch(cross, queued).floor(cav, 0.0, 100.0 / 15.0) == -math.inf
+
+
+def test_an_uncontrolled_vehicle_starting_near_a_junction_is_too_close_for_the_mix(cross):
+    watch = _watch(cross)
+    assert watch.too_close(30.0, "E", _mv(cross, "E", "straight").to_lane.rsplit("_", 1)[0])
+    assert not watch.too_close(500.0, "E", _mv(cross, "E", "straight").to_lane.rsplit("_", 1)[0])
+
+
+@pytest.mark.sumo
+def test_a_run_with_uncontrolled_vehicles_replays_from_its_export(tmp_path):
+    run = [sys.executable, "-m", "cavsumo", "run", "--net", "grid6", "--junctions", "all", "--rate", "300"]
+    args = ["--duration", "120", "--set", "demand.background_share=0.3"]
+    p = subprocess.run(
+        [*run, *args, "--export", str(tmp_path / "exp"), "--out", str(tmp_path / "run")], capture_output=True, text=True
+    )
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "bg." in (tmp_path / "exp" / "vehicles.rou.xml").read_text()  # they are in the replay too
+    p = subprocess.run(
+        [sys.executable, "-m", "cavsumo", "replay", str(tmp_path / "exp"), "--check"], capture_output=True, text=True
+    )
+    assert p.returncode == 0, p.stderr[-2000:]
+    deviation = float(p.stdout.split("max_deviation_m=")[1].split()[0])
+    assert deviation <= 0.05

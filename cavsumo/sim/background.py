@@ -66,7 +66,7 @@ class Watched:
     lane: int | None = None  # its approach lane, once it is on the approach edge
     read_at: float = -math.inf  # next time it could be near enough to matter
     entered: bool = False  # it has been inside the zone
-    ahead: str = ""  # the vehicle SUMO sees ahead of it on its route ("" none)
+    ahead: str = ""  # the vehicle SUMO sees ahead of it on its route, on a one-lane road ("" none)
 
 
 class BackgroundWatch:
@@ -87,6 +87,7 @@ class BackgroundWatch:
         self.a_max, self.v_max, self.length, self.min_gap = veh.a_max, veh.v_max, veh.length_m, veh.min_gap_m
         self.watched: dict[str, Watched] = {}
         self.near: list[Watched] = []
+        self.lanes_on: dict[str, int] = {}  # edge -> its number of lanes
         uses = setup.conflicts.uses
         n = len(uses)
         # (CAV movement, its movement) -> shared conflicts: (resource, CAV's offset m, its offset m)
@@ -190,7 +191,12 @@ class BackgroundWatch:
             zone = self.setup.zones[w.approach]
             if d > 0 and V.getRoadID(vid) == zone.edge_id:
                 w.lane = self.setup.lane_index.get(V.getLaneID(vid), w.lane)
-            found = V.getLeader(vid, LEADER_LOOKAHEAD_M) if d > 0 else None
+            # what it follows holds it back only where it cannot change lanes to pass (one lane)
+            road = V.getRoadID(vid)
+            lanes = self.lanes_on.get(road)
+            if lanes is None:
+                lanes = self.lanes_on[road] = 1 if road.startswith(":") else sumo.edge.getLaneNumber(road)
+            found = V.getLeader(vid, LEADER_LOOKAHEAD_M) if d > 0 and lanes == 1 else None
             w.ahead = found[0] if found and found[0] else ""
             if d <= zone.length and not w.entered:
                 w.entered = entered = True

@@ -18,6 +18,7 @@ from cavsumo.checkpoints import checkpoint
 vehicle = libsumo.vehicle
 simulation = libsumo.simulation
 lane = libsumo.lane
+edge = libsumo.edge
 TraCIException = libsumo.TraCIException
 FatalTraCIError = libsumo.FatalTraCIError
 step = libsumo.simulationStep

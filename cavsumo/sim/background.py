@@ -104,7 +104,8 @@ class BackgroundWatch:
         self.approach_of = {m.index: m.approach for m in setup.model.movements}
         # no CAV takes longer than this from where it can still stop to clearing its path: an
         # uncontrolled vehicle farther away than v_max times this cannot matter yet
-        self.horizon_m = self.v_max * (self.commit_time() + MARGIN_S) + max(self.path_of.values())
+        self.commit_s = self.commit_time() + MARGIN_S
+        self.horizon_m = self.v_max * self.commit_s + max(self.path_of.values())
 
     def commit_time(self) -> float:
         """The longest a CAV takes from the last point where it can stop before the line to having

@@ -518,8 +518,9 @@ class Planner:
         """Whether r waits before the junction for uncontrolled vehicles (cavsumo.sim.background):
         one could reach a conflict of its path before r has cleared it, or r is kept back so that
         one queued behind it does not reach a CAV planned before r. One queued behind a CAV
-        planned after r is kept behind that CAV instead (it is held until r has cleared its path),
-        so that two CAVs never wait for the traffic queued behind each other."""
+        planned after r, when r is about to cross, is kept behind that CAV instead (it is held
+        until r has cleared its path), so that two CAVs never wait for the traffic queued behind
+        each other."""
         bg = self.background
         held = self.bg_held.get(r.vid)
         if held is not None:
@@ -535,6 +536,7 @@ class Planner:
         mine = pos.get(r.vid, math.inf)
         brake = -self.setup.sc.vehicle.a_min
         keep: list[Tracked] = []
+        arrival = self._expected(r, t)
 
         def leader_bound(w, depth: int = 0) -> float | None:
             """The earliest stop-line arrival of what w follows (-inf: nothing that holds it back;
@@ -544,7 +546,11 @@ class Planner:
                 if lead is r:
                     return None
                 to_line = lead.zone_length - lead.travelled
-                if pos.get(lead.vid, math.inf) > mine and lead.speed**2 / (2 * brake) + lead.speed * dt < to_line:
+                if (
+                    arrival - t <= bg.commit_s  # r is about to cross (not one planned far ahead)
+                    and pos.get(lead.vid, math.inf) > mine
+                    and lead.speed**2 / (2 * brake) + lead.speed * dt < to_line
+                ):
                     keep.append(lead)  # planned after r, and it can still stop: w stays behind it
                     return None
                 return self._earliest(lead, t)
@@ -557,7 +563,6 @@ class Planner:
             own = t + earliest_time(max(ahead.distance, 0.0), ahead.speed, a_max=bg.a_max, v_max=bg.v_max)
             return max(behind, own)
 
-        arrival = self._expected(r, t)
         if bg.blocks(r, t, arrival, leader_bound):
             return True
         until = bg.clear_time(r, t, arrival)

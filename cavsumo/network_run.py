@@ -47,6 +47,8 @@ from cavsumo.network.scan import scannable
 from cavsumo.network.zones import ControlZone, control_zones, refusal, zone_rows
 from cavsumo.scheduling.compiled import warmup_seconds
 from cavsumo.sim import sumo
+from cavsumo.sim.background import BackgroundWatch
+from cavsumo.sim.context import LoopSetup
 from cavsumo.sim.runner import INTERRUPTED, Interrupts, JunctionControl, simulate
 from cavsumo.strategies.base import STRATEGIES
 
@@ -244,18 +246,27 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
         for site in [site for site in sites if not crossed_by[site.junction]]:
             _left_to_sumo(site.junction, "no trip of the demand crosses it", scenario)
         sites = [site for site in sites if crossed_by[site.junction]]
-        if scenario.demand.background_share > 0:
-            sites = _take_the_mix(scenario, sites, crossed_by, net)
         seed = scenario.run.seed
+        controllers, setups = {}, {}
+        for site in sites:
+            sc = site.scenario
+            controllers[site.junction] = controller = CONTROLLERS.create(
+                sc.controller.name, sc.controller.param_dict(), seed=seed, vehicle=sc.vehicle
+            )
+            setups[site.junction] = LoopSetup.build(
+                scenario=sc, model=site.model, zones=site.zones,
+                routes={route: passages[0] for route, passages in crossed_by[site.junction].items()},
+                controller=controller,
+            )  # fmt: skip
+        watches = {}
+        if scenario.demand.background_share > 0:
+            sites, watches = _take_the_mix(scenario, sites, crossed_by, setups, _read(net))
         claimed: set[str] = set()
         controls = []
         for k, site in enumerate(sites):
             sc = site.scenario
             strategy = STRATEGIES.create(sc.strategy.name, sc.strategy.param_dict(), seed=(seed * 1009 + k) % 2**31)
-            controller = CONTROLLERS.create(
-                sc.controller.name, sc.controller.param_dict(), seed=seed, vehicle=sc.vehicle
-            )
-            controls.append((site, strategy, controller))
+            controls.append((site, strategy, controllers[site.junction]))
         route_file = staging / "routes.rou.xml"
         tau = max((c.time_gap_s or 1.0) for _, _, c in controls)
         write_routes(
@@ -268,19 +279,15 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
             depart_lanes=_depart_lanes(flows, sites, crossed_by),
             background_share=scenario.demand.background_share,
         )
-        sumo_net = _read(net) if scenario.demand.background_share > 0 else None
         junction_controls = [
             JunctionControl(
-                scenario=site.scenario,
-                model=site.model,
-                zones=site.zones,
-                routes={route: passages[0] for route, passages in crossed_by[site.junction].items()},
+                setup=setups[site.junction],
                 passages=crossed_by[site.junction],
                 strategy=strategy,
                 controller=controller,
                 claimed=claimed,
                 release=True,
-                yields=right_of_way(sumo_net, site.model) if sumo_net is not None else frozenset(),
+                background=watches.get(site.junction),
             )
             for site, strategy, controller in controls
         ]
@@ -313,24 +320,18 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
     return RunResult(out_dir, tables["vehicles.csv"], tables["decisions.csv"], summary, tables["headways.csv"])
 
 
-def _take_the_mix(scenario: Scenario, sites: list[Site], crossed_by: dict, net: Path) -> list[Site]:
-    """The junctions that can take uncontrolled vehicles among their CAVs: where none starts its
-    trip so close that it could reach a conflict before a CAV that can no longer stop has cleared
-    it (cavsumo.sim.background). The others are left to SUMO's right of way, with a warning."""
-    from cavsumo.sim.background import BackgroundWatch
-    from cavsumo.sim.context import LoopSetup
-
-    length = {e.getID(): e.getLength() for e in _read(net).getEdges()}
-    keep = []
+def _take_the_mix(
+    scenario: Scenario, sites: list[Site], crossed_by: dict, setups: dict, sumo_net
+) -> tuple[list[Site], dict[str, BackgroundWatch]]:
+    """The junctions that can take uncontrolled vehicles among their CAVs, each with its watch of
+    them: where none starts its trip so close that it could reach a conflict before a CAV that can
+    no longer stop has cleared it (cavsumo.sim.background). The others are left to SUMO's right of
+    way, with a warning."""
+    length = {e.getID(): e.getLength() for e in sumo_net.getEdges()}
+    keep, watches = [], {}
     for site in sites:
-        sc = site.scenario
-        controller = CONTROLLERS.create(sc.controller.name, sc.controller.param_dict(), seed=0, vehicle=sc.vehicle)
         passages = crossed_by[site.junction]
-        setup = LoopSetup.build(
-            scenario=sc, model=site.model, zones=site.zones, routes={r: p[0] for r, p in passages.items()},
-            controller=controller,
-        )  # fmt: skip
-        watch = BackgroundWatch(setup, passages)
+        watch = BackgroundWatch(setups[site.junction], passages, yields=right_of_way(sumo_net, site.model))
         close = None
         for first, *_ in passages.values():
             edge = site.zones[first.approach].edge_id
@@ -340,6 +341,7 @@ def _take_the_mix(scenario: Scenario, sites: list[Site], crossed_by: dict, net: 
                 break
         if close is None:
             keep.append(site)
+            watches[site.junction] = watch
         else:
             _left_to_sumo(
                 site.junction,
@@ -352,7 +354,7 @@ def _take_the_mix(scenario: Scenario, sites: list[Site], crossed_by: dict, net: 
             "no junction can take uncontrolled vehicles among its CAVs (see the warnings): "
             "demand.background_share = 0, or give [demand] origins farther from the junctions"
         )
-    return keep
+    return keep, watches
 
 
 def _read(net: Path):

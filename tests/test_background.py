@@ -15,7 +15,6 @@ from cavsumo.config import NetworkConfig, PluginConfig, RunConfig, Scenario, sum
 from cavsumo.demand.poisson import BACKGROUND_PREFIX, BACKGROUND_VTYPE, VTYPE_ID, Flow, write_routes
 from cavsumo.errors import ConfigError
 from cavsumo.pipeline import run_scenario
-from cavsumo.sim.background import earliest_time
 
 GRID6 = sumo_net("grid6")
 PARAMS = {"mcts": (("iterations", 20),), "exact": (("budget_ms", 0.0),)}
@@ -29,20 +28,6 @@ def _scenario(strategy: str, *, net=GRID6, rate: float = 300.0, share: float = 0
 
 
 # ---- without SUMO ------------------------------------------------------------------------------
-@pytest.mark.parametrize(
-    ("distance", "speed", "expected"),
-    [
-        (0.0, 5.0, 0.0),  # already there
-        (30.0, 15.0, 2.0),  # at v_max all the way
-        (6.0, 0.0, 2.0),  # from a stop, all within the ramp: 1/2 a t^2 = 6 at a = 3
-        (37.5 + 30.0, 0.0, 5.0 + 2.0),  # ramp to 15 m/s (5 s, 37.5 m), then 30 m at 15 m/s
-        (40.0, 20.0, 2.0),  # faster than v_max: it keeps its speed
-    ],
-)
-def test_earliest_time_is_full_acceleration_to_v_max(distance, speed, expected):
-    assert earliest_time(distance, speed, a_max=3.0, v_max=15.0) == pytest.approx(expected)
-
-
 def test_the_routes_split_each_stream_into_cavs_and_uncontrolled_vehicles(tmp_path):
     from cavsumo.config import VehicleConfig
 
@@ -173,8 +158,8 @@ def _watch(setup, *humans, yields=frozenset()):
     return watch
 
 
-def free(_w):
-    return -math.inf
+def free(_vid):
+    return -math.inf  # what it follows is no CAV on its approach
 
 
 def test_a_cav_waits_for_an_uncontrolled_vehicle_that_could_reach_a_shared_conflict_first(cross):
@@ -187,8 +172,10 @@ def test_a_cav_waits_for_an_uncontrolled_vehicle_that_could_reach_a_shared_confl
     # one on a path that shares no conflict (it turns right from the north too: behind it on its lane)
     behind = _human(cross, _mv(cross, "N", "right"), distance=150.0, speed=15.0)
     assert not _watch(cross, behind).blocks(cav, 0.0, arrival, free)
-    # kept behind a CAV planned after this one (leader_bound None), or waiting at the line for it
-    assert not _watch(cross, near).blocks(cav, 0.0, arrival, lambda w: None)
+    # kept behind a CAV planned after this one (the planner's bound None), or waiting at the line for it
+    near_behind_cav = _human(cross, _mv(cross, "E", "straight"), distance=60.0, speed=15.0, ahead="cav.1")
+    assert not _watch(cross, near_behind_cav).blocks(cav, 0.0, arrival, lambda vid: None)
+    assert _watch(cross, near_behind_cav).blocks(cav, 0.0, arrival, free)
     standing = _human(cross, _mv(cross, "E", "straight"), distance=1.0, speed=0.0)
     assert _watch(cross, standing).blocks(cav, 0.0, arrival, free)
     pair = (_mv(cross, "E", "straight").index, _mv(cross, "N", "straight").index)
@@ -211,6 +198,22 @@ def test_the_reservation_puts_a_cav_after_an_uncontrolled_vehicle_it_cannot_beat
     # one following another vehicle comes after that one: no reservation of its own
     queued = _human(cross, _mv(cross, "E", "straight"), distance=60.0, speed=15.0, ahead="x")
     assert _watch(cross, queued).floor(cav, 0.0, 100.0 / 15.0) == -math.inf
+
+
+def test_an_uncontrolled_vehicle_comes_no_sooner_than_the_queue_ahead_of_it(cross):
+    move = _mv(cross, "E", "straight")
+    head = _human(cross, move, distance=40.0, speed=0.0, ahead="cav.1")
+    head.vid = "bg.head"
+    tail = _human(cross, move, distance=60.0, speed=10.0, ahead="bg.head")
+    watch = _watch(cross, head, tail)
+    watch.watched = {"bg.head": head, "bg.tail": tail}
+    own_head = watch.reach(head, 40.0, 2.0)
+    assert own_head == pytest.approx(2.0 + 5.0 + 2.5 / 15.0)  # from a stop: 5 s to 15 m/s over 37.5 m, then 2.5 m
+    # the CAV at the head of the queue is due later than the uncontrolled one could be: the CAV bounds it
+    assert watch.leader_bound(tail, 2.0, lambda vid: 30.0) == 30.0
+    assert watch.leader_bound(tail, 2.0, free) == pytest.approx(own_head)
+    assert watch.leader_bound(tail, 2.0, lambda vid: None) is None  # the queue is kept behind that CAV
+    assert watch.leader_bound(_human(cross, move, distance=60.0, speed=10.0), 2.0, free) == -math.inf
 
 
 def test_an_uncontrolled_vehicle_starting_near_a_junction_is_too_close_for_the_mix(cross):

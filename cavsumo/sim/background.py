@@ -21,6 +21,8 @@ import math
 from dataclasses import dataclass
 
 from cavsumo.demand.poisson import BACKGROUND_PREFIX, Flow, edge_of
+from cavsumo.network.model import Movement
+from cavsumo.scheduling.bounds import earliest_arrival
 from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
 from cavsumo.sim.records import Tracked
@@ -32,18 +34,7 @@ DIVERGE_M = 10.0  # paths that leave one lane overlap this far past the stop lin
 STANDING_MPS = 0.1  # one slower than this within AT_LINE_M of the stop line stands there
 AT_LINE_M = 5.0
 LEADER_LOOKAHEAD_M = 150.0  # how far ahead of one the vehicle it follows is looked for
-
-
-def earliest_time(distance: float, speed: float, *, a_max: float, v_max: float) -> float:
-    """The least time to cover `distance` from `speed`, at full acceleration `a_max` up to `v_max`."""
-    if distance <= 0:
-        return 0.0
-    top = max(v_max, speed)
-    ramp_t = (top - speed) / a_max
-    ramp_d = (speed + top) / 2 * ramp_t
-    if ramp_d >= distance:
-        return (math.sqrt(speed * speed + 2 * a_max * distance) - speed) / a_max
-    return ramp_t + (distance - ramp_d) / top
+CHAIN_DEPTH = 10  # how many uncontrolled vehicles queued ahead of one are followed
 
 
 def is_background(vid: str) -> bool:
@@ -107,31 +98,27 @@ class BackgroundWatch:
         self.commit_s = self.commit_time() + MARGIN_S
         self.horizon_m = self.v_max * self.commit_s + max(self.path_of.values())
 
+    def committed(self, cav: Movement, offset: float) -> float:
+        """How long a CAV on `cav` takes from the last point where it can stop before the line to
+        having cleared the conflict `offset` m past it: (braking distance at v_max + offset) at the
+        crossing speed, plus the lateral headway."""
+        limits, vc = self.setup.speeds[cav.approach]
+        stop = limits.v_max**2 / (2 * -self.setup.sc.vehicle.a_min)
+        return (stop + offset) / vc + self.setup.clearance(cav)
+
     def commit_time(self) -> float:
-        """The longest a CAV takes from the last point where it can stop before the line to having
-        cleared its path's conflicts: (braking distance at v_max + path) at the crossing speed, plus
-        the lateral headway."""
-        b = -self.setup.sc.vehicle.a_min
-        worst = 0.0
-        for m in self.setup.model.movements:
-            limits, vc = self.setup.speeds[m.approach]
-            stop = limits.v_max**2 / (2 * b)
-            worst = max(worst, (stop + m.path_length) / vc + self.setup.clearance(m))
-        return worst
+        """The longest a CAV takes from the last point where it can stop to having cleared its path."""
+        return max(self.committed(m, m.path_length) for m in self.setup.model.movements)
 
     def too_close(self, start_m: float, approach: str, to_edge: str) -> bool:
         """Whether an uncontrolled vehicle inserted `start_m` before this approach's stop line (at
         v_max) could reach a conflict before a CAV that could no longer stop has cleared it."""
-        b = -self.setup.sc.vehicle.a_min
-        for m in self.moves_of.get((approach, to_edge), ()):
-            for cav in self.setup.model.movements:
-                limits, vc = self.setup.speeds[cav.approach]
-                stop = limits.v_max**2 / (2 * b)
-                for _, off_cav, off_them in self.shared[cav.index, m]:
-                    clear = (stop + off_cav) / vc + self.setup.clearance(cav) + MARGIN_S
-                    if (start_m + off_them) / self.v_max < clear:
-                        return True
-        return False
+        return any(
+            (start_m + off_them) / self.v_max < self.committed(cav, off_cav) + MARGIN_S
+            for m in self.moves_of.get((approach, to_edge), ())
+            for cav in self.setup.model.movements
+            for _, off_cav, off_them in self.shared[cav.index, m]
+        )
 
     # ---- each step ----------------------------------------------------------------
     def depart(self, vid: str) -> None:
@@ -228,9 +215,26 @@ class BackgroundWatch:
             if shared:
                 yield w, shared
 
-    def ahead_of(self, w: Watched) -> Watched | None:
-        """The watched uncontrolled vehicle w follows, if it is near the junction too."""
-        return self.watched.get(w.ahead) if w.ahead else None
+    def reach(self, w: Watched, distance: float, t: float) -> float:
+        """The earliest w could be `distance` m past where it is (full acceleration to v_max)."""
+        return t + earliest_arrival(distance=distance, speed=w.speed, v_max=self.v_max, a_max=self.a_max)
+
+    def leader_bound(self, w: Watched, t: float, cav_bound) -> float | None:
+        """The earliest stop-line arrival of what w follows on its one-lane road: the latest of the
+        uncontrolled vehicles queued ahead of it and of the CAV at their head, `cav_bound(vid)`
+        (-inf: no CAV on its approach; None: w is kept behind it). -inf: nothing holds w back;
+        None: it is kept behind a CAV."""
+        out = -math.inf
+        for depth in range(CHAIN_DEPTH + 2):
+            if not w.ahead:
+                return out
+            ahead = self.watched.get(w.ahead)
+            if ahead is None or depth > CHAIN_DEPTH:
+                lead = cav_bound(w.ahead) if ahead is None else -math.inf
+                return None if lead is None else max(out, lead)
+            out = max(out, self.reach(ahead, max(ahead.distance, 0.0), t))
+            w = ahead
+        return out
 
     def yielding(self, w: Watched, r: Tracked) -> bool:
         """Whether w waits at the stop line for r: it stands there, and SUMO's right of way makes
@@ -241,27 +245,28 @@ class BackgroundWatch:
             and all((m, r.movement) in self.yields for m in w.moves)
         )
 
-    def blocks(self, r: Tracked, t: float, arrival: float, leader_bound) -> bool:
+    def blocks(self, r: Tracked, t: float, arrival: float, cav_bound) -> bool:
         """Whether an uncontrolled vehicle could reach a conflict of r's path before r, arriving at
-        the stop line at `arrival`, has cleared it (and has not cleared it itself).
-        `leader_bound(w)`: the earliest stop-line arrival of the CAV ahead of w on its lane that
-        w is held behind (-inf: none; None: w is kept behind it, r need not wait for w)."""
+        the stop line at `arrival`, has cleared it (and has not cleared it itself). `cav_bound`:
+        see `leader_bound` (None there: w is kept behind a CAV, r need not wait for it)."""
         for w, shared in self._foes(r):
             if self.yielding(w, r):
                 continue
-            behind = leader_bound(w)
+            behind = self.leader_bound(w, t, cav_bound)
             if behind is None:
                 continue
             for _, off_cav, off_them in shared:
                 if w.distance + off_them + self.length + CLEAR_M < 0:
                     continue  # its rear has passed that conflict
-                reach = t + earliest_time(w.distance + off_them, w.speed, a_max=self.a_max, v_max=self.v_max)
-                reach = max(reach, behind + (off_them + self.length + self.min_gap) / self.v_max)
+                reach = max(
+                    self.reach(w, w.distance + off_them, t),
+                    behind + (off_them + self.length + self.min_gap) / self.v_max,
+                )
                 if arrival + off_cav / r.vc + r.clearance + MARGIN_S > reach:
                     return True
         return False
 
-    def clear_time(self, r: Tracked, t: float, arrival: float) -> float:
+    def clear_time(self, r: Tracked, arrival: float) -> float:
         """When r, arriving at `arrival`, has cleared every conflict of its path (plus the margin)."""
         last = max((off for _, off in r.uses), default=0.0)
         return arrival + last / r.vc + r.clearance + MARGIN_S
@@ -279,9 +284,11 @@ class BackgroundWatch:
                 past = w.distance + off_them + self.length + CLEAR_M
                 if past < 0:
                     continue
-                reach = t + earliest_time(w.distance + off_them, w.speed, a_max=self.a_max, v_max=self.v_max)
+                reach = self.reach(w, w.distance + off_them, t)
                 if earliest + off_cav / r.vc + r.clearance + MARGIN_S <= reach:
                     continue
-                cleared = t + earliest_time(past, w.speed, a_max=EXPECTED_ACCEL_SHARE * self.a_max, v_max=self.v_max)
+                cleared = t + earliest_arrival(
+                    distance=past, speed=w.speed, v_max=self.v_max, a_max=EXPECTED_ACCEL_SHARE * self.a_max
+                )
                 out = max(out, cleared - off_cav / r.vc)
         return out

@@ -20,7 +20,7 @@ from cavsumo.scheduling.bounds import earliest_trackable_arrival, latest_arrival
 from cavsumo.scheduling.problem import ZoneCav, build_problem, committed_prefix
 from cavsumo.scheduling.schedule import feasible
 from cavsumo.sim import sumo
-from cavsumo.sim.background import BackgroundWatch, earliest_time
+from cavsumo.sim.background import BackgroundWatch
 from cavsumo.sim.context import LoopSetup
 from cavsumo.sim.records import APPROACH, Decision, Tracked
 from cavsumo.sim.safety import STOP_SLACK_M, SafetyMonitor
@@ -538,34 +538,27 @@ class Planner:
         keep: list[Tracked] = []
         arrival = self._expected(r, t)
 
-        def leader_bound(w, depth: int = 0) -> float | None:
-            """The earliest stop-line arrival of what w follows (-inf: nothing that holds it back;
-            None: it stays behind r, or behind a CAV kept back for r)."""
-            lead = tracker.active.get(w.ahead) if w.ahead else None
-            if lead is not None and lead.phase == APPROACH:
-                if lead is r:
-                    return None
-                to_line = lead.zone_length - lead.travelled
-                if (
-                    arrival - t <= bg.commit_s  # r is about to cross (not one planned far ahead)
-                    and pos.get(lead.vid, math.inf) > mine
-                    and lead.speed**2 / (2 * brake) + lead.speed * dt < to_line
-                ):
-                    keep.append(lead)  # planned after r, and it can still stop: w stays behind it
-                    return None
-                return self._earliest(lead, t)
-            ahead = bg.ahead_of(w)
-            if ahead is None or depth > 10:
+        def cav_bound(vid: str) -> float | None:
+            """The earliest stop-line arrival of the CAV `vid` that an uncontrolled vehicle follows
+            (-inf: not one on its approach; None: it stays behind r, or behind a CAV kept back for r)."""
+            lead = tracker.active.get(vid)
+            if lead is None or lead.phase != APPROACH:
                 return -math.inf
-            behind = leader_bound(ahead, depth + 1)
-            if behind is None:
+            if lead is r:
                 return None
-            own = t + earliest_time(max(ahead.distance, 0.0), ahead.speed, a_max=bg.a_max, v_max=bg.v_max)
-            return max(behind, own)
+            to_line = lead.zone_length - lead.travelled
+            if (
+                arrival - t <= bg.commit_s  # r is about to cross (not one planned far ahead)
+                and pos.get(lead.vid, math.inf) > mine
+                and lead.speed**2 / (2 * brake) + lead.speed * dt < to_line
+            ):
+                keep.append(lead)  # planned after r, and it can still stop: the one behind stays behind it
+                return None
+            return self._earliest(lead, t)
 
-        if bg.blocks(r, t, arrival, leader_bound):
+        if bg.blocks(r, t, arrival, cav_bound):
             return True
-        until = bg.clear_time(r, t, arrival)
+        until = bg.clear_time(r, arrival)
         for lead in keep:
             self.bg_held[lead.vid] = max(self.bg_held.get(lead.vid, -math.inf), until)
         return False

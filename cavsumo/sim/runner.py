@@ -81,32 +81,26 @@ INTERRUPTED = "interrupted (Ctrl-C)"
 
 class JunctionControl:
     """One junction's control: its tracker, planner, safety monitor and (feasible admission) point
-    queue. `claimed`, `release` and `passages` are for network runs (cavsumo.sim.tracker.ZoneTracker);
-    `yields` (movement, movement it yields to under SUMO's right of way) for their uncontrolled
-    vehicles (cavsumo.sim.background)."""
+    queue, over its fixed data `setup` (cavsumo.sim.context.LoopSetup). `claimed`, `release` and
+    `passages` are for network runs (cavsumo.sim.tracker.ZoneTracker), and `background` watches
+    their uncontrolled vehicles (cavsumo.sim.background; None: the demand has none)."""
 
     def __init__(
         self,
         *,
-        scenario: Scenario,
-        model: IntersectionModel,
-        zones: dict[str, ControlZone],
-        routes: dict[str, Flow],
+        setup: LoopSetup,
         strategy: Strategy,
         controller: Controller,
         arrivals: dict[str, list[Arrival]] | None = None,
         claimed: set[str] | None = None,
         release: bool = False,
         passages: dict[str, tuple[Flow, ...]] | None = None,
-        yields: frozenset[tuple[int, int]] = frozenset(),
+        background: BackgroundWatch | None = None,
     ) -> None:
-        self.setup = LoopSetup.build(scenario=scenario, model=model, zones=zones, routes=routes, controller=controller)
+        self.setup = setup
         self.tracker = ZoneTracker(self.setup, claimed=claimed, release=release, passages=passages)
         self.safety = SafetyMonitor(self.setup, self.tracker)
-        # uncontrolled vehicles in the demand (a network run's demand.background_share): watched here
-        self.background = (
-            BackgroundWatch(self.setup, passages or {}, yields=yields) if scenario.demand.background_share > 0 else None
-        )
+        self.background = background
         self.planner = Planner(
             self.setup, self.tracker, self.safety, strategy=strategy, controller=controller, background=self.background
         )
@@ -275,10 +269,7 @@ class Runner:
     ) -> None:
         self.sc = scenario
         self.control = JunctionControl(
-            scenario=scenario,
-            model=model,
-            zones=zones,
-            routes=routes,
+            setup=LoopSetup.build(scenario=scenario, model=model, zones=zones, routes=routes, controller=controller),
             strategy=strategy,
             controller=controller,
             arrivals=arrivals,

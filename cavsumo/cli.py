@@ -515,9 +515,9 @@ def _print_summary(s: dict, out_dir: Path) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     import dataclasses
 
+    sc = _scenario_from_args(args)  # before the heavy imports: a bad scenario fails at once
     from cavsumo.pipeline import run_scenario
 
-    sc = _scenario_from_args(args)
     if args.export is not None:
         sc = sc.replace(run=dataclasses.replace(sc.run, fcd=True))
     out = args.out or Path("results") / ("run-" + datetime.now(UTC).strftime("%Y%m%d-%H%M%S"))

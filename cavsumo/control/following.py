@@ -71,12 +71,11 @@ def constant_speed(*, t0: float, speed: float) -> Trajectory:
 
 def _eval(traj: Trajectory, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`traj.position` and `traj.velocity` at many times at once."""
-    times = np.asarray(traj.times)
+    times, xs, vs, us, js = traj.arrays
     t = np.asarray(t, dtype=float)
-    k = len(traj.x)
-    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, k - 1)
-    s = np.clip(t - times[i], 0.0, None)
-    x, v, u, j = (np.asarray(a)[i] for a in (traj.x, traj.v, traj.u, traj.jerk))
+    i = np.minimum(np.maximum(np.searchsorted(times, t, side="right") - 1, 0), len(xs) - 1)
+    s = np.maximum(t - times[i], 0.0)
+    x, v, u, j = xs[i], vs[i], us[i], js[i]
     pos = kinematics.position(x, v, u, j, s)
     vel = kinematics.speed(v, u, j, s)
     end = traj.times[-1]
@@ -122,7 +121,7 @@ class _Bound:
         viol = np.maximum(xf - self.pos_cap[:n], xf + vf * vf / (2 * self.brake) - self.stop_cap[:n])
         v0 = max(float(viol[0]), 0.0)
         kept = min(v0, JOIN_TOL_M)  # what a join of the shadow may leave stays allowed
-        allow = TOL_M + kept + (v0 - kept) * np.clip(1.0 - (ts - ts[0]) / GRACE_S, 0.0, 1.0)
+        allow = TOL_M + kept + (v0 - kept) * np.minimum(np.maximum(1.0 - (ts - ts[0]) / GRACE_S, 0.0), 1.0)
         return bool(np.all(viol <= allow))
 
 
@@ -196,8 +195,16 @@ def follow_plan(
     first = max(t0 + CHECK_STEP_S, lead.t0 + tau)
     bound = _Bound(leader, spacing, brake, t0, arrival_time)
 
+    tried: dict[float, tuple[float, Trajectory] | None] = {}
+
     def join(t1: float) -> tuple[float, Trajectory] | None:
-        """Energy and plan of joining the shadow at t1 (None: no such arc keeps the distance)."""
+        """Energy and plan of joining the shadow at t1 (None: no such arc keeps the distance);
+        each candidate time is tried once (the finer searches revisit coarse ones)."""
+        if t1 not in tried:
+            tried[t1] = _join(t1)
+        return tried[t1]
+
+    def _join(t1: float) -> tuple[float, Trajectory] | None:
         x1 = leader.offset + lead.position(t1 - tau) - spacing
         v1 = lead.velocity(t1 - tau)
         if x1 < -JOIN_TOL_M or not limits.v_min - 1e-6 <= v1 <= limits.v_max + 1e-6:

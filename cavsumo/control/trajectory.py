@@ -74,6 +74,13 @@ class Trajectory:
         h = self.times[-1] - self.times[-2]
         return kinematics.advance(self.x[-1], self.v[-1], self.u[-1], self.jerk[-1], h)
 
+    @cached_property
+    def arrays(self):
+        """times, x, v, u and jerk as numpy arrays (for evaluating the plan at many times at once)."""
+        import numpy as np
+
+        return tuple(np.asarray(a, dtype=float) for a in (self.times, self.x, self.v, self.u, self.jerk))
+
     @property
     def final_position(self) -> float:
         return self._final[0]

@@ -105,6 +105,18 @@ def test_ingolstadt_with_uncontrolled_vehicles_has_no_collision(tmp_path):
     assert s["background_departed"] > 20
 
 
+@pytest.mark.sumo
+def test_traffic_queued_behind_a_cav_that_lost_its_slot_does_not_stall_square(tmp_path):
+    """On SUMO's square (four junctions whose exits spill back into each other) a CAV that lost its
+    slot, its exit full, stands at its hold point with uncontrolled vehicles queued behind it. The
+    CAVs about to cross keep it back until they have cleared; before, every CAV of the junction
+    waited for the queue behind it, and the network stalled (194 CAV passages in 400 s; 247 now)."""
+    res = run_scenario(_scenario("dr", net=sumo_net("square"), rate=200.0, duration=400.0), out_dir=tmp_path / "r")
+    s = res.summary
+    assert s["status"] == "complete" and s["collisions"] == 0
+    assert sum(j["vehicles_crossed"] for j in s["junctions"]) >= 230
+
+
 # ---- the rules, without SUMO (the generated cross) ---------------------------------------------
 @pytest.fixture(scope="module")
 def cross(tmp_path_factory):

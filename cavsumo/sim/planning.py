@@ -549,10 +549,11 @@ class Planner:
             to_line = lead.zone_length - lead.travelled
             if (
                 arrival - t <= bg.commit_s  # r is about to cross (not one planned far ahead)
-                and pos.get(lead.vid, math.inf) > mine
+                # planned after r, or held anyway: it lost its slot, or its exit is full
+                and (pos.get(lead.vid, math.inf) > mine or lead.vid in self.late or lead.vid in self.safety.blocked)
                 and lead.speed**2 / (2 * brake) + lead.speed * dt < to_line
             ):
-                keep.append(lead)  # planned after r, and it can still stop: the one behind stays behind it
+                keep.append(lead)  # and it can still stop: the one behind stays behind it
                 return None
             return self._earliest(lead, t)
 

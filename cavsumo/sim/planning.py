@@ -518,9 +518,9 @@ class Planner:
         """Whether r waits before the junction for uncontrolled vehicles (cavsumo.sim.background):
         one could reach a conflict of its path before r has cleared it, or r is kept back so that
         one queued behind it does not reach a CAV planned before r. One queued behind a CAV
-        planned after r, when r is about to cross, is kept behind that CAV instead (it is held
-        until r has cleared its path), so that two CAVs never wait for the traffic queued behind
-        each other."""
+        planned after r, or held anyway (it lost its slot, or its exit is full), when r is about to
+        cross, is kept behind that CAV instead (it is held until r has cleared its path), so that
+        two CAVs never wait for the traffic queued behind each other (docs/networks.md)."""
         bg = self.background
         held = self.bg_held.get(r.vid)
         if held is not None:

@@ -22,7 +22,7 @@ from cavsumo.scheduling.schedule import feasible
 from cavsumo.sim import sumo
 from cavsumo.sim.background import BackgroundWatch
 from cavsumo.sim.context import LoopSetup
-from cavsumo.sim.records import APPROACH, Decision, Tracked
+from cavsumo.sim.records import APPROACH, SLOWED_MPS, Decision, Tracked
 from cavsumo.sim.safety import STOP_SLACK_M, SafetyMonitor
 from cavsumo.sim.tracker import ZoneTracker
 from cavsumo.strategies.base import CrossingPlan, Strategy, ZoneSnapshot, ZoneVehicle, append_new
@@ -440,7 +440,7 @@ class Planner:
                 gone.append(vid)
         for vid in gone:
             del self.tracker.exiting[vid]
-        slowed = self._slowed_in_junction()
+        slowed = self._slowed_in_junction(t)
         bg = self.background
         self._step_cache = None
         self.safety.new_step()
@@ -585,10 +585,26 @@ class Planner:
         eta = (math.sqrt(v * v + 2 * a * d) - v) / a  # full acceleration to the line
         return t + eta < r.planned - LATE_TOL_S
 
-    def _slowed_in_junction(self) -> list[Tracked]:
-        """CAVs in the junction slowed down below their crossing speed (by traffic past it): they
-        block their conflicts for longer than the schedule allowed."""
-        return [r for r in self.tracker.active.values() if r.phase != APPROACH and r.slowed]
+    def _slowed_in_junction(self, t: float) -> list[Tracked]:
+        """CAVs in the junction slowed down below their crossing speed (by traffic past it), and
+        CAVs past the point where they can still stop that the last line of defence cut below
+        their plan (traffic ahead on their way out): they block their conflicts for longer, or
+        later, than the schedule allowed."""
+        b = -self.setup.sc.vehicle.a_min
+        cut = self.safety.cut  # the last step's
+        out = []
+        for r in self.tracker.active.values():
+            if r.phase != APPROACH:
+                if r.slowed:
+                    out.append(r)
+            elif (
+                r.vid in cut
+                and r.trajectory is not None
+                and r.speed * r.speed / (2 * b) > r.zone_length - r.travelled
+                and r.speed < r.trajectory.velocity(t) - SLOWED_MPS
+            ):
+                out.append(r)
+        return out
 
     def _foe_slowed(self, r: Tracked, slowed: list[Tracked]) -> bool:
         """Whether a CAV slowed down in the junction shares a conflict resource with r's path, or

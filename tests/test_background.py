@@ -110,11 +110,12 @@ def test_traffic_queued_behind_a_cav_that_lost_its_slot_does_not_stall_square(tm
     """On SUMO's square (four junctions whose exits spill back into each other) a CAV that lost its
     slot, its exit full, stands at its hold point with uncontrolled vehicles queued behind it. The
     CAVs about to cross keep it back until they have cleared; before, every CAV of the junction
-    waited for the queue behind it, and the network stalled (194 CAV passages in 400 s; 247 now)."""
+    waited for the queue behind it, and the network stalled (194 CAV passages in 400 s; 224 now,
+    247 before committed CAVs cut below their plan held their foes too)."""
     res = run_scenario(_scenario("dr", net=sumo_net("square"), rate=200.0, duration=400.0), out_dir=tmp_path / "r")
     s = res.summary
     assert s["status"] == "complete" and s["collisions"] == 0
-    assert sum(j["vehicles_crossed"] for j in s["junctions"]) >= 230
+    assert sum(j["vehicles_crossed"] for j in s["junctions"]) >= 210
 
 
 # ---- the rules, without SUMO (the generated cross) ---------------------------------------------

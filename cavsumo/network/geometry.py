@@ -24,6 +24,7 @@ __all__ = [
     "delta_range",
     "heading",
     "quadrant_entries",
+    "reach_within",
     "stations",
 ]
 
@@ -114,6 +115,20 @@ def closest_approach(a: Polyline, b: Polyline) -> tuple[float, float, float]:
                 if d < best[0]:
                     best = (d, sa1 + t * (sa2 - sa1), sb1 + u_b * (sb2 - sb1))
     return best
+
+
+def reach_within(a: Polyline, b: Polyline, width: float, *, step: float = 0.1) -> float:
+    """The largest ``s`` on ``a`` whose point is closer than ``width`` to ``b`` (-inf: none), from
+    points of ``a`` at most ``step`` apart: how far two lanes that part still overlap."""
+    last = -math.inf
+    for p, q, s0, s1 in a.segments():
+        n = max(1, math.ceil((s1 - s0) / step))
+        for k in range(n + 1):
+            f = k / n
+            point = (p[0] + f * (q[0] - p[0]), p[1] + f * (q[1] - p[1]))
+            if any(_project(point, q1, q2)[1] < width for q1, q2, _, _ in b.segments()):
+                last = max(last, s0 + f * (s1 - s0))
+    return last
 
 
 def _quadrant(p: Point, centre: Point) -> int:

@@ -13,6 +13,11 @@ road stays the road the planner assumes (docs/osm.md, "The zone rule"):
 Where the walk stops short of the requested length the zone is truncated and a warning
 says why. The walked edges are also the start of every route through that approach, so
 CAVs are inserted upstream and enter the zone in motion.
+
+Where a lane of the zone splits in two at a node it passes, the two branches overlap where
+they start and SUMO shows no leader across them: each such `LaneSplit` is kept with the zone,
+so that the last line of defence stops a CAV behind a vehicle on the other branch
+(docs/controllers.md, "The last line of defence").
 """
 
 from __future__ import annotations
@@ -24,9 +29,26 @@ from pathlib import Path
 
 import sumolib
 
-from cavsumo.network.model import IntersectionModel
+from cavsumo.network.geometry import Polyline, reach_within, stations
+from cavsumo.network.model import VEHICLE_WIDTH, IntersectionModel
 
 SPEED_TOL = 0.01  # m/s: speed limits closer than this count as equal
+SPLIT_MARGIN_M = 0.5  # branches of a split closer than a vehicle width plus this still overlap
+SPLIT_LOOKAHEAD_M = 200.0  # a CAV this far before a split looks at its branches
+
+
+@dataclass(frozen=True)
+class LaneSplit:
+    """One lane of a zone that splits into several at a node the zone passes."""
+
+    node: str
+    from_lane: str
+    # (lane, where it starts on its branch, how far from the split start the branch still overlaps
+    # another): each branch's internal lane and the lane it leads to
+    branches: tuple[tuple[str, float, float], ...]
+    # (lane, distance from its start to the split start): the lanes a CAV reaches it from, the branches'
+    # internal lanes included (distance 0)
+    lead_in: tuple[tuple[str, float], ...]
 
 
 @dataclass(frozen=True)
@@ -41,6 +63,7 @@ class ControlZone:
     available: float  # driving distance from the start of upstream[0] to the stop line (m)
     speed_limit: float = float("inf")  # lowest speed limit (m/s) of the lanes in the zone
     stop_reason: str = ""  # why the walk upstream stopped
+    splits: tuple[LaneSplit, ...] = ()  # lanes of the zone that split at a node it passes
 
     @property
     def truncated(self) -> bool:
@@ -107,6 +130,57 @@ def _step_upstream(net, edge, seen: set[str], limit: float):
     return pred, via_len, ""
 
 
+def _polyline(lane) -> Polyline:
+    pts = tuple((float(x), float(y)) for x, y, *_ in lane.getShape())
+    return Polyline(pts, stations(pts))
+
+
+def _lead_in(net, from_lane, path: list, k: int) -> list[tuple[str, float]]:
+    """The lanes of `path` up to edge `k` (which holds `from_lane`) from which a CAV reaches the end
+    of `from_lane` within the look-ahead, with their distance to it; the walk stops at a lane that
+    also leads elsewhere."""
+    out = [(from_lane.getID(), from_lane.getLength())]
+    lane, ahead = from_lane, from_lane.getLength()
+    while k > 0 and ahead < SPLIT_LOOKAHEAD_M:
+        conns = path[k - 1].getOutgoing().get(path[k], [])
+        into = [c for c in conns if c.getToLane() is lane]
+        if len(into) != 1 or any(c.getToLane() is not lane for c in conns if c.getFromLane() is into[0].getFromLane()):
+            break
+        via = into[0].getViaLaneID()
+        if via:
+            ahead += net.getLane(via).getLength()
+            out.append((via, ahead))
+        lane, k = into[0].getFromLane(), k - 1
+        ahead += lane.getLength()
+        out.append((lane.getID(), ahead))
+    return out
+
+
+def lane_splits(net, path: list) -> tuple[LaneSplit, ...]:
+    """The lanes of a zone's edges (`path`, upstream first) that split into several lanes of the next
+    edge, with how far their branches overlap (module doc)."""
+    width = VEHICLE_WIDTH + SPLIT_MARGIN_M
+    found = []
+    for k in range(len(path) - 1):
+        by_lane: dict[str, list] = {}
+        for conn in path[k].getOutgoing().get(path[k + 1], []):
+            if _car_link(conn) and conn.getViaLaneID():
+                by_lane.setdefault(conn.getFromLane().getID(), []).append(conn)
+        for lane_id, conns in by_lane.items():
+            if len(conns) < 2:
+                continue
+            vias = [net.getLane(c.getViaLaneID()) for c in conns]
+            shapes = [_polyline(v) for v in vias]
+            branches = []
+            for i, (conn, via) in enumerate(zip(conns, vias)):
+                reach = max(reach_within(shapes[i], shapes[j], width) for j in range(len(vias)) if j != i)
+                reach = min(max(reach, 0.0), via.getLength())
+                branches += [(via.getID(), 0.0, reach), (conn.getToLane().getID(), via.getLength(), reach)]
+            lead_in = _lead_in(net, net.getLane(lane_id), path, k) + [(v.getID(), 0.0) for v in vias]
+            found.append(LaneSplit(path[k].getToNode().getID(), lane_id, tuple(branches), tuple(lead_in)))
+    return tuple(found)
+
+
 def control_zones(
     net_path: Path,
     model: IntersectionModel,
@@ -149,6 +223,7 @@ def control_zones(
             available,
             speed_limit=limit,
             stop_reason=reason,
+            splits=lane_splits(net, path),
         )
         if zone.truncated and warn:
             warnings.warn(

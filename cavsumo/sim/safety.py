@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 
 from cavsumo.demand.poisson import emergency_brake
+from cavsumo.network.zones import LaneSplit
 from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
 from cavsumo.sim.records import SafetyCut
@@ -47,6 +48,13 @@ class SafetyMonitor:
         veh = setup.sc.vehicle
         self.mixed = setup.sc.demand.background_share > 0
         self.lead_scale = math.sqrt(-veh.a_min / emergency_brake(veh))
+        # lanes from which a CAV reaches a lane split inside its zone: (split, distance to the split)
+        self.split_lanes: dict[str, list[tuple[LaneSplit, float]]] = {}
+        for zone in setup.zones.values():
+            for split in zone.splits:
+                for lane, ahead in split.lead_in:
+                    self.split_lanes.setdefault(lane, []).append((split, ahead))
+        self._length: dict[str, float] = {}
 
     def new_step(self) -> None:
         """Start a step's bookkeeping of holds and cuts."""
@@ -84,7 +92,8 @@ class SafetyMonitor:
         following: bool = False,
     ) -> float:
         """`wanted`, or less so that the CAV can still stop behind whatever vehicle is ahead on its
-        route (controlled or not) if that one brakes fully.
+        route (controlled or not) if that one brakes fully; before the junction that includes one
+        ahead on another branch of a lane split in the zone, where the branches still overlap.
 
         Before the junction (`to_line`: its distance to the stop line, `path_length`: its path
         through the junction, `crossing_speed`: its speed there, `lane_leader`: bumper gap and
@@ -97,7 +106,8 @@ class SafetyMonitor:
         waits behind one that lost its slot) just drives up to what is ahead: not an intervention."""
         found = sumo.vehicle.getLeader(vid, SAFETY_LOOKAHEAD_M)
         leader, gap = found if found and found[0] else ("", math.inf)
-        if not leader and not hold and lane_leader is None:
+        beside = self._beside(vid) if to_line is not None and self.split_lanes else ()
+        if not leader and not hold and lane_leader is None and not beside:
             return wanted
         gap -= SAFETY_MARGIN_M  # getLeader's gap is net of the min gap, below which SUMO counts a collision
         a_min = self.setup.sc.vehicle.a_min
@@ -110,6 +120,10 @@ class SafetyMonitor:
         limits = []  # (gap, speed of what is ahead, cause, always on its path)
         if leader:
             limits.append((gap, v_lead, leader, False))
+        for g, v_ahead, other in beside:
+            limits.append((g, v_ahead, other, True))
+            if g < gap:
+                gap, v_lead = g, v_ahead
         if lane_leader is not None:
             lane_gap = lane_leader[0] - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
             lane_v = lane_leader[1] * self.lead_scale if self.mixed else lane_leader[1]
@@ -140,6 +154,37 @@ class SafetyMonitor:
         if len(self.log) < SAFETY_LOG_MAX:
             self.log.append(SafetyCut(t, vid, cause, g, wanted - v_safe))
         return max(v_safe, speed + a_min * dt * 3)  # never brake harder than SUMO's emergency rate
+
+    def _beside(self, vid: str) -> list[tuple[float, float, str]]:
+        """(gap, speed, id) of each vehicle ahead on another branch of a lane split in the zone whose
+        body is still where the branches overlap: SUMO shows no leader across the branches
+        (cavsumo.network.zones.LaneSplit)."""
+        V = sumo.vehicle
+        my_lane = V.getLaneID(vid)
+        ahead = self.split_lanes.get(my_lane)
+        if not ahead:
+            return []
+        pos = V.getLanePosition(vid)
+        min_gap = self.setup.sc.vehicle.min_gap_m + SAFETY_MARGIN_M
+        found = []
+        for split, to_split in ahead:
+            s_own = pos - to_split  # the CAV's front from the split start (negative: before it)
+            own = next((reach for lane, _, reach in split.branches if lane == my_lane), math.inf)
+            if s_own >= own:  # past where its branch overlaps another
+                continue
+            for lane, start, reach in split.branches:
+                for other in sumo.lane.getLastStepVehicleIDs(lane):
+                    if other == vid:
+                        continue
+                    front = start + V.getLanePosition(other)
+                    length = self._length.get(other)
+                    if length is None:
+                        length = self._length[other] = V.getLength(other)
+                    rear = front - length
+                    if front > s_own and rear < reach:
+                        v = V.getSpeed(other)
+                        found.append((rear - s_own - min_gap, v * self.lead_scale if self.mixed else v, other))
+        return found
 
     def _hold(
         self,

@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 import pytest
+import sumolib
 
 from cavsumo.config import NetworkConfig, Scenario, sumo_net
 from cavsumo.control.analytic import AnalyticController
@@ -15,7 +16,7 @@ from cavsumo.network import osm
 from cavsumo.network.build import build_cross
 from cavsumo.network.geometry import Polyline, reach_within, stations
 from cavsumo.network.reader import load_intersection
-from cavsumo.network.zones import SPLIT_LOOKAHEAD_M, control_zones
+from cavsumo.network.zones import SPLIT_LOOKAHEAD_M, control_zones, lane_splits
 from cavsumo.sim import sumo
 from cavsumo.sim.runner import Runner
 from cavsumo.strategies.fifo import Fifo
@@ -57,12 +58,13 @@ def test_the_splits_of_a_zone_are_found_with_their_overlap_and_lead_in(ingolstad
         for _, reach in internal:
             # the branches overlap for a few metres from the split start, never beyond their internal lane
             assert 2.0 < reach < max(lengths.values())
-        lead = dict(split.lead_in)
+        lead = {lane: ahead for lane, ahead, _ in split.lead_in}
         assert lead[split.from_lane] > 0
         assert all(lead[lane] == 0.0 for lane, _ in internal)
         assert all(0.0 <= d < SPLIT_LOOKAHEAD_M + 200.0 for d in lead.values())
     # the walk back from a split goes on over single lanes that lead nowhere else
-    assert dict(splits["gneJ18"].lead_in)["29119850_3"] > dict(splits["gneJ18"].lead_in)["29119850.76_4"]
+    lead = {lane: (ahead, sure) for lane, ahead, sure in splits["gneJ18"].lead_in}
+    assert lead["29119850_3"][0] > lead["29119850.76_4"][0] and lead["29119850_3"][1]
 
 
 def test_zones_without_splits_have_none(tmp_path):
@@ -87,6 +89,20 @@ def a10kw_site(tmp_path_factory):
     assert [s.node for s in zones["S"].splits] == [SPLIT]
     scenario = Scenario(network=NetworkConfig(net=str(net), junction=JUNCTION))
     return net, scenario, model, zones
+
+
+def test_a_branch_turning_off_the_zones_road_and_lanes_that_also_lead_elsewhere(a10kw_site):
+    net_path, _, _, zones = a10kw_site
+    net = sumolib.net.readNet(str(net_path), withInternal=True)
+    # lane 1 of 253109043 goes on along the road (4935288_1) or turns off it (253109044_0)
+    (split,) = lane_splits(net, [net.getEdge("253109043"), net.getEdge("4935288")])
+    assert split.node == "21432441" and split.from_lane == "253109043_1"
+    assert {lane for lane, _, _ in split.branches} >= {"4935288_1", "253109044_0"}
+    # approach W: lane 0 of -256366931#1 also leads to a lane that misses the split (so a CAV's own
+    # way on decides), the lane after it only to the split
+    (split,) = zones["W"].splits
+    sure = {lane: s for lane, _, s in split.lead_in}
+    assert sure["-256366931#0_0"] and not sure["-256366931#1_0"]
 
 
 @pytest.mark.parametrize("rule", [True, False], ids=["split-rule", "no-split-rule"])

@@ -46,9 +46,10 @@ class LaneSplit:
     # (lane, where it starts on its branch, how far from the split start the branch still overlaps
     # another): each branch's internal lane and the lane it leads to
     branches: tuple[tuple[str, float, float], ...]
-    # (lane, distance from its start to the split start): the lanes a CAV reaches it from, the branches'
-    # internal lanes included (distance 0)
-    lead_in: tuple[tuple[str, float], ...]
+    # (lane, distance from its start to the split start, sure): the lanes a CAV reaches it from, the
+    # branches' internal lanes included (distance 0); not sure: that lane also leads elsewhere, so
+    # the CAV's own way on (SUMO's best lanes) must pass `from_lane`
+    lead_in: tuple[tuple[str, float, bool], ...]
 
 
 @dataclass(frozen=True)
@@ -135,37 +136,45 @@ def _polyline(lane) -> Polyline:
     return Polyline(pts, stations(pts))
 
 
-def _lead_in(net, from_lane, path: list, k: int) -> list[tuple[str, float]]:
+def _lead_in(net, from_lane, path: list, k: int) -> list[tuple[str, float, bool]]:
     """The lanes of `path` up to edge `k` (which holds `from_lane`) from which a CAV reaches the end
-    of `from_lane` within the look-ahead, with their distance to it; the walk stops at a lane that
-    also leads elsewhere."""
-    out = [(from_lane.getID(), from_lane.getLength())]
-    lane, ahead = from_lane, from_lane.getLength()
-    while k > 0 and ahead < SPLIT_LOOKAHEAD_M:
-        conns = path[k - 1].getOutgoing().get(path[k], [])
-        into = [c for c in conns if c.getToLane() is lane]
-        if len(into) != 1 or any(c.getToLane() is not lane for c in conns if c.getFromLane() is into[0].getFromLane()):
-            break
-        via = into[0].getViaLaneID()
-        if via:
-            ahead += net.getLane(via).getLength()
-            out.append((via, ahead))
-        lane, k = into[0].getFromLane(), k - 1
-        ahead += lane.getLength()
-        out.append((lane.getID(), ahead))
+    of `from_lane` within the look-ahead: (lane, distance to that end, whether every way on from it
+    leads there)."""
+    out = [(from_lane.getID(), from_lane.getLength(), True)]
+    frontier = [(from_lane, from_lane.getLength(), k, True)]
+    while frontier:
+        lane, ahead, k, sure = frontier.pop()
+        if k == 0 or ahead >= SPLIT_LOOKAHEAD_M:
+            continue
+        leaving = [c for conns in path[k - 1].getOutgoing().values() for c in conns]
+        for conn in path[k - 1].getOutgoing().get(path[k], []):
+            if conn.getToLane() is not lane:
+                continue
+            prev = conn.getFromLane()
+            dist = ahead
+            via = conn.getViaLaneID()
+            if via:  # an internal lane leads to one lane only
+                dist += net.getLane(via).getLength()
+                out.append((via, dist, sure))
+            only_here = sure and all(c.getToLane() is lane for c in leaving if c.getFromLane() is prev)
+            dist += prev.getLength()
+            out.append((prev.getID(), dist, only_here))
+            frontier.append((prev, dist, k - 1, only_here))
     return out
 
 
 def lane_splits(net, path: list) -> tuple[LaneSplit, ...]:
-    """The lanes of a zone's edges (`path`, upstream first) that split into several lanes of the next
-    edge, with how far their branches overlap (module doc)."""
+    """The lanes of a zone's edges (`path`, upstream first) that split into several lanes at the node
+    after them (along the zone, or one branch turning off it), with how far their branches overlap
+    (module doc)."""
     width = VEHICLE_WIDTH + SPLIT_MARGIN_M
     found = []
     for k in range(len(path) - 1):
         by_lane: dict[str, list] = {}
-        for conn in path[k].getOutgoing().get(path[k + 1], []):
-            if _car_link(conn) and conn.getViaLaneID():
-                by_lane.setdefault(conn.getFromLane().getID(), []).append(conn)
+        for conns in path[k].getOutgoing().values():  # a branch may also leave the zone's road
+            for conn in conns:
+                if _car_link(conn) and conn.getViaLaneID():
+                    by_lane.setdefault(conn.getFromLane().getID(), []).append(conn)
         for lane_id, conns in by_lane.items():
             if len(conns) < 2:
                 continue
@@ -176,7 +185,7 @@ def lane_splits(net, path: list) -> tuple[LaneSplit, ...]:
                 reach = max(reach_within(shapes[i], shapes[j], width) for j in range(len(vias)) if j != i)
                 reach = min(max(reach, 0.0), via.getLength())
                 branches += [(via.getID(), 0.0, reach), (conn.getToLane().getID(), via.getLength(), reach)]
-            lead_in = _lead_in(net, net.getLane(lane_id), path, k) + [(v.getID(), 0.0) for v in vias]
+            lead_in = _lead_in(net, net.getLane(lane_id), path, k) + [(v.getID(), 0.0, True) for v in vias]
             found.append(LaneSplit(path[k].getToNode().getID(), lane_id, tuple(branches), tuple(lead_in)))
     return tuple(found)
 

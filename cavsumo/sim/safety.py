@@ -49,11 +49,11 @@ class SafetyMonitor:
         self.mixed = setup.sc.demand.background_share > 0
         self.lead_scale = math.sqrt(-veh.a_min / emergency_brake(veh))
         # lanes from which a CAV reaches a lane split inside its zone: (split, distance to the split)
-        self.split_lanes: dict[str, list[tuple[LaneSplit, float]]] = {}
+        self.split_lanes: dict[str, list[tuple[LaneSplit, float, bool]]] = {}
         for zone in setup.zones.values():
             for split in zone.splits:
-                for lane, ahead in split.lead_in:
-                    self.split_lanes.setdefault(lane, []).append((split, ahead))
+                for lane, ahead, sure in split.lead_in:
+                    self.split_lanes.setdefault(lane, []).append((split, ahead, sure))
         self._length: dict[str, float] = {}
 
     def new_step(self) -> None:
@@ -167,11 +167,17 @@ class SafetyMonitor:
         pos = V.getLanePosition(vid)
         min_gap = self.setup.sc.vehicle.min_gap_m + SAFETY_MARGIN_M
         found = []
-        for split, to_split in ahead:
+        way_on: list[str] | None = None
+        for split, to_split, sure in ahead:
             s_own = pos - to_split  # the CAV's front from the split start (negative: before it)
             own = next((reach for lane, _, reach in split.branches if lane == my_lane), math.inf)
             if s_own >= own:  # past where its branch overlaps another
                 continue
+            if not sure:  # its lane also leads elsewhere: does its own way on pass the split?
+                if way_on is None:
+                    way_on = next((list(b[5]) for b in V.getBestLanes(vid) if b[0] == my_lane), [])
+                if split.from_lane not in way_on:
+                    continue
             for lane, start, reach in split.branches:
                 for other in sumo.lane.getLastStepVehicleIDs(lane):
                     if other == vid:

@@ -34,7 +34,7 @@ DIVERGE_M = 10.0  # paths that leave one lane overlap this far past the stop lin
 STANDING_MPS = 0.1  # one slower than this within AT_LINE_M of the stop line stands there
 AT_LINE_M = 5.0
 LEADER_LOOKAHEAD_M = 150.0  # how far ahead of one the vehicle it follows is looked for
-CHAIN_DEPTH = 10  # how many uncontrolled vehicles queued ahead of one are followed
+CHAIN_DEPTH = 10  # the queue ahead of an uncontrolled vehicle is followed CHAIN_DEPTH + 1 vehicles deep
 
 
 def is_background(vid: str) -> bool:

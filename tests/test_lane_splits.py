@@ -79,16 +79,36 @@ JUNCTION = "cluster_2348249220_2620251422_59909497_59909498"
 SPLIT = "2620251419"  # lane 360414561_0 splits into lanes 0 and 1 of 256366923#0, in the zone of approach S
 
 
+def _site(junction: str, out: Path):
+    """A junction of A10KW made signal-free as a run makes it, with its zones and scenario."""
+    net = osm.signal_free(A10KW, junction, out)
+    model = load_intersection(net, junction)
+    zones = control_zones(net, model, {a.name: 250.0 for a in model.approaches}, warn=False)
+    return net, Scenario(network=NetworkConfig(net=str(net), junction=junction)), model, zones
+
+
+def _monitor(site):
+    net, scenario, model, zones = site
+    runner = Runner(
+        scenario=scenario, model=model, zones=zones, routes={}, strategy=Fifo(), controller=AnalyticController()
+    )
+    return runner.control.safety
+
+
+def _routes(path: Path, scenario: Scenario, body: str) -> Path:
+    veh = scenario.vehicle
+    path.write_text(
+        f'<routes><vType id="cav" length="{veh.length_m}" minGap="{veh.min_gap_m}" accel="{veh.a_max}" '
+        f'decel="{-veh.a_min}" emergencyDecel="9" sigma="0"/>{body}</routes>'
+    )
+    return path
+
+
 @pytest.fixture(scope="module")
 def a10kw_site(tmp_path_factory):
-    """The signal-free A10KW net of a network run and its junction's setup (zones as a run builds them)."""
-    out = tmp_path_factory.mktemp("a10kw")
-    net = osm.signal_free(A10KW, JUNCTION, out)
-    model = load_intersection(net, JUNCTION)
-    zones = control_zones(net, model, {a.name: 250.0 for a in model.approaches}, warn=False)
-    assert [s.node for s in zones["S"].splits] == [SPLIT]
-    scenario = Scenario(network=NetworkConfig(net=str(net), junction=JUNCTION))
-    return net, scenario, model, zones
+    site = _site(JUNCTION, tmp_path_factory.mktemp("a10kw"))
+    assert [s.node for s in site[3]["S"].splits] == [SPLIT]
+    return site
 
 
 def test_a_branch_turning_off_the_zones_road_and_lanes_that_also_lead_elsewhere(a10kw_site):
@@ -98,11 +118,9 @@ def test_a_branch_turning_off_the_zones_road_and_lanes_that_also_lead_elsewhere(
     (split,) = lane_splits(net, [net.getEdge("253109043"), net.getEdge("4935288")])
     assert split.node == "21432441" and split.from_lane == "253109043_1"
     assert {lane for lane, _, _ in split.branches} >= {"4935288_1", "253109044_0"}
-    # approach W: lane 0 of -256366931#1 also leads to a lane that misses the split (so a CAV's own
-    # way on decides), the lane after it only to the split
+    # approach W: lane 0 of -256366931#1 also leads to a footway, which no car takes
     (split,) = zones["W"].splits
-    sure = {lane: s for lane, _, s in split.lead_in}
-    assert sure["-256366931#0_0"] and not sure["-256366931#1_0"]
+    assert all(sure for _, _, sure in split.lead_in)
 
 
 @pytest.mark.parametrize("rule", [True, False], ids=["split-rule", "no-split-rule"])
@@ -161,3 +179,48 @@ def test_a_cav_stops_behind_a_vehicle_standing_on_the_other_branch_of_a_split(a1
     assert collisions == 0
     assert held[0] in ("360414561_0", f":{SPLIT}_0_0") and held[1] < 0.1  # stopped behind it on the other branch
     assert fast_edge in ("256366923#0", "256366926#0") or fast_edge.startswith(":")  # and went on after it
+
+
+def test_a_cav_on_a_lane_that_also_leads_elsewhere_looks_at_the_split_only_on_its_way(tmp_path):
+    """Junction cluster_1643085231_..., approach W: lane 0 of 164719877 goes on towards the split at
+    node 2314229802 or turns back at node 21533060. With a vehicle standing on a branch of that
+    split, a CAV going on sees it, one turning back does not."""
+    junction = "cluster_1643085231_21432440_32500280_32500282"
+    site = _site(junction, tmp_path)
+    net, scenario, _, zones = site
+    (split,) = [s for s in zones["W"].splits if s.node == "2314229802"]
+    ahead = next(d for lane, d, sure in split.lead_in if lane == "164719877_0" and not sure)
+    monitor = _monitor(site)
+    routes = _routes(
+        tmp_path / "w.rou.xml",
+        scenario,
+        '<route id="on" edges="164719877 403940535 151495016#0"/><route id="back" edges="164719877 -164719877"/>'
+        '<route id="lead" edges="403940535 151495016#0"/>'
+        '<vehicle id="lead" type="cav" route="lead" depart="0" departPos="50" departSpeed="1"/>',
+    )
+    sumo.start(net=net, routes=routes, out_dir=tmp_path, step_s=0.1, seed=3, duration_s=60)
+    V = sumo.vehicle
+    try:
+        sumo.step()
+        V.setSpeed("lead", 1.0)
+        for _ in range(400):
+            sumo.step()
+            if V.getLaneID("lead").startswith(":2314229802_") and V.getLanePosition("lead") >= 7.0:
+                break
+        V.setSpeed("lead", 0.0)
+        for vid, route, pos in (("going-on", "on", 100.0), ("turning-back", "back", 150.0)):
+            V.add(vid, route, typeID="cav", departPos=str(pos), departSpeed="0")
+        sumo.step()
+        for vid in ("going-on", "turning-back"):
+            V.setSpeed(vid, 0.0)
+        sumo.step()
+        assert V.getLaneID("going-on") == V.getLaneID("turning-back") == "164719877_0"
+        rear = V.getLanePosition("lead") - scenario.vehicle.length_m
+        front = V.getLanePosition("going-on") - ahead  # from the split start (negative: before it)
+        found = monitor._beside("going-on")
+        turning = monitor._beside("turning-back")
+    finally:
+        sumo.close()
+    assert [other for _, _, other in found] == ["lead"]
+    assert found[0][0] == pytest.approx(rear - front - scenario.vehicle.min_gap_m - 0.05, abs=0.05)
+    assert turning == []

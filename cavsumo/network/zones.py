@@ -146,9 +146,9 @@ def _lead_in(net, from_lane, path: list, k: int) -> list[tuple[str, float, bool]
         lane, ahead, k, sure = frontier.pop()
         if k == 0 or ahead >= SPLIT_LOOKAHEAD_M:
             continue
-        leaving = [c for conns in path[k - 1].getOutgoing().values() for c in conns]
+        leaving = [c for conns in path[k - 1].getOutgoing().values() for c in conns if _car_link(c)]
         for conn in path[k - 1].getOutgoing().get(path[k], []):
-            if conn.getToLane() is not lane:
+            if conn.getToLane() is not lane or not _car_link(conn):
                 continue
             prev = conn.getFromLane()
             dist = ahead

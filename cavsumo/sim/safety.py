@@ -48,7 +48,7 @@ class SafetyMonitor:
         veh = setup.sc.vehicle
         self.mixed = setup.sc.demand.background_share > 0
         self.lead_scale = math.sqrt(-veh.a_min / emergency_brake(veh))
-        # lanes from which a CAV reaches a lane split inside its zone: (split, distance to the split)
+        # lanes from which a CAV reaches a lane split inside its zone: (split, distance to it, sure)
         self.split_lanes: dict[str, list[tuple[LaneSplit, float, bool]]] = {}
         for zone in setup.zones.values():
             for split in zone.splits:

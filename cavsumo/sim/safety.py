@@ -112,11 +112,7 @@ class SafetyMonitor:
         gap -= SAFETY_MARGIN_M  # getLeader's gap is net of the min gap, below which SUMO counts a collision
         a_min = self.setup.sc.vehicle.a_min
         b = -a_min
-        v_lead = sumo.vehicle.getSpeed(leader) if leader else 0.0
-        if self.mixed:
-            # with uncontrolled vehicles any leader may brake at the emergency rate (SUMO's driver for a
-            # junction foe, a CAV for one of those): keep the gap to stop behind that
-            v_lead *= self.lead_scale
+        v_lead = self._as_braking(sumo.vehicle.getSpeed(leader)) if leader else 0.0
         limits = []  # (gap, speed of what is ahead, cause, always on its path)
         if leader:
             limits.append((gap, v_lead, leader, False))
@@ -126,7 +122,7 @@ class SafetyMonitor:
                 gap, v_lead = g, v_ahead
         if lane_leader is not None:
             lane_gap = lane_leader[0] - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
-            lane_v = lane_leader[1] * self.lead_scale if self.mixed else lane_leader[1]
+            lane_v = self._as_braking(lane_leader[1])
             limits.append((lane_gap, lane_v, "lane leader", True))  # on its path whatever SUMO says
             if lane_gap < gap:
                 gap, v_lead = lane_gap, lane_v
@@ -154,6 +150,12 @@ class SafetyMonitor:
         if len(self.log) < SAFETY_LOG_MAX:
             self.log.append(SafetyCut(t, vid, cause, g, wanted - v_safe))
         return max(v_safe, speed + a_min * dt * 3)  # never brake harder than SUMO's emergency rate
+
+    def _as_braking(self, v: float) -> float:
+        """The speed a leader at `v` counts with: with uncontrolled vehicles any leader may brake at the
+        emergency rate (SUMO's driver for a junction foe, a CAV for one of those), so the gap is kept
+        to stop behind that."""
+        return v * self.lead_scale if self.mixed else v
 
     def _beside(self, vid: str) -> list[tuple[float, float, str]]:
         """(gap, speed, id) of each vehicle ahead on another branch of a lane split in the zone whose
@@ -189,7 +191,7 @@ class SafetyMonitor:
                     rear = front - length
                     if front > s_own and rear < reach:
                         v = V.getSpeed(other)
-                        found.append((rear - s_own - min_gap, v * self.lead_scale if self.mixed else v, other))
+                        found.append((rear - s_own - min_gap, self._as_braking(v), other))
         return found
 
     def _hold(

@@ -442,68 +442,87 @@ class Planner:
             del self.tracker.exiting[vid]
         slowed = self._slowed_in_junction(t)
         bg = self.background
+        late = self.late
+        early = self._early
+        safety = self.safety
+        observe = safety.observe
         self._step_cache = None
-        self.safety.new_step()
+        safety.new_step()
         for queue in self.tracker.lane_queue.values():
             prev: Tracked | None = None
             late_ahead = False  # a CAV ahead on this lane lost its slot and waits to be sequenced again
             for vid in queue:
                 r = active[vid]
+                speed = r.speed
                 if r.phase != APPROACH:
                     # back to the crossing speed no faster than a_max (SUMO's speed mode would let it jump)
-                    set_speed(vid, safe_speed(vid, r.speed, min(r.vc, r.speed + r.limits.a_max * dt), dt, t))
+                    set_speed(vid, safe_speed(vid, speed, min(r.vc, speed + r.limits.a_max * dt), dt, t))
                     prev = r
                     continue
                 dist = r.zone_length - r.travelled
-                gate = dict(
-                    to_line=dist,
-                    path_length=r.path_length,
-                    crossing_speed=r.line_speed,
-                    # held: a foe slowed down in the junction blocks its path, or it lost its slot and
-                    # waits to be sequenced again
-                    # (so does a CAV behind one that lost its slot: it is sequenced again with that one)
-                    hold=vid in self.late
+                # held: a foe slowed down in the junction blocks its path, or it lost its slot and
+                # waits to be sequenced again (so does a CAV behind one that lost its slot: it is
+                # sequenced again with that one)
+                hold = (
+                    vid in late
                     or late_ahead
-                    or self._early(r, t)
+                    or (r.restart_vc and early(r, t))
                     or (bool(slowed) and self._foe_slowed(r, slowed))
-                    or (bg is not None and self._background_holds(r, t, dt)),
+                    or (bg is not None and self._background_holds(r, t, dt))
                 )
+                lane_leader = None
                 if prev is not None and prev.phase != APPROACH:
                     # its lane leader in the junction, perhaps on a path that diverges from r's: SUMO
                     # shows no leader there, but their bodies overlap where the paths start
-                    gate["lane_leader"] = (dist - (prev.zone_length - prev.travelled) - vlen, prev.speed)
-                if r.trajectory is None or late_ahead:
+                    lane_leader = (dist - (prev.zone_length - prev.travelled) - vlen, prev.speed)
+                traj = r.trajectory
+                if traj is None or late_ahead:
                     # no plan yet, or one it cannot keep behind a CAV that waits for a new slot (it is
                     # sequenced again with that one): it drives up to what is ahead
-                    set_speed(vid, safe_speed(vid, r.speed, r.line_speed, dt, t, following=late_ahead, **gate))
-                    prev = r
-                    continue
-                late_ahead = vid in self.late
-                gap = lead_v = None
-                if prev is not None:
-                    gap = dist - (prev.zone_length - prev.travelled) - vlen
-                    lead_v = prev.speed
-                    self.safety.observe(gap, r.speed)
-                traj = r.trajectory
-                if abs(r.travelled - r.traj_x0 - traj.position(t)) > TRACKING_TOL_M and r.planned is not None:
-                    # the controller deviated (e.g. a barrier held it back): re-solve to the same time
-                    self.tracking_replans += 1
-                    self._retarget(r, t, r.planned)
-                    if vid not in self.late:  # the CAVs behind one that lost its slot follow it (above)
-                        self._cascade(r, t)
-                    traj = r.trajectory
-                u = command(
-                    t=t,
-                    dt=dt,
-                    distance=dist,
-                    speed=r.speed,
-                    trajectory=traj,
-                    leader_gap=gap,
-                    leader_speed=lead_v,
-                    limits=r.limits,
+                    wanted = r.line_speed
+                    following = late_ahead
+                else:
+                    following = False
+                    late_ahead = vid in late
+                    gap = lead_v = None
+                    if prev is not None:
+                        gap = dist - (prev.zone_length - prev.travelled) - vlen
+                        lead_v = prev.speed
+                        observe(gap, speed)
+                    if abs(r.travelled - r.traj_x0 - traj.position(t)) > TRACKING_TOL_M and r.planned is not None:
+                        # the controller deviated (e.g. a barrier held it back): re-solve to the same time
+                        self.tracking_replans += 1
+                        self._retarget(r, t, r.planned)
+                        if vid not in late:  # the CAVs behind one that lost its slot follow it (above)
+                            self._cascade(r, t)
+                        traj = r.trajectory
+                    u = command(
+                        t=t,
+                        dt=dt,
+                        distance=dist,
+                        speed=speed,
+                        trajectory=traj,
+                        leader_gap=gap,
+                        leader_speed=lead_v,
+                        limits=r.limits,
+                    )
+                    wanted = max(0.0, speed + u * dt)
+                set_speed(
+                    vid,
+                    safe_speed(
+                        vid,
+                        speed,
+                        wanted,
+                        dt,
+                        t,
+                        to_line=dist,
+                        path_length=r.path_length,
+                        crossing_speed=r.line_speed,
+                        hold=bool(hold),
+                        lane_leader=lane_leader,
+                        following=following,
+                    ),
                 )
-                wanted = max(0.0, r.speed + u * dt)
-                set_speed(vid, safe_speed(vid, r.speed, wanted, dt, t, **gate))
                 prev = r
         for vid in self.safety.blocked:
             active[vid].blocked_at = t

@@ -18,7 +18,7 @@ APPROACH, JUNCTION, DONE = 0, 1, 2  # Tracked.phase: before the stop line, in th
 SLOWED_MPS = 0.5  # a CAV in the junction this much below its crossing speed is off its schedule
 
 
-@dataclass
+@dataclass(slots=True)
 class Tracked:
     """Mutable per-CAV record kept by the loop (the measurements come from here)."""
 

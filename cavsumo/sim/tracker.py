@@ -56,6 +56,10 @@ class ZoneTracker:
         self.route_passages = passages
         self.passage_of: dict[str, int] = {}  # CAV -> its passage now pending or controlled
         self.pending: dict[str, Pending] = {}
+        # a pending CAV's odometer is read again no sooner than it could reach its zone (the loop's
+        # cost in a network run, where a CAV is pending at every junction of its route)
+        self.not_before: dict[str, float] = {}
+        self.v_bound = setup.sc.vehicle.v_max  # the vehicle types' maxSpeed (cavsumo.demand.poisson)
         self.active: dict[str, Tracked] = {}
         # CAVs past the junction hold their crossing speed until their route ends there (the
         # outgoing edge): no SUMO car-following with other time gaps closes in on the junction
@@ -114,6 +118,7 @@ class ZoneTracker:
         if mv is None:
             return None
         del self.pending[vid]
+        self.not_before.pop(vid, None)
         V.setSpeedMode(vid, sumo.SPEED_MODE_CONTROLLED)
         if len(setup.lanes_of[zone.edge_id]) > 1:
             V.setLaneChangeMode(vid, 0)  # lane-level order: no lane changes inside the zone
@@ -163,13 +168,22 @@ class ZoneTracker:
         entered = []
         gone = []
         claimed = self.claimed
+        not_before = self.not_before
+        zones = self.setup.zones
         for vid, (flow, d0, odo0, _) in self.pending.items():
             if claimed is not None and vid in claimed:  # still under the previous junction's control
+                continue
+            if t < not_before.get(vid, -math.inf):  # too far from its zone to have reached it yet
                 continue
             try:
                 d = d0 - (get_distance(vid) - odo0)
             except sumo.TraCIException:  # left the network uncontrolled (never found a usable lane)
                 gone.append(vid)
+                continue
+            ahead = d - zones[flow.approach].length - 1e-6
+            if ahead > 0.0:
+                # no vehicle is faster than its type's maximum speed: not in the zone before then
+                not_before[vid] = t + ahead / self.v_bound - 1e-6
                 continue
             if d < -1.0:
                 # past its stop line and never controlled (never on a lane of its movement); or, on
@@ -179,10 +193,11 @@ class ZoneTracker:
                     gone.append(vid)
                 else:
                     entered.append(vid)
-            elif d <= self.setup.zones[flow.approach].length + 1e-6:
+            else:
                 entered.append(vid)
         for vid in gone:
             del self.pending[vid]
+            self.not_before.pop(vid, None)
             self.uncontrolled += 1
         return [vid for vid in entered if self._enter(vid, t) is not None]
 
@@ -281,6 +296,7 @@ class ZoneTracker:
                 if r.passed < len(r.uses) or math.isnan(r.t_arrive):
                     self.lost += 1
             self.pending.pop(vid, None)
+            self.not_before.pop(vid, None)
             self.exiting.pop(vid, None)
 
     def _release_reservations(self, r: Tracked) -> None:

@@ -90,17 +90,20 @@ class Trajectory:
         return self._final[1]
 
     def _piece(self, t: float) -> tuple[int, float]:
+        """The piece at absolute time t before the plan's end, and the time into it (the step loop
+        asks twice per CAV and step: no more than a bisection)."""
         if t <= self.t0:
             return 0, 0.0
-        i = bisect_right(self.times, t) - 1
-        i = min(i, len(self.x) - 1)
-        return i, t - self.times[i]
+        times = self.times
+        i = bisect_right(times, t) - 1  # t < times[-1]: the last piece at most
+        return i, t - times[i]
 
     def position(self, t: float) -> float:
         """Distance travelled since t0 at absolute time t."""
-        if t >= self.times[-1]:
+        times = self.times
+        if t >= times[-1]:
             xe, ve = self._final
-            return xe + ve * (t - self.times[-1])
+            return xe + ve * (t - times[-1])
         i, s = self._piece(t)
         return kinematics.position(self.x[i], self.v[i], self.u[i], self.jerk[i], s)
 

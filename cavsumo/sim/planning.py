@@ -456,10 +456,12 @@ class Planner:
                 speed = r.speed
                 if r.phase != APPROACH:
                     # back to the crossing speed no faster than a_max (SUMO's speed mode would let it jump)
-                    set_speed(vid, safe_speed(vid, speed, min(r.vc, speed + r.limits.a_max * dt), dt, t))
+                    up = speed + r.limits.a_max * dt
+                    set_speed(vid, safe_speed(vid, speed, up if up < r.vc else r.vc, dt, t))  # min(vc, up)
                     prev = r
                     continue
                 dist = r.zone_length - r.travelled
+                line_speed = r.restart_vc or r.vc  # r.line_speed
                 # held: a foe slowed down in the junction blocks its path, or it lost its slot and
                 # waits to be sequenced again (so does a CAV behind one that lost its slot: it is
                 # sequenced again with that one)
@@ -479,7 +481,7 @@ class Planner:
                 if traj is None or late_ahead:
                     # no plan yet, or one it cannot keep behind a CAV that waits for a new slot (it is
                     # sequenced again with that one): it drives up to what is ahead
-                    wanted = r.line_speed
+                    wanted = line_speed
                     following = late_ahead
                 else:
                     following = False
@@ -506,7 +508,9 @@ class Planner:
                         leader_speed=lead_v,
                         limits=r.limits,
                     )
-                    wanted = max(0.0, speed + u * dt)
+                    wanted = speed + u * dt
+                    if not wanted > 0.0:  # max(0.0, wanted)
+                        wanted = 0.0
                 set_speed(
                     vid,
                     safe_speed(
@@ -517,7 +521,7 @@ class Planner:
                         t,
                         to_line=dist,
                         path_length=r.path_length,
-                        crossing_speed=r.line_speed,
+                        crossing_speed=line_speed,
                         hold=bool(hold),
                         lane_leader=lane_leader,
                         following=following,

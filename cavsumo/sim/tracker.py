@@ -9,7 +9,9 @@ resource for the headway after its passage) is kept as reservations for the sche
 
 from __future__ import annotations
 
+import heapq
 import math
+from itertools import count
 
 from cavsumo.demand.poisson import BACKGROUND_PREFIX, Flow
 from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival
@@ -56,9 +58,12 @@ class ZoneTracker:
         self.route_passages = passages
         self.passage_of: dict[str, int] = {}  # CAV -> its passage now pending or controlled
         self.pending: dict[str, Pending] = {}
-        # a pending CAV's odometer is read again no sooner than it could reach its zone (the loop's
-        # cost in a network run, where a CAV is pending at every junction of its route)
-        self.not_before: dict[str, float] = {}
+        # when each pending CAV is looked at again: no sooner than it could reach its zone (in a
+        # network run a CAV is pending at every junction of its route, most of them far ahead).
+        # A heap of (time, entry number, id); the entry number also keeps the order of arrival
+        self.wake: list[tuple[float, int, str]] = []
+        self.entry_no: dict[str, int] = {}  # the pending CAV's live heap entry
+        self._numbers = count()
         self.v_bound = setup.sc.vehicle.v_max  # the vehicle types' maxSpeed (cavsumo.demand.poisson)
         self.active: dict[str, Tracked] = {}
         # CAVs past the junction hold their crossing speed until their route ends there (the
@@ -91,7 +96,14 @@ class ZoneTracker:
         intended = self.intended.pop(vid, None)
         if intended is None:
             intended = V.getDeparture(vid) - V.getDepartDelay(vid)
-        self.pending[vid] = Pending(flow, d0, V.getDistance(vid), intended)
+        self._add_pending(vid, Pending(flow, d0, V.getDistance(vid), intended))
+
+    def _add_pending(self, vid: str, pending: Pending) -> None:
+        """A CAV now heads for this junction's zone: looked at from the next arrivals call on."""
+        self.pending[vid] = pending
+        k = next(self._numbers)
+        self.entry_no[vid] = k
+        heapq.heappush(self.wake, (-math.inf, k, vid))
 
     @staticmethod
     def _incoming_lane(vid: str, edge_id: str) -> str | None:
@@ -118,7 +130,7 @@ class ZoneTracker:
         if mv is None:
             return None
         del self.pending[vid]
-        self.not_before.pop(vid, None)
+        del self.entry_no[vid]
         V.setSpeedMode(vid, sumo.SPEED_MODE_CONTROLLED)
         if len(setup.lanes_of[zone.edge_id]) > 1:
             V.setLaneChangeMode(vid, 0)  # lane-level order: no lane changes inside the zone
@@ -162,19 +174,23 @@ class ZoneTracker:
         and take control of the CAVs that reached their zone this step."""
         for vid in departed:
             self._depart(vid)
-        if not self.pending:
+        wake = self.wake
+        if not wake or wake[0][0] > t:  # no pending CAV could have reached its zone yet
             return []
         get_distance = sumo.vehicle.getDistance
-        entered = []
-        gone = []
         claimed = self.claimed
-        not_before = self.not_before
         zones = self.setup.zones
-        for vid, (flow, d0, odo0, _) in self.pending.items():
-            if claimed is not None and vid in claimed:  # still under the previous junction's control
-                continue
-            if t < not_before.get(vid, -math.inf):  # too far from its zone to have reached it yet
-                continue
+        entry_no, pending = self.entry_no, self.pending
+        due = []
+        while wake and wake[0][0] <= t:
+            _, k, vid = heapq.heappop(wake)
+            if entry_no.get(vid) == k:  # else stale: it entered, left or is pending again since
+                due.append((k, vid))
+        entered = []
+        again = []  # looked at again next step
+        gone = []
+        for k, vid in sorted(due):  # in the order they became pending (the lane queues' order)
+            flow, d0, odo0, _ = pending[vid]
             try:
                 d = d0 - (get_distance(vid) - odo0)
             except sumo.TraCIException:  # left the network uncontrolled (never found a usable lane)
@@ -183,23 +199,32 @@ class ZoneTracker:
             ahead = d - zones[flow.approach].length - 1e-6
             if ahead > 0.0:
                 # no vehicle is faster than its type's maximum speed: not in the zone before then
-                not_before[vid] = t + ahead / self.v_bound - 1e-6
-                continue
-            if d < -1.0:
+                heapq.heappush(wake, (t + ahead / self.v_bound - 1e-6, k, vid))
+            elif claimed is not None and vid in claimed:  # still under the previous junction's control
+                again.append((k, vid))
+            elif d < -1.0:
                 # past its stop line and never controlled (never on a lane of its movement); or, on
                 # an approach whose lanes differ in length, still on it, waiting to change to its
                 # movement's lane behind a queue: it is taken over once it is there
-                if sumo.vehicle.getRoadID(vid) != self.setup.zones[flow.approach].edge_id:
+                if sumo.vehicle.getRoadID(vid) != zones[flow.approach].edge_id:
                     gone.append(vid)
                 else:
-                    entered.append(vid)
+                    entered.append((k, vid))
             else:
-                entered.append(vid)
+                entered.append((k, vid))
         for vid in gone:
-            del self.pending[vid]
-            self.not_before.pop(vid, None)
+            del pending[vid]
+            del entry_no[vid]
             self.uncontrolled += 1
-        return [vid for vid in entered if self._enter(vid, t) is not None]
+        taken = []
+        for k, vid in entered:
+            if self._enter(vid, t) is not None:
+                taken.append(vid)
+            else:  # not yet on a lane of its movement
+                again.append((k, vid))
+        for k, vid in again:
+            heapq.heappush(wake, (t + 1e-9, k, vid))
+        return taken
 
     # ---- each step ----------------------------------------------------------------
     def measure(self, t: float, dt: float, new: list[str]) -> bool:
@@ -271,7 +296,7 @@ class ZoneTracker:
         if not 0.0 <= d0 < 1e7:  # SUMO finds no such edge ahead (its INVALID_DOUBLE_VALUE)
             return
         self.passage_of[vid] = k
-        self.pending[vid] = Pending(flow, d0, V.getDistance(vid), t_intended)
+        self._add_pending(vid, Pending(flow, d0, V.getDistance(vid), t_intended))
 
     def finish(self, vid: str) -> Tracked:
         """End the tracking of a CAV (crossed, or gone from SUMO)."""
@@ -296,7 +321,7 @@ class ZoneTracker:
                 if r.passed < len(r.uses) or math.isnan(r.t_arrive):
                     self.lost += 1
             self.pending.pop(vid, None)
-            self.not_before.pop(vid, None)
+            self.entry_no.pop(vid, None)
             self.exiting.pop(vid, None)
 
     def _release_reservations(self, r: Tracked) -> None:

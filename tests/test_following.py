@@ -123,3 +123,36 @@ def test_a_follower_queued_a_centimetre_too_close_still_gets_a_plan():
     assert abs(plan.end - 123.9706) < 1e-9
     ts, x, _ = _sample(plan, 76.0, 123.9706)
     assert (np.array([leader.offset + lead.position(t) for t in ts]) - x).min() >= SPACING - 0.02
+
+
+def test_the_check_at_the_last_failing_point_agrees_with_the_whole_grid():
+    """`_Bound.holds` first checks the grid point where the last plan failed: for every plan and
+    every such point it says what the whole grid says (a rejection there is a rejection)."""
+    from cavsumo.control.following import _Bound
+
+    lead = _leader()
+    rng = np.random.default_rng(7)
+    seen = {True: 0, False: 0}
+    for _ in range(60):
+        t0 = float(rng.uniform(0.0, 10.0))
+        dist = float(250.0 + rng.uniform(-10.0, 40.0))
+        path = LeaderPath(offset=dist - 250.0 - lead.position(t0) + float(rng.uniform(-5.0, 5.0)), path=lead)
+        arrival = float(rng.uniform(55.0, 75.0))
+        bound = _Bound(path, SPACING, 3.0, t0, arrival)
+        try:
+            plan = energy_optimal(
+                t0=t0,
+                distance=dist,
+                speed=float(rng.uniform(5.0, 15.0)),
+                arrival_time=arrival,
+                final_speed=VC,
+                limits=LIM,
+            )
+        except InfeasibleError:
+            continue
+        whole = bound.holds(plan)  # hint 0: the whole grid
+        seen[whole] += 1
+        for k in range(1, len(bound.ts)):
+            bound.hint = k
+            assert bound.holds(plan) == whole
+    assert seen[True] > 0 and seen[False] > 0  # both answers were checked

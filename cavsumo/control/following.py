@@ -23,6 +23,7 @@ leader's planned path (docs/controllers.md).
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -108,21 +109,59 @@ class _Bound:
         self.pos_cap = xl + leader.offset - spacing
         xl_lag, vl_lag = _eval(leader.path, np.maximum(self.ts - LAG_S, leader.path.t0))
         self.stop_cap = xl_lag + leader.offset + vl_lag * vl_lag / (2 * brake) - spacing
+        self.hint = 0  # the grid point where the last plan checked failed most (0: none yet)
 
     def holds(self, plan: Trajectory, *, t_end: float | None = None) -> bool:
         """Whether `plan` keeps both limits from the grid's start to `t_end` (its end).
 
         A violation the plan starts with (a CAV that entered too close) only has to shrink
-        within GRACE_S to the few centimetres a join of the shadow may leave (JOIN_TOL_M)."""
+        within GRACE_S to the few centimetres a join of the shadow may leave (JOIN_TOL_M).
+        The candidate joins of one search mostly fail where the last one failed: that grid point
+        is checked first, alone (the same arithmetic as the whole grid's)."""
         end = plan.end if t_end is None else t_end
         n = max(int(np.searchsorted(self.ts, end + 1e-9, side="right")), 1)
+        k = self.hint
+        if 0 < k < n and self._fails_at(plan, k):
+            return False
         ts = self.ts[:n]
         xf, vf = _eval(plan, ts)
         viol = np.maximum(xf - self.pos_cap[:n], xf + vf * vf / (2 * self.brake) - self.stop_cap[:n])
         v0 = max(float(viol[0]), 0.0)
         kept = min(v0, JOIN_TOL_M)  # what a join of the shadow may leave stays allowed
         allow = TOL_M + kept + (v0 - kept) * np.minimum(np.maximum(1.0 - (ts - ts[0]) / GRACE_S, 0.0), 1.0)
-        return bool(np.all(viol <= allow))
+        ok = viol <= allow
+        if ok.all():
+            return True
+        self.hint = int(np.argmax(viol - allow))
+        return False
+
+    def _fails_at(self, plan: Trajectory, k: int) -> bool:
+        """Whether `plan` breaks a limit at grid point k > 0 (False when unsure: a NaN)."""
+        v0 = self._violation(plan, 0)
+        if not v0 == v0:
+            return False
+        v0 = max(v0, 0.0)
+        kept = min(v0, JOIN_TOL_M)
+        ts = self.ts
+        allow = TOL_M + kept + (v0 - kept) * min(max(1.0 - (float(ts[k]) - float(ts[0])) / GRACE_S, 0.0), 1.0)
+        return self._violation(plan, k) > allow
+
+    def _violation(self, plan: Trajectory, k: int) -> float:
+        """By how much `plan` passes the limits at grid point k (one point of `holds`' arrays)."""
+        t = float(self.ts[k])
+        times = plan.times
+        if t <= plan.t0:
+            xf, vf = 0.0, plan.v[0]
+        elif t >= times[-1]:
+            xf, vf = plan.final_position + plan.final_speed * (t - times[-1]), plan.final_speed
+        else:
+            i = min(max(bisect_right(times, t) - 1, 0), len(plan.x) - 1)
+            s = max(t - times[i], 0.0)
+            xf = kinematics.position(plan.x[i], plan.v[i], plan.u[i], plan.jerk[i], s)
+            vf = kinematics.speed(plan.v[i], plan.u[i], plan.jerk[i], s)
+        a = xf - float(self.pos_cap[k])
+        b = xf + vf * vf / (2 * self.brake) - float(self.stop_cap[k])
+        return a if a >= b else b
 
 
 def keeps_distance(

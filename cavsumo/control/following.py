@@ -224,7 +224,11 @@ def follow_plan(
         t0=t0, distance=distance, speed=speed, arrival_time=arrival_time, final_speed=final_speed, limits=limits
     )
     brake = -limits.a_min
-    if leader is None or keeps_distance(free, leader, spacing, brake=brake):
+    if leader is None:
+        return free
+    # keeps_distance(free, ...), with the bound kept for the search below when it is the same grid
+    check = _Bound(leader, spacing, brake, free.t0, max(free.end, free.t0))
+    if check.holds(free, t_end=max(free.end, free.t0)):
         return free  # the common case: one check
     lead = leader.path
     s_star = _time_at(lead, distance + spacing - leader.offset)  # the shadow reaches the stop line then
@@ -232,7 +236,8 @@ def follow_plan(
     if not (math.isfinite(s_star) and tau >= LAG_S - 1e-9) or abs(lead.velocity(s_star) - final_speed) > 1e-3:
         raise RearEndInfeasible(f"arrival at {arrival_time:.3f} s is too close behind the leader", free)
     first = max(t0 + CHECK_STEP_S, lead.t0 + tau)
-    bound = _Bound(leader, spacing, brake, t0, arrival_time)
+    same_grid = free.t0 == t0 and max(free.end, free.t0) == max(arrival_time, t0)
+    bound = check if same_grid else _Bound(leader, spacing, brake, t0, arrival_time)
 
     tried: dict[float, tuple[float, Trajectory] | None] = {}
 

@@ -23,7 +23,6 @@ leader's planned path (docs/controllers.md).
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -149,16 +148,10 @@ class _Bound:
     def _violation(self, plan: Trajectory, k: int) -> float:
         """By how much `plan` passes the limits at grid point k (one point of `holds`' arrays)."""
         t = float(self.ts[k])
-        times = plan.times
-        if t <= plan.t0:
+        if t <= plan.t0:  # as `_eval` reads a plan before its start
             xf, vf = 0.0, plan.v[0]
-        elif t >= times[-1]:
-            xf, vf = plan.final_position + plan.final_speed * (t - times[-1]), plan.final_speed
         else:
-            i = min(max(bisect_right(times, t) - 1, 0), len(plan.x) - 1)
-            s = max(t - times[i], 0.0)
-            xf = kinematics.position(plan.x[i], plan.v[i], plan.u[i], plan.jerk[i], s)
-            vf = kinematics.speed(plan.v[i], plan.u[i], plan.jerk[i], s)
+            xf, vf = plan.position(t), plan.velocity(t)
         a = xf - float(self.pos_cap[k])
         b = xf + vf * vf / (2 * self.brake) - float(self.stop_cap[k])
         return a if a >= b else b
@@ -227,8 +220,9 @@ def follow_plan(
     if leader is None:
         return free
     # keeps_distance(free, ...), with the bound kept for the search below when it is the same grid
-    check = _Bound(leader, spacing, brake, free.t0, max(free.end, free.t0))
-    if check.holds(free, t_end=max(free.end, free.t0)):
+    free_end = max(free.end, free.t0)
+    check = _Bound(leader, spacing, brake, free.t0, free_end)
+    if check.holds(free, t_end=free_end):
         return free  # the common case: one check
     lead = leader.path
     s_star = _time_at(lead, distance + spacing - leader.offset)  # the shadow reaches the stop line then
@@ -236,7 +230,7 @@ def follow_plan(
     if not (math.isfinite(s_star) and tau >= LAG_S - 1e-9) or abs(lead.velocity(s_star) - final_speed) > 1e-3:
         raise RearEndInfeasible(f"arrival at {arrival_time:.3f} s is too close behind the leader", free)
     first = max(t0 + CHECK_STEP_S, lead.t0 + tau)
-    same_grid = free.t0 == t0 and max(free.end, free.t0) == max(arrival_time, t0)
+    same_grid = free.t0 == t0 and free_end == max(arrival_time, t0)
     bound = check if same_grid else _Bound(leader, spacing, brake, t0, arrival_time)
 
     tried: dict[float, tuple[float, Trajectory] | None] = {}

@@ -456,19 +456,18 @@ class Planner:
                 speed = r.speed
                 if r.phase != APPROACH:
                     # back to the crossing speed no faster than a_max (SUMO's speed mode would let it jump)
-                    up = speed + r.limits.a_max * dt
-                    set_speed(vid, safe_speed(vid, speed, up if up < r.vc else r.vc, dt, t))  # min(vc, up)
+                    set_speed(vid, safe_speed(vid, speed, min(r.vc, speed + r.limits.a_max * dt), dt, t))
                     prev = r
                     continue
                 dist = r.zone_length - r.travelled
-                line_speed = r.restart_vc or r.vc  # r.line_speed
+                line_speed = r.line_speed
                 # held: a foe slowed down in the junction blocks its path, or it lost its slot and
                 # waits to be sequenced again (so does a CAV behind one that lost its slot: it is
                 # sequenced again with that one)
                 hold = (
                     vid in late
                     or late_ahead
-                    or (r.restart_vc and early(r, t))
+                    or early(r, t)
                     or (bool(slowed) and self._foe_slowed(r, slowed))
                     or (bg is not None and self._background_holds(r, t, dt))
                 )
@@ -508,9 +507,7 @@ class Planner:
                         leader_speed=lead_v,
                         limits=r.limits,
                     )
-                    wanted = speed + u * dt
-                    if not wanted > 0.0:  # max(0.0, wanted)
-                        wanted = 0.0
+                    wanted = max(0.0, speed + u * dt)
                 set_speed(
                     vid,
                     safe_speed(

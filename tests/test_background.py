@@ -100,8 +100,9 @@ def test_ingolstadt_with_uncontrolled_vehicles_has_no_collision(tmp_path):
     res = run_scenario(_scenario("dr", net=sumo_net("ingolstadt"), rate=200.0), out_dir=tmp_path / "r")
     s = res.summary
     assert s["status"] == "complete" and s["collisions"] == 0
-    # CAVs wait for the uncontrolled vehicles at gneJ21 (docs/networks.md: the cost of the mix)
-    assert s["junctions_controlled"] == 1 and s["junctions"][0]["vehicles_crossed"] > 20
+    # CAVs wait for the uncontrolled vehicles at gneJ21 (docs/networks.md: the cost of the mix);
+    # 47 cross in these 300 s (36 before the lane locks, 84 without the mix)
+    assert s["junctions_controlled"] == 1 and s["junctions"][0]["vehicles_crossed"] > 40
     assert s["background_departed"] > 20
 
 
@@ -120,7 +121,12 @@ def test_traffic_queued_behind_a_cav_that_lost_its_slot_does_not_stall_square(tm
 
 # ---- the rules, without SUMO (the generated cross) ---------------------------------------------
 @pytest.fixture(scope="module")
-def cross(tmp_path_factory):
+def cross(cross_runner):
+    return cross_runner.setup
+
+
+@pytest.fixture(scope="module")
+def cross_runner(tmp_path_factory):
     from cavsumo.control.analytic import AnalyticController
     from cavsumo.network.build import build_cross
     from cavsumo.network.reader import load_intersection
@@ -131,10 +137,9 @@ def cross(tmp_path_factory):
     net = build_cross(lengths=(250.0,) * 4, out_dir=tmp_path_factory.mktemp("cross"))
     model = load_intersection(net)
     zones = control_zones(net, model, {a.name: 250.0 for a in model.approaches})
-    runner = Runner(
+    return Runner(
         scenario=Scenario(), model=model, zones=zones, routes={}, strategy=Fifo(), controller=AnalyticController()
     )
-    return runner.setup
 
 
 def _mv(setup, approach, turn):
@@ -153,13 +158,13 @@ def _cav(setup, movement, *, to_line, speed):
     )  # fmt: skip
 
 
-def _human(setup, movement, *, distance, speed, ahead=""):
+def _human(setup, movement, *, distance, speed, ahead="", locked=True):
     from cavsumo.sim.background import Watched
 
     return Watched(
-        vid="bg.h", passage=0, approach=movement.approach, moves=(movement.index,), path_m=movement.path_length,
-        d0=distance, odo0=0.0, distance=distance, speed=speed, lane=setup.lane_index[movement.from_lane],
-        ahead=ahead,
+        vid="bg.h", passage=0, approach=movement.approach, moves=(movement.index,),
+        to_edge=movement.to_lane.rsplit("_", 1)[0], path_m=movement.path_length, d0=distance, odo0=0.0,
+        distance=distance, speed=speed, lane=setup.lane_index[movement.from_lane], ahead=ahead, locked=locked,
     )  # fmt: skip
 
 
@@ -198,6 +203,27 @@ def test_a_cav_waits_for_an_uncontrolled_vehicle_that_could_reach_a_shared_confl
     assert not _watch(cross, gone).blocks(cav, 0.0, arrival, free)
 
 
+def test_an_uncontrolled_vehicle_has_cleared_a_cav_path_only_once_its_body_is_off_it(cross):
+    """Past the crossing point its body still overlaps the CAV's path sideways: it has cleared that
+    path once its rear is CLEAR_M past the last point of its own path within a body's width of
+    the CAV's (bs3d, FIFO, share 0.3: a CAV hit one standing 2.5 m past their crossing point, on a
+    shallow crossing, that counted as gone)."""
+    from cavsumo.sim.background import CLEAR_M
+
+    cav = _cav(cross, _mv(cross, "N", "straight"), to_line=100.0, speed=15.0)
+    arrival = 100.0 / 15.0
+    length = cross.sc.vehicle.length_m
+    for turn in ("straight", "left"):
+        move = _mv(cross, "E", turn)
+        watch = _watch(cross)
+        near = watch.clear_at[cav.movement, move.index]
+        assert near > max(o for *_, o in watch.shared[cav.movement, move.index])  # past the crossing point
+        standing = _human(cross, move, distance=-(near + length + CLEAR_M) + 0.1, speed=0.0)
+        assert _watch(cross, standing).blocks(cav, 0.0, arrival, free), turn
+        standing.distance -= 0.2
+        assert not _watch(cross, standing).blocks(cav, 0.0, arrival, free), turn
+
+
 def test_the_reservation_puts_a_cav_after_an_uncontrolled_vehicle_it_cannot_beat(cross):
     cav = _cav(cross, _mv(cross, "N", "straight"), to_line=100.0, speed=15.0)
     # one standing 50 m before its line: it could be at the conflict in about 6 s, and is expected
@@ -222,11 +248,145 @@ def test_an_uncontrolled_vehicle_comes_no_sooner_than_the_queue_ahead_of_it(cros
     watch.watched = {"bg.head": head, "bg.tail": tail}
     own_head = watch.reach(head, 40.0, 2.0)
     assert own_head == pytest.approx(2.0 + 5.0 + 2.5 / 15.0)  # from a stop: 5 s to 15 m/s over 37.5 m, then 2.5 m
+    cav = _cav(cross, _mv(cross, "N", "straight"), to_line=100.0, speed=15.0)
     # the CAV at the head of the queue is due later than the uncontrolled one could be: the CAV bounds it
-    assert watch.leader_bound(tail, 2.0, lambda vid: 30.0) == 30.0
-    assert watch.leader_bound(tail, 2.0, free) == pytest.approx(own_head)
-    assert watch.leader_bound(tail, 2.0, lambda vid: None) is None  # the queue is kept behind that CAV
-    assert watch.leader_bound(_human(cross, move, distance=60.0, speed=10.0), 2.0, free) == -math.inf
+    assert watch.leader_bound(tail, 2.0, lambda vid: 30.0, cav) == 30.0
+    assert watch.leader_bound(tail, 2.0, free, cav) == pytest.approx(own_head)
+    assert watch.leader_bound(tail, 2.0, lambda vid: None, cav) is None  # the queue is kept behind that CAV
+    assert watch.leader_bound(_human(cross, move, distance=60.0, speed=10.0), 2.0, free, cav) == -math.inf
+    # a head that may still change lanes may leave the tail's lane: nothing ahead holds the tail back
+    head.locked = False
+    assert watch.leader_bound(tail, 2.0, lambda vid: 30.0, cav) == -math.inf
+    # a head standing at its line that must yield to the CAV's path waits for it, and so does the tail
+    head.locked, head.distance, head.speed = True, 2.0, 0.0
+    watch.yields = frozenset({(move.index, cav.movement)})
+    assert watch.leader_bound(tail, 2.0, free, cav) is None
+    assert not watch.blocks(cav, 2.0, 2.0 + 100.0 / 15.0, free)
+
+
+def test_a_cav_waits_until_an_uncontrolled_vehicle_ahead_on_its_path_has_cleared_the_junction(cross):
+    """Followed into the junction, SUMO's driver could slow the CAV down there (it dawdles, or
+    brakes for a foe), past the CAV's reservation, into the path of a CAV that can no longer stop:
+    the CAV enters once that one has cleared its conflicts (square, MCTS, seed 5, share 0.3: one
+    collision when CAVs followed it)."""
+    move = _mv(cross, "N", "straight")
+    cav = _cav(cross, move, to_line=100.0, speed=15.0)
+    arrival = 100.0 / 15.0
+    ahead = _human(cross, move, distance=20.0, speed=5.0)
+    assert _watch(cross, ahead).blocks(cav, 0.0, arrival, free)
+    # its rear off the CAV's path (past the end of it): nothing left to wait for
+    from cavsumo.sim.background import CLEAR_M
+
+    watch = _watch(cross, ahead)
+    assert watch.clear_at[move.index, move.index] == pytest.approx(move.path_length)
+    ahead.distance = -(move.path_length + cross.sc.vehicle.length_m + CLEAR_M + 0.1)
+    assert not watch.blocks(cav, 0.0, arrival, free)
+
+
+@pytest.mark.parametrize("lead_on_my_lane", [False, True])
+def test_a_cav_about_to_cross_holds_the_cav_that_uncontrolled_traffic_queues_behind(cross_runner, lead_on_my_lane):
+    """The planner's side of the queue rule: the CAV at the head of an uncontrolled vehicle's lane,
+    held anyway (it lost its slot), is held until r has cleared its path, and r goes; unless that
+    CAV is ahead of r on r's own lane (it crosses before r anyway: held for r, it would hold r)."""
+    from cavsumo.sim.planning import Planner
+    from cavsumo.sim.safety import SafetyMonitor
+    from cavsumo.sim.tracker import ZoneTracker
+    from cavsumo.strategies.fifo import Fifo
+
+    setup = cross_runner.setup
+    mine = _mv(setup, "N", "straight")
+    r = _cav(setup, mine, to_line=40.0, speed=10.0)
+    lead_move = mine if lead_on_my_lane else _mv(setup, "E", "straight")
+    lead = _cav(setup, lead_move, to_line=20.0 if lead_on_my_lane else 30.0, speed=0.0)
+    lead.vid = "cav.lead"
+    # the uncontrolled one waits behind the lead on its lane, then crosses r's path: left from N, or
+    # straight on from E
+    human = _human(
+        setup,
+        _mv(setup, "N", "left") if lead_on_my_lane else lead_move,
+        distance=25.0 if lead_on_my_lane else 37.0,
+        speed=0.0,
+        ahead="cav.lead",
+    )
+    tracker = ZoneTracker(setup)
+    tracker.active = {r.vid: r, lead.vid: lead}
+    tracker.order = [lead.vid, r.vid] if lead_on_my_lane else [r.vid, lead.vid]
+    lead.planned = 30.0  # r has no plan yet: it is expected at its earliest
+    watch = _watch(setup, human)
+    watch.watched = {human.vid: human}
+    planner = Planner(setup, tracker, SafetyMonitor(setup, tracker), strategy=Fifo(), controller=None, background=watch)
+    planner.late = {"cav.lead"}  # the lead lost its slot: held anyway
+    assert planner._expected(r, 1.0) - 1.0 <= watch.commit_s  # r is about to cross
+    held = planner._background_holds(r, 1.0, 0.1)
+    if lead_on_my_lane:
+        assert "cav.lead" not in planner.bg_held
+        assert held  # the uncontrolled one comes soon after the lead, across r's path: r waits
+    else:
+        assert not held and planner.bg_held["cav.lead"] > planner._expected(r, 1.0)
+
+
+@pytest.mark.sumo
+def test_a_cav_still_changing_lanes_in_its_zone_is_slowed_so_that_it_can_stop_at_its_hold_point(cross, tmp_path):
+    """Taken over only on its movement's lane, a CAV that reached its zone on another one must
+    still be able to wait for its slot then, and reach its crossing speed by the line (Ingolstadt,
+    share 0.3: CAVs taken over too close to the line, too fast to wait, crossed into planned CAVs
+    under MCTS and DR)."""
+    from cavsumo.network.build import build_cross
+    from cavsumo.sim import sumo
+    from cavsumo.sim.records import HOLD_MARGIN_M
+    from cavsumo.sim.tracker import ZoneTracker
+
+    net = build_cross(lengths=(250.0,) * 4, out_dir=tmp_path)
+    veh = cross.sc.vehicle
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text(
+        f'<routes><vType id="cav" accel="{veh.a_max}" decel="{-veh.a_min}" sigma="0" maxSpeed="{veh.v_max}"/>'
+        '<vehicle id="c" type="cav" depart="0" departSpeed="max"><route edges="N_in S_out"/></vehicle></routes>'
+    )
+    tracker = ZoneTracker(cross)
+    _, vc = cross.speeds["N"]
+    hold = vc * vc / (2 * veh.a_max) + HOLD_MARGIN_M  # from there it reaches vc by the line
+    sumo.start(net=net, routes=routes, out_dir=tmp_path, step_s=cross.sc.run.step_s, seed=3, duration_s=60)
+    V = sumo.vehicle
+    try:
+        sumo.step()
+        length = sumo.lane.getLength(V.getLaneID("c"))
+        assert V.getSpeed("c") > 10.0
+        for _ in range(300):
+            tracker._cap("c", length - V.getLanePosition("c") - hold)  # each step still not on its lane
+            sumo.step()
+            assert length - V.getLanePosition("c") > hold - 0.5, "it passed its hold point"
+        assert V.getSpeed("c") < 0.1 and "c" in tracker.capped
+    finally:
+        sumo.close()
+
+
+@pytest.mark.sumo
+def test_lane_locks_hold_until_every_junction_let_go_and_restore_the_mode(tmp_path):
+    from cavsumo.network.build import build_cross
+    from cavsumo.sim import sumo
+    from cavsumo.sim.background import LaneLocks
+
+    net = build_cross(lengths=(250.0,) * 4, out_dir=tmp_path)
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text('<routes><vehicle id="bg.x" depart="0"><route edges="N_in S_out"/></vehicle></routes>')
+    sumo.start(net=net, routes=routes, out_dir=tmp_path, step_s=0.1, seed=3, duration_s=10)
+    try:
+        sumo.step()
+        V = sumo.vehicle
+        V.setLaneChangeMode("bg.x", 1365)
+        locks = LaneLocks()
+        locks.lock("bg.x", "A")
+        locks.lock("bg.x", "B")
+        assert V.getLaneChangeMode("bg.x") == 0
+        locks.release("bg.x", "A")
+        assert V.getLaneChangeMode("bg.x") == 0  # B still holds it
+        locks.release("bg.x", "B")
+        assert V.getLaneChangeMode("bg.x") == 1365 and not locks.saved and not locks.holders
+        locks.release("bg.x", "B")  # again: nothing left to do
+        assert V.getLaneChangeMode("bg.x") == 1365
+    finally:
+        sumo.close()
 
 
 def test_an_uncontrolled_vehicle_starting_near_a_junction_is_too_close_for_the_mix(cross):

@@ -47,7 +47,14 @@ def test_every_accepted_junction_coordinated_for_600_s_without_a_collision(tmp_p
     # which never re-plans, always loses some here)
     assert s["slots_lost"] == sum(j["slots_lost"] for j in s["junctions"]) >= (strategy == "fifo")
     if name == "ingolstadt":  # holding CAVs behind traffic that is only slower crossed 137-152 here
-        assert s["junctions"][0]["vehicles_crossed"] >= 165
+        assert s["junctions"][0]["vehicles_crossed"] >= 180  # 187 each (175 while CAVs kept the lane lock)
+        # released past gneJ21, a CAV changes lanes for the rest of its route again: each one out of
+        # the junction 2 min before the end finished its trip (9 stood at a lane's end while the
+        # zone's lane lock stayed on; its trips take at most a minute)
+        out = pd.read_csv(res.out_dir / "vehicles.csv")
+        left = out.loc[out["t_exit_s"] < 600.0 - 120.0, "vehicle_id"]
+        finished = pd.read_csv(res.out_dir / "trips.csv").set_index("vehicle")["finished"]
+        assert len(left) > 100 and finished.loc[left].all()
     assert s["vehicles_departed"] > 100 and s["throughput_veh_h"] > 0
     assert s["network_travel_time_p95_s"] >= s["network_travel_time_mean_s"] > 0
     # every CAV that finished its trip was planned by each junction its route crosses, once per passage

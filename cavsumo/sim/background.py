@@ -10,6 +10,10 @@ to the CAVs' v_max, which SUMO's driver cannot beat. Two rules keep the CAVs cle
 - **The last line of defence.** A CAV is held before the junction while one of them could reach
   a conflict the CAV shares before the CAV has cleared it (`blocks`).
 
+Near the junction, one on a lane that takes it through without changing lanes keeps that lane
+(`LaneLocks`): it then takes that lane's movement only, and it comes no sooner than what it
+follows on that lane.
+
 A CAV past the point where it can still stop crosses. So a junction takes the mix only where
 no uncontrolled vehicle can appear (be inserted) so close that it reaches a conflict before such
 a CAV has cleared it (`too_close`); cavsumo.network_run leaves the others to SUMO.
@@ -20,20 +24,24 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from cavsumo.demand.poisson import BACKGROUND_PREFIX, Flow, edge_of
-from cavsumo.network.model import Movement
+from cavsumo.network.model import VEHICLE_WIDTH, Movement
 from cavsumo.scheduling.bounds import earliest_arrival
 from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
 from cavsumo.sim.records import Tracked
+from cavsumo.sim.tracker import incoming_lane
 
 MARGIN_S = 1.0  # a CAV must have cleared a conflict this long before an uncontrolled vehicle could reach it
-CLEAR_M = 2.0  # an uncontrolled vehicle's rear this far past a conflict point has cleared it
+CLEAR_M = 2.0  # an uncontrolled vehicle's rear this far past the last point near a CAV's path has cleared it
+NEAR_STEP_M = 0.25  # the centre lines are compared at this spacing
 EXPECTED_ACCEL_SHARE = 0.5  # of a_max: how fast one is expected to clear its path (its reservation)
 DIVERGE_M = 10.0  # paths that leave one lane overlap this far past the stop line
 STANDING_MPS = 0.1  # one slower than this within AT_LINE_M of the stop line stands there
 AT_LINE_M = 5.0
-LEADER_LOOKAHEAD_M = 150.0  # how far ahead of one the vehicle it follows is looked for
+LEADER_LOOKAHEAD_M = 150.0  # how far ahead of one the vehicle it follows on its lane is looked for
 CHAIN_DEPTH = 10  # the queue ahead of an uncontrolled vehicle is followed CHAIN_DEPTH + 1 vehicles deep
 
 
@@ -48,7 +56,8 @@ class Watched:
     vid: str
     passage: int  # index into its route's passages of this junction
     approach: str
-    moves: tuple[int, ...]  # the movements it may take here (one per lane it may cross from)
+    moves: tuple[int, ...]  # the movements it may take here (one per lane it may cross from; one once locked)
+    to_edge: str  # where it leaves the junction
     path_m: float  # its longest path through the junction
     d0: float  # distance to the stop line when its odometer read odo0
     odo0: float
@@ -57,7 +66,38 @@ class Watched:
     lane: int | None = None  # its approach lane, once it is on the approach edge
     read_at: float = -math.inf  # next time it could be near enough to matter
     entered: bool = False  # it has been inside the zone
-    ahead: str = ""  # the vehicle SUMO sees ahead of it on its route, on a one-lane road ("" none)
+    locked: bool = False  # it keeps its lane to the stop line (LaneLocks): `lane` and `moves` are sure
+    ahead: str = ""  # once locked, the vehicle SUMO sees ahead of it on its lane ("" none)
+
+
+class LaneLocks:
+    """Lane changes turned off for uncontrolled vehicles near a controlled junction, shared by the
+    junctions of a run: one watched by two junctions at once keeps its lock until both let go, and
+    then gets back the lane-change mode it had."""
+
+    def __init__(self) -> None:
+        self.saved: dict[str, int] = {}  # vehicle -> its lane-change mode before the first lock
+        self.holders: dict[str, set[str]] = {}  # vehicle -> the junctions that locked it
+
+    def lock(self, vid: str, junction: str) -> None:
+        if vid not in self.saved:
+            self.saved[vid] = sumo.vehicle.getLaneChangeMode(vid)
+            sumo.vehicle.setLaneChangeMode(vid, 0)
+        self.holders.setdefault(vid, set()).add(junction)
+
+    def release(self, vid: str, junction: str) -> None:
+        held = self.holders.get(vid)
+        if held is None:
+            return
+        held.discard(junction)
+        if not held:
+            del self.holders[vid]
+            sumo.vehicle.setLaneChangeMode(vid, self.saved.pop(vid))
+
+    def forget(self, vid: str) -> None:
+        """It left the simulation."""
+        self.holders.pop(vid, None)
+        self.saved.pop(vid, None)
 
 
 class BackgroundWatch:
@@ -70,15 +110,17 @@ class BackgroundWatch:
         passages: dict[str, tuple[Flow, ...]],
         *,
         yields: frozenset[tuple[int, int]] = frozenset(),
+        locks: LaneLocks | None = None,
     ) -> None:
         self.setup = setup
         self.passages = passages
+        self.locks = LaneLocks() if locks is None else locks
+        self.junction = setup.model.junction_id
         self.yields = yields  # (movement, movement it must yield to) under SUMO's right of way
         veh = setup.sc.vehicle
         self.a_max, self.v_max, self.length, self.min_gap = veh.a_max, veh.v_max, veh.length_m, veh.min_gap_m
         self.watched: dict[str, Watched] = {}
         self.near: list[Watched] = []
-        self.lanes_on: dict[str, int] = {}  # edge -> its number of lanes
         uses = setup.conflicts.uses
         n = len(uses)
         # (CAV movement, its movement) -> shared conflicts: (resource, CAV's offset m, its offset m)
@@ -87,6 +129,17 @@ class BackgroundWatch:
             for b in range(n):
                 theirs = dict(uses[b])
                 self.shared[a, b] = tuple((z, off, theirs[z]) for z, off in uses[a] if z in theirs)
+        movements = setup.model.movements
+        paths = [_centre_line(m, 0.0) for m in movements]
+        cav_paths = [_centre_line(m, -self.length) for m in movements]
+        # (CAV movement, its movement) -> how far along its path it still comes within a body's
+        # width of the CAV's path (at least its last shared conflict): its rear past that (plus
+        # CLEAR_M) has cleared the CAV's way
+        self.clear_at = {
+            (a, b): max(_last_near(paths[b], movements[b].path_length, cav_paths[a]), max(o for *_, o in shared))
+            for (a, b), shared in self.shared.items()
+            if shared
+        }
         self.moves_of: dict[tuple[str, str], tuple[int, ...]] = {}
         for m in setup.model.movements:
             key = (m.approach, edge_of(m.to_lane))
@@ -141,6 +194,7 @@ class BackgroundWatch:
             passage=k,
             approach=flow.approach,
             moves=moves,
+            to_edge=flow.to_edge,
             path_m=max((self.path_of[m] for m in moves), default=0.0),
             d0=d0,
             odo0=V.getDistance(vid),
@@ -154,6 +208,7 @@ class BackgroundWatch:
                 self.depart(vid)
         for vid in gone:
             self.watched.pop(vid, None)
+            self.locks.forget(vid)
         self.near = []
         if not self.watched:
             return False
@@ -177,20 +232,23 @@ class BackgroundWatch:
                 w.read_at = t + (d - self.horizon_m) / self.v_max
                 continue
             zone = self.setup.zones[w.approach]
-            if d > 0 and V.getRoadID(vid) == zone.edge_id:
-                w.lane = self.setup.lane_index.get(V.getLaneID(vid), w.lane)
-            # what it follows holds it back only where it cannot change lanes to pass (one lane)
-            road = V.getRoadID(vid)
-            lanes = self.lanes_on.get(road)
-            if lanes is None:
-                lanes = self.lanes_on[road] = 1 if road.startswith(":") else sumo.edge.getLaneNumber(road)
-            found = V.getLeader(vid, LEADER_LOOKAHEAD_M) if d > 0 and lanes == 1 else None
+            if d > 0 and not w.locked:
+                self._lock(w, zone.edge_id)
+                if not w.locked and V.getRoadID(vid) == zone.edge_id:
+                    w.lane = self.setup.lane_index.get(V.getLaneID(vid), w.lane)
+            # what it follows holds it back only where it cannot change lanes to pass it
+            found = V.getLeader(vid, LEADER_LOOKAHEAD_M) if d > 0 and w.locked else None
             w.ahead = found[0] if found and found[0] else ""
             if d <= zone.length and not w.entered:
                 w.entered = entered = True
             self.near.append(w)
         for vid in done:
             w = self.watched.pop(vid)
+            if w.locked and vid not in gone:
+                try:
+                    self.locks.release(vid, self.junction)
+                except sumo.TraCIException:  # it left the simulation
+                    self.locks.forget(vid)
             passages = self.passages.get(V.getRouteID(vid)) if vid not in gone else None
             if passages and w.passage + 1 < len(passages):
                 try:
@@ -199,10 +257,27 @@ class BackgroundWatch:
                     pass
         return entered
 
+    def _lock(self, w: Watched, edge_id: str) -> None:
+        """Lock w's lane if it takes it through the junction without changing lanes: its movement
+        is then that lane's."""
+        lane = incoming_lane(w.vid, edge_id)
+        mv = self.setup.movement_of.get((lane, w.to_edge)) if lane else None
+        if mv is None:
+            return
+        self.locks.lock(w.vid, self.junction)
+        w.locked = True
+        w.lane = self.setup.lane_index[mv.from_lane]
+        w.moves = (mv.index,)
+        w.path_m = mv.path_length
+
     # ---- what the CAVs keep clear of ------------------------------------------------
     def _foes(self, r: Tracked):
         """The watched vehicles near the junction that r must keep clear of, each with the
-        conflicts they share: not one behind r on its lane (that one follows r)."""
+        conflicts they share and the distance it has still to go until it has cleared r's path
+        (its rear past the last point of its path within a body's width of r's): not one behind r
+        on its lane (that one follows r), nor one that has cleared r's path. One ahead of r on its
+        own path is one too: r enters once it has cleared it, so that it cannot slow r down
+        inside the junction, past r's reservation."""
         to_line = r.zone_length - r.travelled
         approach = self.approach_of[r.movement]
         for w in self.near:
@@ -210,20 +285,24 @@ class BackgroundWatch:
             if same_lane and w.distance > to_line:
                 continue
             shared = [s for m in w.moves for s in self.shared[r.movement, m]]
+            near = max((self.clear_at[r.movement, m] for m in w.moves if (r.movement, m) in self.clear_at), default=0.0)
             if same_lane and w.distance <= 0 and r.movement not in w.moves:
                 shared.append((-1, 0.0, DIVERGE_M))  # ahead of r from its lane, in the junction on another path
-            if shared:
-                yield w, shared
+                near = max(near, DIVERGE_M)
+            left = w.distance + near + self.length + CLEAR_M
+            if shared and left >= 0:
+                yield w, shared, left
 
     def reach(self, w: Watched, distance: float, t: float) -> float:
         """The earliest w could be `distance` m past where it is (full acceleration to v_max)."""
         return t + earliest_arrival(distance=distance, speed=w.speed, v_max=self.v_max, a_max=self.a_max)
 
-    def leader_bound(self, w: Watched, t: float, cav_bound) -> float | None:
-        """The earliest stop-line arrival of what w follows on its one-lane road: the latest of the
-        uncontrolled vehicles queued ahead of it and of the CAV at their head, `cav_bound(vid)`
-        (-inf: no CAV on its approach; None: w is kept behind it). -inf: nothing holds w back;
-        None: it is kept behind a CAV."""
+    def leader_bound(self, w: Watched, t: float, cav_bound, r: Tracked) -> float | None:
+        """The earliest stop-line arrival of what w follows on its locked lane: the latest of the
+        uncontrolled vehicles queued ahead of it that keep that lane too (or are in the junction)
+        and of the CAV at their head, `cav_bound(vid)` (-inf: no CAV on its approach; None: w is
+        kept behind it). -inf: nothing holds w back; None: it is kept behind a CAV, or behind one
+        that waits at the stop line for r."""
         out = -math.inf
         for depth in range(CHAIN_DEPTH + 2):
             if not w.ahead:
@@ -232,6 +311,10 @@ class BackgroundWatch:
             if ahead is None or depth > CHAIN_DEPTH:
                 lead = cav_bound(w.ahead) if ahead is None else -math.inf
                 return None if lead is None else max(out, lead)
+            if not ahead.locked and ahead.distance > 0:
+                return out  # it may change lanes: what is ahead of it need not hold w back
+            if self.yielding(ahead, r):
+                return None
             out = max(out, self.reach(ahead, max(ahead.distance, 0.0), t))
             w = ahead
         return out
@@ -249,15 +332,13 @@ class BackgroundWatch:
         """Whether an uncontrolled vehicle could reach a conflict of r's path before r, arriving at
         the stop line at `arrival`, has cleared it (and has not cleared it itself). `cav_bound`:
         see `leader_bound` (None there: w is kept behind a CAV, r need not wait for it)."""
-        for w, shared in self._foes(r):
+        for w, shared, _ in self._foes(r):
             if self.yielding(w, r):
                 continue
-            behind = self.leader_bound(w, t, cav_bound)
+            behind = self.leader_bound(w, t, cav_bound, r)
             if behind is None:
                 continue
             for _, off_cav, off_them in shared:
-                if w.distance + off_them + self.length + CLEAR_M < 0:
-                    continue  # its rear has passed that conflict
                 reach = max(
                     self.reach(w, w.distance + off_them, t),
                     behind + (off_them + self.length + self.min_gap) / self.v_max,
@@ -277,18 +358,31 @@ class BackgroundWatch:
         (its reservation; one following another vehicle comes after that one). Not one that r,
         arriving at its `earliest`, clears the conflict before: r may go first."""
         out = -math.inf
-        for w, shared in self._foes(r):
+        for w, shared, left in self._foes(r):
             if w.ahead or self.yielding(w, r):
                 continue  # it follows another vehicle: it comes after that one
             for _, off_cav, off_them in shared:
-                past = w.distance + off_them + self.length + CLEAR_M
-                if past < 0:
-                    continue
                 reach = self.reach(w, w.distance + off_them, t)
                 if earliest + off_cav / r.vc + r.clearance + MARGIN_S <= reach:
                     continue
                 cleared = t + earliest_arrival(
-                    distance=past, speed=w.speed, v_max=self.v_max, a_max=EXPECTED_ACCEL_SHARE * self.a_max
+                    distance=left, speed=w.speed, v_max=self.v_max, a_max=EXPECTED_ACCEL_SHARE * self.a_max
                 )
                 out = max(out, cleared - off_cav / r.vc)
         return out
+
+
+def _centre_line(m: Movement, start: float) -> np.ndarray:
+    """Points of a movement's centre line every NEAR_STEP_M or less, from `start` m past its stop
+    line (negative: before it, back along the incoming lane) to its path's end."""
+    n = max(math.ceil((m.path_length - start) / NEAR_STEP_M), 1)
+    return np.array([m.position(start + k * (m.path_length - start) / n) for k in range(n + 1)])
+
+
+def _last_near(theirs: np.ndarray, length: float, cav: np.ndarray) -> float:
+    """The furthest point (m along a path of `length` m, its centre line `theirs`) within a body's
+    width of the centre line `cav` of a CAV's path: a body there still overlaps a CAV on its path
+    sideways (a shallow crossing keeps the two close long past the crossing point)."""
+    gaps = np.hypot(theirs[:, None, 0] - cav[None, :, 0], theirs[:, None, 1] - cav[None, :, 1]).min(axis=1)
+    close = np.flatnonzero(gaps < VEHICLE_WIDTH)
+    return float(close[-1] * length / (len(theirs) - 1)) if close.size else 0.0

@@ -16,7 +16,7 @@ from cavsumo.control.base import Controller
 from cavsumo.control.following import LeaderPath, RearEndInfeasible, constant_speed, keeps_distance
 from cavsumo.control.trajectory import Trajectory
 from cavsumo.errors import InfeasibleError, SimulationError
-from cavsumo.scheduling.bounds import earliest_trackable_arrival, latest_arrival
+from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival, latest_arrival
 from cavsumo.scheduling.problem import ZoneCav, build_problem, committed_prefix
 from cavsumo.scheduling.schedule import feasible
 from cavsumo.sim import sumo
@@ -568,14 +568,15 @@ class Planner:
                 return None
             to_line = lead.zone_length - lead.travelled
             if (
-                arrival - t <= bg.commit_s  # r is about to cross (not one planned far ahead)
+                lead.lane != r.lane  # (one ahead of r on its lane crosses before r anyway)
+                and arrival - t <= bg.commit_s  # r is about to cross (not one planned far ahead)
                 # planned after r, or held anyway: it lost its slot, or its exit is full
                 and (pos.get(lead.vid, math.inf) > mine or lead.vid in self.late or lead.vid in self.safety.blocked)
                 and lead.speed**2 / (2 * brake) + lead.speed * dt < to_line
             ):
                 keep.append(lead)  # and it can still stop: the one behind stays behind it
                 return None
-            return self._earliest(lead, t)
+            return self._soonest(lead, t)
 
         if bg.blocks(r, t, arrival, cav_bound):
             return True
@@ -588,6 +589,16 @@ class Planner:
         """The earliest r can reach the stop line (at its speed, if it cannot reach its crossing speed)."""
         lo = self.window(r, t)[0]
         return lo if math.isfinite(lo) else t + max(r.zone_length - r.travelled, 0.0) / max(r.speed, 0.1)
+
+    def _soonest(self, r: Tracked, t: float) -> float:
+        """A lower bound on r's stop-line arrival: its earliest at its crossing speed or, when it can
+        no longer reach that speed by the line, with full acceleration (it may cross slower)."""
+        lo = self.window(r, t)[0]
+        if math.isfinite(lo):
+            return lo
+        lim = r.limits
+        dist = max(r.zone_length - r.travelled, 0.0)
+        return t + earliest_arrival(distance=dist, speed=r.speed, v_max=lim.v_max, a_max=lim.a_max)
 
     def _expected(self, r: Tracked, t: float) -> float:
         """When r is to reach the stop line: its plan, unless it can no longer be there that soon."""

@@ -16,6 +16,7 @@ from cavsumo.scheduling.admission import Reservation
 
 APPROACH, JUNCTION, DONE = 0, 1, 2  # Tracked.phase: before the stop line, in the junction, measured
 SLOWED_MPS = 0.5  # a CAV in the junction this much below its crossing speed is off its schedule
+HOLD_MARGIN_M = 1.0  # a hold point is this far beyond the distance a CAV needs to reach its crossing speed from a stop
 
 
 @dataclass(slots=True)
@@ -56,6 +57,7 @@ class Tracked:
     floor: float = -math.inf  # vehicle.earliest_arrival = "entry_speed": no sooner than at the entry speed
     slots_lost: int = 0  # times it could not keep its planned arrival and was sequenced again
     restart_vc: float = 0.0  # > 0: lost its slot too close to the line to reach vc; planned to this speed there
+    lane_change_mode: int | None = None  # SUMO's before the zone locked its lane (None: not locked)
 
     @property
     def slowed(self) -> bool:

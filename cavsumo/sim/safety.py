@@ -17,7 +17,7 @@ from cavsumo.demand.poisson import emergency_brake
 from cavsumo.network.zones import LaneSplit
 from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
-from cavsumo.sim.records import SafetyCut
+from cavsumo.sim.records import HOLD_MARGIN_M, SafetyCut
 from cavsumo.sim.tracker import ZoneTracker
 
 BARRIER_TOL_M = 0.05
@@ -26,7 +26,6 @@ SAFETY_MARGIN_M = 0.05
 SAFETY_LOOKAHEAD_M = 200.0
 SAFETY_LOG_MAX = 1000  # cuts kept in the record (all are counted)
 STANDING_MPS = 0.5  # a vehicle ahead slower than this past the junction is a standing queue
-HOLD_MARGIN_M = 1.0  # beyond the distance a CAV needs to reach its crossing speed from a stop
 STOP_SLACK_M = 0.5  # a stop target this much inside the braking distance is still taken (SUMO brakes harder)
 
 

@@ -17,7 +17,17 @@ from cavsumo.demand.poisson import BACKGROUND_PREFIX, Flow
 from cavsumo.scheduling.bounds import earliest_arrival, earliest_trackable_arrival
 from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
-from cavsumo.sim.records import APPROACH, DONE, JUNCTION, SLOWED_MPS, Passage, Pending, Tracked, TrajectoryRow
+from cavsumo.sim.records import (
+    APPROACH,
+    DONE,
+    HOLD_MARGIN_M,
+    JUNCTION,
+    SLOWED_MPS,
+    Passage,
+    Pending,
+    Tracked,
+    TrajectoryRow,
+)
 
 
 def interpolate(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: float, target: float) -> float:
@@ -35,6 +45,21 @@ def interpolate(t_prev: float, x_prev: float, v_prev: float, v_now: float, dt: f
 def vanished_now() -> set[str]:
     """The vehicles SUMO removed (route end) or started teleporting this step."""
     return set(sumo.simulation.getArrivedIDList()) | set(sumo.simulation.getStartingTeleportIDList())
+
+
+def incoming_lane(vid: str, edge_id: str) -> str | None:
+    """The lane of `edge_id` (a junction's approach) at the stop line that the vehicle will use
+    without changing lanes (None: it still must)."""
+    V = sumo.vehicle
+    lane = V.getLaneID(vid)
+    if lane.rsplit("_", 1)[0] == edge_id:
+        return lane
+    for entry in V.getBestLanes(vid):
+        if entry[0] == lane:
+            if entry[3] != 0:  # SUMO still wants to change lanes before the junction
+                return None
+            return next((nl for nl in entry[5] if nl.rsplit("_", 1)[0] == edge_id), None)
+    return None
 
 
 class ZoneTracker:
@@ -80,6 +105,12 @@ class ZoneTracker:
         self.resource_free = [-math.inf] * len(setup.conflicts.resources)
         self.lane_last: dict[int, float] = {}
         self.uncontrolled = 0  # CAVs that left the network without ever being controlled
+        # pending CAVs in their zone but not yet on a lane of their movement, slowed so that they
+        # can still stop at their hold point (taken over later, they are sequenced as any other)
+        self.capped: set[str] = set()
+        veh = setup.sc.vehicle
+        self._stop_decel, self._step_s = -veh.a_min, setup.sc.run.step_s
+        self._hold_m = {a: vc * vc / (2 * veh.a_max) + HOLD_MARGIN_M for a, (_, vc) in setup.speeds.items()}
         self.lost = 0  # CAVs that left SUMO while controlled (teleport, removal)
 
     # ---- entry --------------------------------------------------------------------
@@ -105,35 +136,25 @@ class ZoneTracker:
         self.entry_no[vid] = k
         heapq.heappush(self.wake, (-math.inf, k, vid))
 
-    @staticmethod
-    def _incoming_lane(vid: str, edge_id: str) -> str | None:
-        """The lane at the stop line the CAV will use without changing lanes (None: it still must)."""
-        V = sumo.vehicle
-        lane = V.getLaneID(vid)
-        if lane.rsplit("_", 1)[0] == edge_id:
-            return lane
-        for entry in V.getBestLanes(vid):
-            if entry[0] == lane:
-                if entry[3] != 0:  # SUMO still wants to change lanes before the junction
-                    return None
-                return next((nl for nl in entry[5] if nl.rsplit("_", 1)[0] == edge_id), None)
-        return None
-
     def _enter(self, vid: str, t: float) -> Tracked | None:
         """Take control of a CAV that reached its control zone (None: not yet on a usable lane)."""
         V = sumo.vehicle
         setup = self.setup
         flow, _, _, t_intended = self.pending[vid]
         zone = setup.zones[flow.approach]
-        lane_id = self._incoming_lane(vid, zone.edge_id)
+        lane_id = incoming_lane(vid, zone.edge_id)
         mv = setup.movement_of.get((lane_id, flow.to_edge)) if lane_id else None
         if mv is None:
             return None
         del self.pending[vid]
         del self.entry_no[vid]
         V.setSpeedMode(vid, sumo.SPEED_MODE_CONTROLLED)
-        if len(setup.lanes_of[zone.edge_id]) > 1:
-            V.setLaneChangeMode(vid, 0)  # lane-level order: no lane changes inside the zone
+        lane_change_mode = None
+        if self.release or len(setup.lanes_of[zone.edge_id]) > 1:
+            # lane-level order: no lane changes inside the zone (nor on a network's edges before the
+            # zone's own, where traffic queued behind it relies on it: cavsumo.sim.background)
+            lane_change_mode = V.getLaneChangeMode(vid)
+            V.setLaneChangeMode(vid, 0)
         length = self.lane_length.get(lane_id)
         if length is None:
             length = self.lane_length[lane_id] = sumo.lane.getLength(lane_id)
@@ -162,6 +183,7 @@ class ZoneTracker:
             vc=vc,
             speed=speed,
             floor=setup.floor(t, dist, speed),
+            lane_change_mode=lane_change_mode,
         )
         self.active[vid] = rec
         self.lane_queue.setdefault(rec.lane, []).append(vid)
@@ -209,22 +231,45 @@ class ZoneTracker:
                 if sumo.vehicle.getRoadID(vid) != zones[flow.approach].edge_id:
                     gone.append(vid)
                 else:
-                    entered.append((k, vid))
+                    entered.append((k, vid, d))
             else:
-                entered.append((k, vid))
+                entered.append((k, vid, d))
         for vid in gone:
             del pending[vid]
             del entry_no[vid]
             self.uncontrolled += 1
+            if vid in self.capped:
+                self.capped.discard(vid)
+                try:
+                    sumo.vehicle.setSpeed(vid, -1)  # back to SUMO's own speed
+                except sumo.TraCIException:
+                    pass
         taken = []
-        for k, vid in entered:
+        for k, vid, d in entered:
             if self._enter(vid, t) is not None:
                 taken.append(vid)
+                self.capped.discard(vid)  # its speed is the controller's from now on
             else:  # not yet on a lane of its movement
+                self._cap(vid, d - self._hold_m[pending[vid].flow.approach])
                 again.append((k, vid))
         for k, vid in again:
             heapq.heappush(wake, (t + 1e-9, k, vid))
         return taken
+
+    def _cap(self, vid: str, to_hold: float) -> None:
+        """Keep a CAV that is in its zone but still has to change lanes slow enough to stop at its
+        hold point (`to_hold` m ahead, where it can still reach its crossing speed by the line):
+        taken over only once on its movement's lane, it must still be able to wait for its slot
+        then (at full speed it could not, and would cross into the conflicts of CAVs already
+        planned)."""
+        room = to_hold - sumo.vehicle.getSpeed(vid) * self._step_s
+        cap = math.sqrt(2.0 * self._stop_decel * max(room, 0.0))
+        if cap < self.v_bound:
+            sumo.vehicle.setSpeed(vid, cap)
+            self.capped.add(vid)
+        elif vid in self.capped:
+            sumo.vehicle.setSpeed(vid, -1)
+            self.capped.discard(vid)
 
     # ---- each step ----------------------------------------------------------------
     def measure(self, t: float, dt: float, new: list[str]) -> bool:
@@ -276,6 +321,8 @@ class ZoneTracker:
             if self.release:  # between junctions the CAV drives under SUMO's car following
                 V.setSpeed(vid, -1)
                 V.setSpeedMode(vid, sumo.SPEED_MODE_DEFAULT)
+                if r.lane_change_mode is not None:  # free to change lanes again, for its next junction
+                    V.setLaneChangeMode(vid, r.lane_change_mode)
                 self._next_passage(vid, r.t_intended)
             else:
                 self.exiting[vid] = r

@@ -101,7 +101,7 @@ def test_ingolstadt_with_uncontrolled_vehicles_has_no_collision(tmp_path):
     s = res.summary
     assert s["status"] == "complete" and s["collisions"] == 0
     # CAVs wait for the uncontrolled vehicles at gneJ21 (docs/networks.md: the cost of the mix);
-    # 47 cross in these 300 s (36 before the lane locks, 84 without the mix)
+    # 43 cross in these 300 s (36 before the lane locks, 84 without the mix)
     assert s["junctions_controlled"] == 1 and s["junctions"][0]["vehicles_crossed"] > 40
     assert s["background_departed"] > 20
 
@@ -333,7 +333,7 @@ def test_a_cav_still_changing_lanes_in_its_zone_is_slowed_so_that_it_can_stop_at
     under MCTS and DR)."""
     from cavsumo.network.build import build_cross
     from cavsumo.sim import sumo
-    from cavsumo.sim.records import HOLD_MARGIN_M
+    from cavsumo.sim.records import hold_distance
     from cavsumo.sim.tracker import ZoneTracker
 
     net = build_cross(lengths=(250.0,) * 4, out_dir=tmp_path)
@@ -345,7 +345,7 @@ def test_a_cav_still_changing_lanes_in_its_zone_is_slowed_so_that_it_can_stop_at
     )
     tracker = ZoneTracker(cross)
     _, vc = cross.speeds["N"]
-    hold = vc * vc / (2 * veh.a_max) + HOLD_MARGIN_M  # from there it reaches vc by the line
+    hold = hold_distance(vc, veh.a_max)  # from there it reaches vc by the line
     sumo.start(net=net, routes=routes, out_dir=tmp_path, step_s=cross.sc.run.step_s, seed=3, duration_s=60)
     V = sumo.vehicle
     try:

@@ -19,6 +19,12 @@ SLOWED_MPS = 0.5  # a CAV in the junction this much below its crossing speed is 
 HOLD_MARGIN_M = 1.0  # a hold point is this far beyond the distance a CAV needs to reach its crossing speed from a stop
 
 
+def hold_distance(crossing_speed: float, a_max: float) -> float:
+    """How far before the stop line a CAV's hold point is: from a stop there it still reaches its
+    crossing speed by the line (plus HOLD_MARGIN_M)."""
+    return crossing_speed * crossing_speed / (2 * a_max) + HOLD_MARGIN_M
+
+
 @dataclass(slots=True)
 class Tracked:
     """Mutable per-CAV record kept by the loop (the measurements come from here)."""

@@ -17,7 +17,7 @@ from cavsumo.demand.poisson import emergency_brake
 from cavsumo.network.zones import LaneSplit
 from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
-from cavsumo.sim.records import HOLD_MARGIN_M, SafetyCut
+from cavsumo.sim.records import SafetyCut, hold_distance
 from cavsumo.sim.tracker import ZoneTracker
 
 BARRIER_TOL_M = 0.05
@@ -222,7 +222,7 @@ class SafetyMonitor:
         elif not hold:
             return None
         braking = speed * speed / (2 * b)
-        at_hold = to_line - (crossing_speed * crossing_speed / (2 * veh.a_max) + HOLD_MARGIN_M)  # to the hold point
+        at_hold = to_line - hold_distance(crossing_speed, veh.a_max)  # to the hold point
         if at_hold >= braking - STOP_SLACK_M:
             return max(at_hold, 0.0)
         return max(to_line, 0.0) if to_line >= braking - STOP_SLACK_M else None

@@ -20,13 +20,13 @@ from cavsumo.sim.context import LoopSetup
 from cavsumo.sim.records import (
     APPROACH,
     DONE,
-    HOLD_MARGIN_M,
     JUNCTION,
     SLOWED_MPS,
     Passage,
     Pending,
     Tracked,
     TrajectoryRow,
+    hold_distance,
 )
 
 
@@ -110,7 +110,7 @@ class ZoneTracker:
         self.capped: set[str] = set()
         veh = setup.sc.vehicle
         self._stop_decel, self._step_s = -veh.a_min, setup.sc.run.step_s
-        self._hold_m = {a: vc * vc / (2 * veh.a_max) + HOLD_MARGIN_M for a, (_, vc) in setup.speeds.items()}
+        self._hold_m = {a: hold_distance(vc, veh.a_max) for a, (_, vc) in setup.speeds.items()}
         self.lost = 0  # CAVs that left SUMO while controlled (teleport, removal)
 
     # ---- entry --------------------------------------------------------------------

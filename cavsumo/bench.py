@@ -149,7 +149,7 @@ def machine_info() -> str:
 
     return (
         f"machine: {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {numpy.__version__}, "
-        f"numba {numba.__version__}, SUMO {sumo.version()}"
+        f"numba {numba.__version__}, SUMO {sumo.version()} (tools {sumo.tools_version()})"
     )
 
 

@@ -492,6 +492,7 @@ def _measure(scenario, sites, controls, end, staging: Path) -> tuple[dict, dict[
         "steps": end.steps,
         "loop_wall_s": end.wall_s,
         "sumo_version": sumo.version(),
+        "sumo_tools_version": sumo.tools_version(),
         "cavsumo_version": cavsumo.__version__,
         "status": status,
         "error": end.error,

@@ -275,6 +275,7 @@ def run_scenario(scenario: Scenario, *, out_dir: Path, overwrite: bool = False) 
                 # compiling / loading numba kernels in this run (0 when the process had them warm)
                 "kernel_warmup_s": sum(warmup_seconds().values()) - warm0,
                 "sumo_version": sumo.version(),
+                "sumo_tools_version": sumo.tools_version(),
                 "cavsumo_version": cavsumo.__version__,
                 "status": status,
                 "error": record.error,

@@ -45,9 +45,14 @@ def test_run_directory_is_complete(heavy_run):
         "sequences_mean",
         "wall_s",
         "sumo_version",
+        "sumo_tools_version",
         "cavsumo_version",
     ]:
         assert key in summary, key
+    # the simulator is libsumo, whose wheel can lag behind eclipse-sumo's tools: each is named
+    import libsumo
+
+    assert "SUMO " + summary["sumo_version"] == libsumo.getVersion()[1]
     assert summary["strategy"] == "fifo" and summary["controller"] == "analytic"
     df = pd.read_csv(heavy_run.out_dir / "vehicles.csv")
     assert list(df.columns[:15]) == [

@@ -285,7 +285,13 @@ SUMMARY = (
         "s",
         "Wall-clock time this run spent compiling or loading numba kernels (0 when the process had them warm).",
     ),
-    _m("sumo_version", "text", "SUMO version."),
+    _m("sumo_version", "text", "Version of the SUMO that simulated (libsumo)."),
+    _m(
+        "sumo_tools_version",
+        "text",
+        "Version of the SUMO tools that built the network and routes (eclipse-sumo: netconvert, duarouter); "
+        "libsumo's wheel can lag behind.",
+    ),
     _m("cavsumo_version", "text", "cavsumo version."),
     _m(
         "status",

@@ -34,7 +34,14 @@ def binary(name: str = "sumo") -> str:
 
 
 def version() -> str:
-    """SUMO's version string, e.g. '1.28.0'."""
+    """The simulator's version, e.g. '1.28.0': libsumo's, which runs every simulation (its
+    wheel can lag behind eclipse-sumo's, which supplies netconvert, duarouter and sumo-gui)."""
+    return libsumo.getVersion()[1].removeprefix("SUMO ").strip()
+
+
+def tools_version() -> str:
+    """eclipse-sumo's version: the netconvert, duarouter and sumo-gui that build the networks and
+    routes and replay exports."""
     import importlib.metadata
 
     try:

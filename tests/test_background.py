@@ -101,8 +101,10 @@ def test_ingolstadt_with_uncontrolled_vehicles_has_no_collision(tmp_path):
     s = res.summary
     assert s["status"] == "complete" and s["collisions"] == 0
     # CAVs wait for the uncontrolled vehicles at gneJ21 (docs/networks.md: the cost of the mix);
-    # 43 cross in these 300 s (36 before the lane locks, 84 without the mix)
-    assert s["junctions_controlled"] == 1 and s["junctions"][0]["vehicles_crossed"] > 40
+    # 49 cross in these 300 s (43 while a CAV that lost its slot got new ones the uncontrolled
+    # traffic would not let it keep, 36 before the lane locks; 84 without the mix)
+    assert s["junctions_controlled"] == 1 and s["junctions"][0]["vehicles_crossed"] >= 46
+    assert s["slots_lost"] < 200  # 143 (321 then)
     assert s["background_departed"] > 20
 
 
@@ -325,6 +327,66 @@ def test_a_cav_about_to_cross_holds_the_cav_that_uncontrolled_traffic_queues_beh
         assert not held and planner.bg_held["cav.lead"] > planner._expected(r, 1.0)
 
 
+def test_a_cav_that_lost_its_slot_is_sequenced_again_only_once_uncontrolled_traffic_lets_it_go(cross_runner):
+    """A new slot that the background rule would hold the CAV past is lost at once: on Ingolstadt
+    (share 0.3) CAVs standing at their hold point for an uncontrolled vehicle got one every 8 s
+    (the back-off's most) and lost it again: 980 slots lost in a 600 s DR run, 439 now)."""
+    from cavsumo.sim.planning import Planner
+    from cavsumo.sim.safety import SafetyMonitor
+    from cavsumo.sim.tracker import ZoneTracker
+    from cavsumo.strategies.fifo import Fifo
+
+    setup = cross_runner.setup
+    r = _cav(setup, _mv(setup, "N", "straight"), to_line=30.0, speed=0.0)
+    tracker = ZoneTracker(setup)
+    tracker.active = {r.vid: r}
+    tracker.lane_queue = {r.lane: [r.vid]}
+    tracker.order = []
+    standing = _human(setup, _mv(setup, "E", "straight"), distance=1.0, speed=0.0)  # at its line, across r's path
+    gone = _human(setup, _mv(setup, "E", "straight"), distance=-40.0, speed=10.0)  # past it
+    for human, due in ((standing, False), (gone, True)):
+        watch = _watch(setup, human)
+        watch.watched = {human.vid: human}
+        planner = Planner(
+            setup, tracker, SafetyMonitor(setup, tracker), strategy=Fifo(), controller=None, background=watch
+        )
+        planner.late = {r.vid}
+        assert planner._requeue_now(r, 100.0, tracker.lane_queue[r.lane]) is due
+    # without uncontrolled traffic the rule is as before: sequenced again once its back-off is over
+    plain = Planner(setup, tracker, SafetyMonitor(setup, tracker), strategy=Fifo(), controller=None, background=None)
+    plain.late = {r.vid}
+    assert plain._requeue_now(r, 100.0, tracker.lane_queue[r.lane])
+
+
+@pytest.mark.parametrize("floor_s", [None, 8.0])
+def test_a_cav_given_a_slot_it_cannot_reach_loses_it_when_it_can_still_stop(cross_runner, floor_s):
+    """A floor past a CAV's latest arrival at its crossing speed (an uncontrolled vehicle's
+    reservation) makes its window [floor, floor]: the strategy plans it there, its controller
+    cannot, and it kept its old plan while the CAVs planned with it counted on the slot (the
+    square, share 0.3, modified FIFO seed 3: a CAV crossing slower from the line was planned
+    1.5 s before it, into its path). Now it loses that slot: held, and sequenced again."""
+    from cavsumo.control.analytic import AnalyticController
+    from cavsumo.sim.planning import Planner
+    from cavsumo.sim.safety import SafetyMonitor
+    from cavsumo.sim.tracker import ZoneTracker
+    from cavsumo.strategies.fifo import Fifo
+
+    setup = cross_runner.setup
+    r = _cav(setup, _mv(setup, "N", "straight"), to_line=25.0, speed=12.0)
+    tracker = ZoneTracker(setup)
+    tracker.active = {r.vid: r}
+    tracker.lane_queue = {r.lane: [r.vid]}
+    tracker.order = []
+    planner = Planner(setup, tracker, SafetyMonitor(setup, tracker), strategy=Fifo(), controller=AnalyticController())
+    lo, hi = planner.window(r, 0.0)
+    assert hi - lo < 1.0 and (floor_s is None or floor_s > hi)  # it can neither wait long nor stop and go again
+    if floor_s is not None:
+        r.floor = floor_s
+    planner.decide(0.0, "arrival", [r.vid])
+    assert lo - 1e-6 <= r.planned <= hi + 1e-6  # its plan is one it can follow
+    assert (r.vid in planner.late) is (floor_s is not None)
+
+
 @pytest.mark.sumo
 def test_a_cav_still_changing_lanes_in_its_zone_is_slowed_so_that_it_can_stop_at_its_hold_point(cross, tmp_path):
     """Taken over only on its movement's lane, a CAV that reached its zone on another one must
@@ -357,6 +419,46 @@ def test_a_cav_still_changing_lanes_in_its_zone_is_slowed_so_that_it_can_stop_at
             sumo.step()
             assert length - V.getLanePosition("c") > hold - 0.5, "it passed its hold point"
         assert V.getSpeed("c") < 0.1 and "c" in tracker.capped
+    finally:
+        sumo.close()
+
+
+@pytest.mark.sumo
+def test_an_uncontrolled_vehicle_turning_off_a_cavs_lane_still_bounds_it_in_the_junction(cross, tmp_path):
+    """Ahead of a CAV on its lane, an uncontrolled vehicle that enters the junction on a path that
+    parts from the CAV's is on a junction lane the CAV never uses, but their bodies still overlap
+    there: it stays a rear-end limit (the square, share 0.3, MCTS seed 5: its limit was dropped
+    the step it entered, the CAV sped up from 2.7 to 7.0 m/s into it, 2.4 m bumper to bumper)."""
+    from cavsumo.network.build import build_cross
+    from cavsumo.sim import sumo
+    from cavsumo.sim.tracker import ZoneTracker
+
+    net = build_cross(lengths=(250.0,) * 4, out_dir=tmp_path)
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text(
+        '<routes><vehicle id="bg.x" depart="0" departSpeed="max"><route edges="N_in W_out"/></vehicle>'
+        '<vehicle id="cav.y" depart="1" departSpeed="max"><route edges="N_in S_out"/></vehicle></routes>'
+    )
+    tracker = ZoneTracker(cross)
+    straight, turn = _mv(cross, "N", "straight"), _mv(cross, "N", "right")
+    assert turn.to_lane.startswith("W_out")  # the turn parts from the straight path inside the junction
+    r = _cav(cross, straight, to_line=100.0, speed=10.0)
+    r.vid = "cav.y"
+    tracker.active = {r.vid: r}
+    sumo.start(net=net, routes=routes, out_dir=tmp_path, step_s=0.1, seed=3, duration_s=60)
+    V = sumo.vehicle
+    seen = False
+    try:
+        for _ in range(400):
+            sumo.step()
+            if "bg.x" in sumo.vehicle.getIDList() and V.getLaneID("bg.x") in turn.via:
+                seen = True
+                assert tracker.on_my_path("cav.y", "bg.x")
+                break
+        assert seen, "the uncontrolled vehicle never entered its turn"
+        # a CAV planned by this junction there is its lane leader instead (the planner's rule)
+        tracker.active["bg.x"] = r
+        assert not tracker.on_my_path("cav.y", "bg.x")
     finally:
         sumo.close()
 

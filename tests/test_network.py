@@ -88,15 +88,21 @@ def test_rebuild_is_byte_identical(paper_nets, tmp_path):
     assert str(tmp_path) not in text  # no absolute paths
 
 
+def _body(net_xml: str) -> str:
+    """A net file without netconvert's header comment (which names its version)."""
+    return net_xml.split("-->", 1)[1]
+
+
 def test_shipped_networks_equal_fresh_build(paper_nets):
     for name, fresh in paper_nets.items():
         shipped = SHIPPED / name / "net.xml"
         assert shipped.is_file(), f"missing {shipped}; run build_paper_networks(Path('networks'))"
-        head = shipped.read_text()[:300]
-        version = re.search(r"netconvert (\S+)", head)
-        if version and version.group(1) not in fresh.read_text()[:300]:
-            pytest.skip(f"shipped networks were built with netconvert {version.group(1)}")
-        assert shipped.read_bytes() == fresh.read_bytes(), name
+        ours, theirs = shipped.read_text(), fresh.read_text()
+        if _body(ours) != _body(theirs):
+            version = re.search(r"netconvert (\S+)", ours[:300])
+            if version and version.group(1) not in theirs[:300]:  # another netconvert writes another net
+                pytest.skip(f"shipped networks were built with netconvert {version.group(1)}")
+        assert _body(ours) == _body(theirs), name
         for plain in ("cross.nod.xml", "cross.edg.xml"):
             assert (SHIPPED / name / plain).read_bytes() == (fresh.parent / plain).read_bytes()
 

@@ -151,12 +151,11 @@ class Planner:
         tracker = self.tracker
         lost: set[str] = set()
         wait: set[str] = set()
-        brake = -self.setup.sc.vehicle.a_min
         for vid in self.late:
             r = tracker.active.get(vid)
             if r is None or r.phase != APPROACH:
                 continue
-            if r.speed * r.speed / (2 * brake) > r.zone_length - r.travelled + STOP_SLACK_M:
+            if not self._can_stop(r):
                 continue  # too close to stop before the line: it crosses now, as near its slot as it can
             queue = tracker.lane_queue[r.lane]
             if not self._requeue_now(r, t, queue):
@@ -200,7 +199,16 @@ class Planner:
         if t < r.requeued + min(REQUEUE_RETRY_S * 2 ** max(r.slots_lost - 1, 0), REQUEUE_RETRY_MAX_S):
             return False
         ahead = queue[: queue.index(r.vid)]
-        return not any(v in self.late for v in ahead)
+        if any(v in self.late for v in ahead):
+            return False
+        # nor while uncontrolled traffic would hold it even at its earliest: that slot would be lost too
+        return self.background is None or not self._background_waits(r, t)
+
+    def _background_waits(self, r: Tracked, t: float) -> bool:
+        """Whether the background rule would hold r before the junction now, if it went at its earliest."""
+        if t < self.bg_held.get(r.vid, -math.inf):
+            return True
+        return self._background_verdict(r, t, self.setup.sc.run.step_s, self._earliest(r, t))[0]
 
     def _restart(self, r: Tracked, *, after_stop: bool = False) -> bool:
         """A CAV that can no longer reach its crossing speed by the stop line (held close to it)
@@ -266,6 +274,14 @@ class Planner:
                     r.plan_changes += 1
                 self._retarget(r, t, a)
                 changed.add(r.vid)
+                if abs(r.planned - a) > LATE_TOL_S and self._can_stop(r):
+                    # the slot is not one it can reach (e.g. a floor past its latest arrival), and the
+                    # CAVs planned with it count on it: held, and sequenced again
+                    self.late.add(r.vid)
+
+    def _can_stop(self, r: Tracked) -> bool:
+        """Whether r can still stop before its stop line (else it crosses as planned: committed)."""
+        return r.speed * r.speed / (2 * -self.setup.sc.vehicle.a_min) <= r.zone_length - r.travelled + STOP_SLACK_M
 
     def _behind_late(self, r: Tracked) -> bool:
         """Whether r or a CAV ahead of it on its lane lost its slot and waits to be sequenced again."""
@@ -541,22 +557,29 @@ class Planner:
         planned after r, or held anyway (it lost its slot, or its exit is full), when r is about to
         cross, is kept behind that CAV instead (it is held until r has cleared its path), so that
         two CAVs never wait for the traffic queued behind each other (docs/networks.md)."""
-        bg = self.background
         held = self.bg_held.get(r.vid)
         if held is not None:
             if t < held:
                 return True
             del self.bg_held[r.vid]
+        blocked, keep, until = self._background_verdict(r, t, dt, self._expected(r, t))
+        for lead in keep:
+            self.bg_held[lead.vid] = max(self.bg_held.get(lead.vid, -math.inf), until)
+        return blocked
+
+    def _background_verdict(self, r: Tracked, t: float, dt: float, arrival: float) -> tuple[bool, list[Tracked], float]:
+        """`_background_holds`'s rule for r reaching the stop line at `arrival`, without its
+        bookkeeping: (whether r waits, the CAVs to keep back for r, until when)."""
+        bg = self.background
+        keep: list[Tracked] = []
         if not bg.near:
-            return False
+            return False, keep, -math.inf
         tracker = self.tracker
         if self._step_cache is None:  # once per step: the plan positions
             self._step_cache = {v: k for k, v in enumerate(tracker.order)}
         pos = self._step_cache
         mine = pos.get(r.vid, math.inf)
         brake = -self.setup.sc.vehicle.a_min
-        keep: list[Tracked] = []
-        arrival = self._expected(r, t)
 
         def cav_bound(vid: str) -> float | None:
             """The earliest stop-line arrival of the CAV `vid` that an uncontrolled vehicle follows
@@ -579,11 +602,8 @@ class Planner:
             return self._soonest(lead, t)
 
         if bg.blocks(r, t, arrival, cav_bound):
-            return True
-        until = bg.clear_time(r, arrival)
-        for lead in keep:
-            self.bg_held[lead.vid] = max(self.bg_held.get(lead.vid, -math.inf), until)
-        return False
+            return True, [], -math.inf
+        return False, keep, bg.clear_time(r, arrival)
 
     def _earliest(self, r: Tracked, t: float) -> float:
         """The earliest r can reach the stop line (at its speed, if it cannot reach its crossing speed)."""

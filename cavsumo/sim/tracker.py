@@ -75,6 +75,12 @@ class ZoneTracker:
         passages: dict[str, tuple[Flow, ...]] | None = None,
     ) -> None:
         self.setup = setup
+        # per movement: the internal lanes of the other movements from its lane (paths that part
+        # from it inside the junction)
+        ms = setup.model.movements
+        self._parting = [
+            frozenset(lane for o in ms if o.from_lane == m.from_lane and o is not m for lane in o.via) for m in ms
+        ]
         # network runs: the CAVs some junction controls (shared by every junction's tracker, so a
         # CAV is planned by one junction at a time), CAVs go back to SUMO after the junction, and
         # a route may pass the junction again (route id -> one flow per passage)
@@ -385,7 +391,8 @@ class ZoneTracker:
         return self.active[queue[k - 1]] if k > 0 else None
 
     def on_my_path(self, vid: str, leader: str) -> bool:
-        """Whether `leader` is on vid's own lanes (SUMO also reports foes approaching a merge on
+        """Whether `leader` is on vid's own lanes, or one not planned here (an uncontrolled vehicle)
+        is on a path that parts from vid's lane (SUMO also reports foes approaching a merge on
         other internal lanes of the junction as leaders; those are kept apart by the schedule,
         unless the foe has been slowed down in the junction)."""
         lane = sumo.vehicle.getLaneID(leader)
@@ -393,6 +400,11 @@ class ZoneTracker:
             return True
         r = self.active.get(vid) or self.exiting.get(vid)
         if r is not None and lane in self.setup.model.movements[r.movement].via:
+            return True
+        planned_here = leader in self.active or leader in self.exiting
+        if r is not None and lane in self._parting[r.movement] and not planned_here:
+            # ahead of it on its lane, now on a path that parts from its own: their bodies still
+            # overlap there (a CAV of this junction is its lane leader: cavsumo.sim.planning)
             return True
         # a foe slowed down inside the junction (by a slow vehicle past it, in a network run) no longer
         # keeps the schedule's headway: it counts as ahead on the path it merges into

@@ -104,7 +104,7 @@ def test_ingolstadt_with_uncontrolled_vehicles_has_no_collision(tmp_path):
     # 49 cross in these 300 s (43 while a CAV that lost its slot got new ones the uncontrolled
     # traffic would not let it keep, 36 before the lane locks; 84 without the mix)
     assert s["junctions_controlled"] == 1 and s["junctions"][0]["vehicles_crossed"] >= 46
-    assert s["slots_lost"] < 200  # 143 (321 then)
+    assert s["slots_lost"] < 200  # 122 (321 then)
     assert s["background_departed"] > 20
 
 
@@ -330,7 +330,7 @@ def test_a_cav_about_to_cross_holds_the_cav_that_uncontrolled_traffic_queues_beh
 def test_a_cav_that_lost_its_slot_is_sequenced_again_only_once_uncontrolled_traffic_lets_it_go(cross_runner):
     """A new slot that the background rule would hold the CAV past is lost at once: on Ingolstadt
     (share 0.3) CAVs standing at their hold point for an uncontrolled vehicle got one every 8 s
-    (the back-off's most) and lost it again: 980 slots lost in a 600 s DR run, 439 now)."""
+    (the back-off's most) and lost it again: 980 slots lost in a 600 s DR run, 461 now)."""
     from cavsumo.sim.planning import Planner
     from cavsumo.sim.safety import SafetyMonitor
     from cavsumo.sim.tracker import ZoneTracker

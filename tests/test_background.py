@@ -178,6 +178,17 @@ def _watch(setup, *humans, yields=frozenset()):
     return watch
 
 
+def _lone(setup, r):
+    """A tracker of `setup` with r its only CAV, not planned yet."""
+    from cavsumo.sim.tracker import ZoneTracker
+
+    tracker = ZoneTracker(setup)
+    tracker.active = {r.vid: r}
+    tracker.lane_queue = {r.lane: [r.vid]}
+    tracker.order = []
+    return tracker
+
+
 def free(_vid):
     return -math.inf  # what it follows is no CAV on its approach
 
@@ -333,15 +344,11 @@ def test_a_cav_that_lost_its_slot_is_sequenced_again_only_once_uncontrolled_traf
     (the back-off's most) and lost it again: 980 slots lost in a 600 s DR run, 461 now)."""
     from cavsumo.sim.planning import Planner
     from cavsumo.sim.safety import SafetyMonitor
-    from cavsumo.sim.tracker import ZoneTracker
     from cavsumo.strategies.fifo import Fifo
 
     setup = cross_runner.setup
     r = _cav(setup, _mv(setup, "N", "straight"), to_line=30.0, speed=0.0)
-    tracker = ZoneTracker(setup)
-    tracker.active = {r.vid: r}
-    tracker.lane_queue = {r.lane: [r.vid]}
-    tracker.order = []
+    tracker = _lone(setup, r)
     standing = _human(setup, _mv(setup, "E", "straight"), distance=1.0, speed=0.0)  # at its line, across r's path
     gone = _human(setup, _mv(setup, "E", "straight"), distance=-40.0, speed=10.0)  # past it
     for human, due in ((standing, False), (gone, True)):
@@ -368,15 +375,11 @@ def test_a_cav_given_a_slot_it_cannot_reach_loses_it_when_it_can_still_stop(cros
     from cavsumo.control.analytic import AnalyticController
     from cavsumo.sim.planning import Planner
     from cavsumo.sim.safety import SafetyMonitor
-    from cavsumo.sim.tracker import ZoneTracker
     from cavsumo.strategies.fifo import Fifo
 
     setup = cross_runner.setup
     r = _cav(setup, _mv(setup, "N", "straight"), to_line=25.0, speed=12.0)
-    tracker = ZoneTracker(setup)
-    tracker.active = {r.vid: r}
-    tracker.lane_queue = {r.lane: [r.vid]}
-    tracker.order = []
+    tracker = _lone(setup, r)
     planner = Planner(setup, tracker, SafetyMonitor(setup, tracker), strategy=Fifo(), controller=AnalyticController())
     lo, hi = planner.window(r, 0.0)
     assert hi - lo < 1.0 and (floor_s is None or floor_s > hi)  # it can neither wait long nor stop and go again

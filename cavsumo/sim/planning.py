@@ -192,8 +192,9 @@ class Planner:
 
     def _requeue_now(self, r: Tracked, t: float, queue: list[str]) -> bool:
         """A CAV that lost its slot is sequenced again once its exit is clear (a new slot while it
-        is still held would be lost again), not sooner than a second after the last time, and not
-        while a CAV ahead on its lane waits for that too (that one's turn takes it along)."""
+        is still held would be lost again), not sooner than a second after the last time, not
+        while a CAV ahead on its lane waits for that too (that one's turn takes it along), and not
+        while uncontrolled traffic would hold it (docs/networks.md, "When a CAV cannot keep its slot")."""
         if r.phase != APPROACH or r.vid in self.safety.blocked or t < r.blocked_at + EXIT_CLEAR_S:
             return False
         if t < r.requeued + min(REQUEUE_RETRY_S * 2 ** max(r.slots_lost - 1, 0), REQUEUE_RETRY_MAX_S):

@@ -370,8 +370,8 @@ def test_a_cav_given_a_slot_it_cannot_reach_loses_it_when_it_can_still_stop(cros
     """A floor past a CAV's latest arrival at its crossing speed (an uncontrolled vehicle's
     reservation) makes its window [floor, floor]: the strategy plans it there, its controller
     cannot, and it kept its old plan while the CAVs planned with it counted on the slot (the
-    square, share 0.3, modified FIFO seed 3: a CAV crossing slower from the line was planned
-    1.5 s before it, into its path). Now it loses that slot: held, and sequenced again."""
+    square, share 0.3, modified FIFO seed 3: on its old plan it hit a CAV crossing slowly from
+    the line 1.5 s ahead of it). Now it loses that slot: held, and sequenced again."""
     from cavsumo.control.analytic import AnalyticController
     from cavsumo.sim.planning import Planner
     from cavsumo.sim.safety import SafetyMonitor

@@ -98,11 +98,11 @@ def test_shipped_networks_equal_fresh_build(paper_nets):
         shipped = SHIPPED / name / "net.xml"
         assert shipped.is_file(), f"missing {shipped}; run build_paper_networks(Path('networks'))"
         ours, theirs = shipped.read_text(), fresh.read_text()
-        if _body(ours) != _body(theirs):
-            version = re.search(r"netconvert (\S+)", ours[:300])
-            if version and version.group(1) not in theirs[:300]:  # another netconvert writes another net
-                pytest.skip(f"shipped networks were built with netconvert {version.group(1)}")
-        assert _body(ours) == _body(theirs), name
+        same = _body(ours) == _body(theirs)
+        version = re.search(r"netconvert (\S+)", ours[:300])
+        if not same and version and version.group(1) not in theirs[:300]:  # another netconvert writes another net
+            pytest.skip(f"shipped networks were built with netconvert {version.group(1)}")
+        assert same, name
         for plain in ("cross.nod.xml", "cross.edg.xml"):
             assert (SHIPPED / name / plain).read_bytes() == (fresh.parent / plain).read_bytes()
 

@@ -399,13 +399,13 @@ class ZoneTracker:
         if lane not in self.setup.junction_lanes:
             return True
         r = self.active.get(vid) or self.exiting.get(vid)
-        if r is not None and lane in self.setup.model.movements[r.movement].via:
-            return True
-        planned_here = leader in self.active or leader in self.exiting
-        if r is not None and lane in self._parting[r.movement] and not planned_here:
-            # ahead of it on its lane, now on a path that parts from its own: their bodies still
-            # overlap there (a CAV of this junction is its lane leader: cavsumo.sim.planning)
-            return True
+        if r is not None:
+            if lane in self.setup.model.movements[r.movement].via:
+                return True
+            if lane in self._parting[r.movement] and leader not in self.active and leader not in self.exiting:
+                # ahead of it on its lane, now on a path that parts from its own: their bodies still
+                # overlap there (a CAV of this junction is its lane leader: cavsumo.sim.planning)
+                return True
         # a foe slowed down inside the junction (by a slow vehicle past it, in a network run) no longer
         # keeps the schedule's headway: it counts as ahead on the path it merges into
         lead = self.active.get(leader)

@@ -44,6 +44,7 @@ from cavsumo.network import osm
 from cavsumo.network.model import IntersectionModel
 from cavsumo.network.reader import load_intersection
 from cavsumo.network.scan import scannable
+from cavsumo.network.sumonet import read_net
 from cavsumo.network.zones import ControlZone, control_zones, refusal, zone_rows
 from cavsumo.scheduling.compiled import warmup_seconds
 from cavsumo.sim import sumo
@@ -260,7 +261,7 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
             )  # fmt: skip
         watches = {}
         if scenario.demand.background_share > 0:
-            sites, watches = _take_the_mix(scenario, sites, crossed_by, setups, _read(net))
+            sites, watches = _take_the_mix(scenario, sites, crossed_by, setups, read_net(net, internal=False))
         claimed: set[str] = set()
         controls = []
         for k, site in enumerate(sites):
@@ -357,12 +358,6 @@ def _take_the_mix(
     return keep, watches
 
 
-def _read(net: Path):
-    import sumolib
-
-    return sumolib.net.readNet(str(net), withInternal=False)
-
-
 def right_of_way(net, model: IntersectionModel) -> frozenset[tuple[int, int]]:
     """(movement, movement it must yield to) at a junction under SUMO's right of way (the
     junction's request matrix in the signal-free net: right before left). Uncontrolled vehicles
@@ -416,9 +411,7 @@ def _depart_lanes(flows, sites: list[Site], crossed_by: dict) -> dict[str, int]:
 
 
 def fringe_edges_of(net: Path) -> tuple[list[str], list[str]]:
-    import sumolib
-
-    origins, destinations = fringe_edges(sumolib.net.readNet(str(net), withInternal=False))
+    origins, destinations = fringe_edges(read_net(net, internal=False))
     if not origins or not destinations:
         raise NetworkError(f"{net.name}: no fringe edges to start and end trips (give [demand] origins)")
     return origins, destinations

@@ -4,7 +4,11 @@ mcts_kernel.py): the arrival recursion and DR bit for bit, MCTS by its guarantee
 from __future__ import annotations
 
 import dataclasses
+import os
 import random
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -164,3 +168,45 @@ def test_a_run_reports_the_warm_up_it_paid_and_a_warm_process_pays_none(tmp_path
     second = run_scenario(sc, out_dir=tmp_path / "b").summary
     assert first["kernel_warmup_s"] >= 0.0 and first["status"] == "complete"
     assert second["kernel_warmup_s"] == 0.0  # the kernels were warm: nothing compiled or loaded again
+
+
+def _waiting_on(path, pid: int) -> bool:
+    """Whether process `pid` waits for a lock on the file at `path` (Linux's /proc/locks lists a
+    waiter after "->")."""
+    inode = os.stat(path).st_ino
+    for line in open("/proc/locks").read().splitlines():
+        fields = line.split()
+        if "->" in fields and fields[fields.index("->") + 4] == str(pid) and fields[-3].endswith(f":{inode}"):
+            return True
+    return False
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/locks"), reason="needs Linux's /proc/locks")
+def test_processes_warming_the_same_kernels_take_turns(tmp_path):
+    """A process that warms a kernel family while another compiles it waits for that one (and
+    then loads numba's cache) instead of compiling the same code again."""
+    import fcntl
+
+    name = f"test-{os.getpid()}"
+    done = tmp_path / "done"
+    code = (
+        "import pathlib, sys\nfrom cavsumo.scheduling.compiled import warm_up\n"
+        f"warm_up({name!r}, lambda: pathlib.Path({str(done)!r}).write_text('warm'))\n"
+    )
+    lock = compiled.lock_path(name)
+    with open(lock, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)  # this process is compiling the family
+        proc = subprocess.Popen([sys.executable, "-c", code])
+        try:
+            deadline = time.monotonic() + 120
+            while not _waiting_on(lock, proc.pid):  # the event: its wait shows in /proc/locks
+                assert proc.poll() is None, "the second process did not wait for the lock"
+                assert time.monotonic() < deadline, "the second process never asked for the lock"
+                time.sleep(0.01)
+            assert not done.exists()  # it waits: nothing compiled while the first one holds the lock
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+        assert proc.wait(timeout=120) == 0
+    assert done.read_text() == "warm"
+    assert compiled.lock_path(name) == lock and compiled.lock_path("other") != lock
+    lock.unlink()

@@ -370,3 +370,22 @@ def test_junction_without_subzones_is_geometry_only(tmp_path):
     assert m.conflict_model("geometry").conflicting_pairs() == sumo_foes(m, node)
     with pytest.raises(ConfigError, match="'subzones' does not apply at junction C.*available here: geometry"):
         m.conflict_model("subzones")
+
+
+def test_a_network_is_parsed_once_until_its_file_changes(tmp_path):
+    """read_net keeps sumolib's parse per file version (cavsumo/network/sumonet.py): a run reads
+    its network several times, a rewritten file is read again."""
+    from cavsumo.network.sumonet import read_net
+
+    net = build_cross(lengths=(250.0, 250.0, 250.0, 250.0), out_dir=tmp_path / "a")
+    first = read_net(net, internal=True)
+    assert read_net(net, internal=True) is first
+    assert read_net(str(net), internal=True) is first  # a str path names the same file
+    without = read_net(net, internal=False)
+    assert without is not first and not any(e.getFunction() == "internal" for e in without.getEdges())
+    old_lengths = {e.getID(): e.getLength() for e in first.getEdges(withInternal=False)}
+    other = build_cross(lengths=(120.0, 130.0, 140.0, 150.0), out_dir=tmp_path / "b")
+    net.write_bytes(other.read_bytes())  # rewritten in place: another size
+    again = read_net(net, internal=True)
+    assert again is not first
+    assert {e.getID(): e.getLength() for e in again.getEdges(withInternal=False)} != old_lengths

@@ -24,6 +24,7 @@ import numpy as np
 from cavsumo.config import APPROACHES, DemandConfig, VehicleConfig
 from cavsumo.errors import ConfigError, NetworkError
 from cavsumo.network.model import IntersectionModel, check_approach_names
+from cavsumo.network.sumonet import read_net
 
 VTYPE_ID = "cav"
 BACKGROUND_VTYPE = "background"  # uncontrolled vehicles of a network run, driven by SUMO
@@ -71,9 +72,7 @@ def route_gaps(net_path: Path, vclass: str = VCLASS) -> RouteGap:
     drive from one to the other (None: the route is drivable). Two edges are joined when a
     connection between them is open to `vclass` on its from-lane, its to-lane, itself and its
     internal lane, which is what SUMO asks of a route ("No connection between edge ...")."""
-    import sumolib
-
-    net = sumolib.net.readNet(str(net_path), withInternal=True)
+    net = read_net(net_path, internal=True)
 
     def usable(conn) -> bool:
         if not (conn.allows(vclass) and conn.getFromLane().allows(vclass) and conn.getToLane().allows(vclass)):

@@ -14,11 +14,10 @@ import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import sumolib
-
 from cavsumo.demand.poisson import VCLASS, Flow
 from cavsumo.errors import ConfigError, NetworkError
 from cavsumo.network.model import IntersectionModel
+from cavsumo.network.sumonet import read_net
 from cavsumo.network.zones import ControlZone
 
 
@@ -49,7 +48,7 @@ def trip_flows(
     destinations: Sequence[str],
 ) -> list[Flow]:
     """One flow per reachable (origin, destination) pair; `rates_veh_h` per origin edge."""
-    net = sumolib.net.readNet(str(net_path), withInternal=False)
+    net = read_net(net_path, internal=False)
     flows: list[Flow] = []
     stranded: list[str] = []  # origins that reach no destination
     for origin, rate in sorted(rates_veh_h.items()):

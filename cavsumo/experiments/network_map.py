@@ -26,6 +26,7 @@ import pandas as pd
 
 from cavsumo.experiments.plots import pyplot, save_figure
 from cavsumo.experiments.stats import ORDER, STRATEGY_LABEL, load_results, read_results, show
+from cavsumo.network.sumonet import read_net
 
 COLORBAR_LABEL = "mean delay per junction passage (s)"
 CMAP = "viridis"
@@ -188,12 +189,6 @@ def sweep_maps(sweep_dir: Path) -> SweepMaps | None:
 
 
 # ---- the drawing --------------------------------------------------------------------
-def _read_net(net: Path):
-    import sumolib
-
-    return sumolib.net.readNet(str(net), withInternal=False)
-
-
 def _draw(ax, net, delays: dict[str, float], collisions: dict[str, int], norm, cmap, *, fontsize: float = 7):
     """Roads, left-to-SUMO junctions and the controlled junctions coloured by delay, on one axes."""
     from matplotlib.collections import LineCollection
@@ -238,7 +233,7 @@ def draw_map(
     cmap = plt.get_cmap(CMAP)
     norm = Normalize(*(scale or shared_scale(delays.values())))
     fig, ax = plt.subplots(figsize=(6.4, 5.6))
-    _draw(ax, _read_net(net), delays, collisions or {}, norm, cmap)
+    _draw(ax, read_net(net, internal=False), delays, collisions or {}, norm, cmap)
     fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, shrink=0.8, label=COLORBAR_LABEL)
     ax.set_title(title, fontsize=9)
     _legend(ax, delays, collisions or {})
@@ -317,7 +312,7 @@ def plot_sweep_maps(maps: SweepMaps, out: Path, *, name: str = "") -> list[Path]
         )
         nets = {}
         for ax, slug in zip(axes.flat, drawn):
-            net = nets.setdefault(maps.nets[slug], _read_net(maps.nets[slug]))
+            net = nets.setdefault(maps.nets[slug], read_net(maps.nets[slug], internal=False))
             _draw(ax, net, maps.delays[slug], maps.collisions[slug], norm, cmap, fontsize=6)
             ax.set_title(labels.get(slug, slug), fontsize=9)
         for ax in list(axes.flat)[len(drawn) :]:

@@ -20,10 +20,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import sumolib
-
 from cavsumo.errors import NetworkError
 from cavsumo.network.build import netconvert_binary
+from cavsumo.network.sumonet import read_net
 
 OSM_OPTIONS: tuple[str, ...] = (
     "--geometry.remove",
@@ -117,7 +116,7 @@ def import_osm(osm_file: Path, out_dir: Path) -> Path:
 
 def _read(net_path: Path):
     try:
-        return sumolib.net.readNet(str(net_path), withInternal=True)
+        return read_net(net_path, internal=True)
     except Exception as exc:  # noqa: BLE001 - sumolib raises many kinds on bad files
         raise NetworkError(f"{net_path}: not a readable SUMO network ({type(exc).__name__}: {exc})") from None
 

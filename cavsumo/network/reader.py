@@ -25,6 +25,7 @@ from cavsumo.network.model import (
     IntersectionModel,
     Movement,
 )
+from cavsumo.network.sumonet import read_net
 
 __all__ = ["load_intersection"]
 
@@ -162,7 +163,6 @@ def load_intersection(
     bare models (the paper's four quadrants, the geometric points) with nothing added. Raises NetworkError when the file
     cannot be read or has no usable junction.
     """
-    import sumolib
 
     net_path = Path(net_path)
     if not net_path.is_file():
@@ -175,7 +175,7 @@ def load_intersection(
     if not (math.isfinite(min_gap) and min_gap >= 0):
         raise ValueError(f"min_gap must be >= 0, got {min_gap!r}")
     try:
-        net = sumolib.net.readNet(str(net_path), withInternal=True)
+        net = read_net(net_path, internal=True)
     except Exception as exc:  # lxml / sax parse errors, broken attributes
         raise NetworkError(f"cannot read network {net_path}: {exc}".splitlines()[0]) from exc
     node = _pick_junction(net, junction_id, net_path)

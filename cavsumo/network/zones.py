@@ -27,10 +27,9 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-import sumolib
-
 from cavsumo.network.geometry import Polyline, reach_within, stations
 from cavsumo.network.model import VEHICLE_WIDTH, IntersectionModel
+from cavsumo.network.sumonet import read_net
 
 SPEED_TOL = 0.01  # m/s: speed limits closer than this count as equal
 SPLIT_MARGIN_M = 0.5  # branches of a split closer than a vehicle width plus this still overlap
@@ -201,7 +200,7 @@ def control_zones(
     """Zone of every approach of `model` walked upstream to `lengths[approach]` metres (module doc);
     the walk never passes a node of `stop_at` (the other controlled junctions of a network run, so
     zones of consecutive junctions never overlap)."""
-    net = sumolib.net.readNet(str(net_path), withInternal=True)
+    net = read_net(net_path, internal=True)
     zones: dict[str, ControlZone] = {}
     for approach in model.approaches:
         want = lengths[approach.name]

@@ -5,12 +5,27 @@ exact search's kernel); `kernel = "python"` the pure Python/numpy reference they
 tested against. numba compiles on first call (or loads its on-disk cache, `cache=True`),
 so a strategy warms its kernels up when it is created, never inside a decision: the
 time spent is recorded once per process and reported (docs/measurements.md).
+
+Processes that warm the same kernels at once (a sweep's or a scan's runs, the test suite's
+workers, on a fresh install) take turns through a lock file: one compiles and writes numba's
+cache, the others wait for it and then load the cache, instead of each compiling the same
+code (half a minute of CPU for the exact search's kernel).
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import sys
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: every process compiles for itself
+    fcntl = None  # type: ignore[assignment]
 
 KERNELS = ("compiled", "python")
 
@@ -30,9 +45,39 @@ def warm_up(name: str, compile_all: Callable[[], None]) -> float:
     if name in _WARMUP_S:
         return 0.0
     t0 = time.perf_counter()
-    compile_all()
+    with _one_at_a_time(name):
+        compile_all()
     _WARMUP_S[name] = time.perf_counter() - t0
     return _WARMUP_S[name]
+
+
+def lock_path(name: str) -> Path:
+    """The lock file of kernel family `name`: one per installed copy of cavsumo, numba and Python
+    (processes that share numba's cache share it)."""
+    import numba
+
+    key = f"{Path(__file__).resolve().parent}|{numba.__version__}|{sys.version_info[:2]}"
+    digest = hashlib.sha1(key.encode()).hexdigest()[:12]
+    return Path(tempfile.gettempdir()) / f"cavsumo-numba-{name}-{digest}.lock"
+
+
+@contextlib.contextmanager
+def _one_at_a_time(name: str) -> Iterator[None]:
+    """Hold `name`'s lock file (module doc); no lock where the platform or the temp dir has none."""
+    if fcntl is None:
+        yield
+        return
+    try:
+        fh = open(lock_path(name), "a")  # noqa: SIM115 - closed below
+    except OSError:
+        yield
+        return
+    with fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def warmup_seconds() -> dict[str, float]:

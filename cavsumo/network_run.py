@@ -410,6 +410,11 @@ def _depart_lanes(flows, sites: list[Site], crossed_by: dict) -> dict[str, int]:
     return lanes
 
 
+def _largest(values) -> float | None:
+    """The largest of `values` that is not None (None: none is)."""
+    return max((v for v in values if v is not None), default=None)
+
+
 def fringe_edges_of(net: Path) -> tuple[list[str], list[str]]:
     origins, destinations = fringe_edges(read_net(net, internal=False))
     if not origins or not destinations:
@@ -479,6 +484,7 @@ def _measure(scenario, sites, controls, end, staging: Path) -> tuple[dict, dict[
         "decision_ms_mean": _mean(all_decisions, "wall_ms"),
         "collisions": len(crashes),
         "safety_interventions": int(sum(j["safety_interventions"] for j in per_junction)),
+        "max_accel_mps2": _largest(j["max_accel_mps2"] for j in per_junction),
         "slots_lost": int(sum(j["slots_lost"] for j in per_junction)),
         "restarts": int(sum(j["restarts"] for j in per_junction)),
         "emergency_brakes": count_emergency_brakes(staging / "sumo.log"),

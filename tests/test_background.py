@@ -11,7 +11,7 @@ import xml.etree.ElementTree as ET
 import pandas as pd
 import pytest
 
-from cavsumo.config import NetworkConfig, PluginConfig, RunConfig, Scenario, sumo_net
+from cavsumo.config import NetworkConfig, PluginConfig, RunConfig, Scenario, VehicleConfig, sumo_net
 from cavsumo.demand.poisson import BACKGROUND_PREFIX, BACKGROUND_VTYPE, VTYPE_ID, Flow, write_routes
 from cavsumo.errors import ConfigError
 from cavsumo.pipeline import run_scenario
@@ -106,6 +106,9 @@ def test_ingolstadt_with_uncontrolled_vehicles_has_no_collision(tmp_path):
     assert s["junctions_controlled"] == 1 and s["junctions"][0]["vehicles_crossed"] >= 46
     assert s["slots_lost"] < 200  # 122 (321 then)
     assert s["background_departed"] > 20
+    # never faster than a_max: a CAV whose plan ran ahead while uncontrolled traffic held it back
+    # jumped by up to 11.8 m/s in one step when the cut lifted (the command was not clamped)
+    assert s["max_accel_mps2"] <= VehicleConfig().a_max + 1e-6
 
 
 @pytest.mark.sumo

@@ -43,6 +43,7 @@ def test_every_accepted_junction_coordinated_for_600_s_without_a_collision(tmp_p
     assert s["junctions_controlled"] == controlled and len(s["junctions"]) == controlled
     assert all(j["vehicles_crossed"] > 0 and j["collisions"] == 0 for j in s["junctions"])
     assert all(j["vehicles_uncontrolled"] == 0 and j["vehicles_lost"] == 0 for j in s["junctions"])
+    assert s["max_accel_mps2"] == max(j["max_accel_mps2"] for j in s["junctions"]) <= sc.vehicle.a_max + 1e-6
     # queues spill back past the junctions: CAVs are held, lose their slots and get new ones (FIFO,
     # which never re-plans, always loses some here)
     assert s["slots_lost"] == sum(j["slots_lost"] for j in s["junctions"]) >= (strategy == "fifo")

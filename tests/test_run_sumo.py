@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from cavsumo.cli import main
-from cavsumo.config import DemandConfig, RunConfig, Scenario, load_scenario
+from cavsumo.config import DemandConfig, RunConfig, Scenario, VehicleConfig, load_scenario
 from cavsumo.pipeline import run_scenario
 
 pytestmark = pytest.mark.sumo
@@ -81,6 +81,7 @@ def test_no_collisions_and_plans_are_followed(heavy_run):
     s = heavy_run.summary
     v = heavy_run.vehicles
     assert s["collisions"] == 0
+    assert 0 < s["max_accel_mps2"] <= VehicleConfig().a_max + 1e-6  # the vehicle's limit, reached
     assert s["vehicles_crossed"] > 100  # 4 lanes x 450 veh/h x 300 s = 150 expected
     crossed = v[v["crossed"]]
     # realised stop-line arrival within 0.1 s of the last planned time

@@ -182,6 +182,13 @@ SUMMARY = (
         "below the min gap (2.5 m). Empty if no CAV ever had a leader.",
     ),
     _m(
+        "max_accel_mps2",
+        "m/s²",
+        "Largest acceleration SUMO realised for a CAV in its control zone (speed change per step over the step), "
+        "over every CAV and step: never above the vehicle's a_max (3 m/s² by default). Empty if no CAV was "
+        "controlled for two steps.",
+    ),
+    _m(
         "min_rear_barrier_m",
         "m",
         "Smallest rear-end barrier b = gap − min gap − φ·v over the same pairs and steps (φ: the controller's time "

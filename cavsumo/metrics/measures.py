@@ -179,6 +179,7 @@ def summarise(
         "sequences_mean": _f(float(decisions["sequences_evaluated"].mean())) if len(decisions) else None,
         "infeasible_plans": int(record.infeasible_plans),
         "min_rear_gap_m": _f(record.min_rear_gap_m),
+        "max_accel_mps2": _f(max((r.max_accel for r in record.tracked), default=math.nan)),
         "min_rear_barrier_m": _f(record.min_rear_barrier_m),
         "rear_barrier_violations": int(record.barrier_violations),
         "cbf_infeasible": int(record.controller_fallbacks),

@@ -52,6 +52,7 @@ class Tracked:
     t_arrive: float = math.nan
     t_exit: float = math.nan
     energy: float = 0.0
+    max_accel: float = -math.inf  # largest speed change per step / step in the zone (m/s²)
     fuel_mg: float = 0.0
     passed: int = 0  # resources already passed
     fallbacks: int = 0

@@ -304,6 +304,8 @@ class ZoneTracker:
                 if vid not in new:
                     u = (v - v_prev) / dt
                     r.energy += u * u * dt
+                    if u > r.max_accel:
+                        r.max_accel = u
                     r.fuel_mg += get_fuel(vid) * dt
                 if x >= r.zone_length:
                     r.t_arrive = interpolate(t - dt, x_prev, v_prev, v, dt, r.zone_length)

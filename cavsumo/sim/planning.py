@@ -527,7 +527,9 @@ class Planner:
                     wanted = max(0.0, speed + u * dt)
                 # never faster than the vehicle can accelerate: SUMO's speed mode for CAVs applies a
                 # commanded speed as it is (after a safety cut lifts, the plan may be far ahead)
-                wanted = min(wanted, speed + r.limits.a_max * dt)
+                # (the tolerance: a plan at a_max itself is not rounded down by an ulp)
+                if wanted > speed + r.limits.a_max * dt + 1e-9:
+                    wanted = speed + r.limits.a_max * dt
                 set_speed(
                     vid,
                     safe_speed(

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import os
 import sys
 import tempfile
 import time
@@ -52,11 +53,12 @@ def warm_up(name: str, compile_all: Callable[[], None]) -> float:
 
 
 def lock_path(name: str) -> Path:
-    """The lock file of kernel family `name`: one per installed copy of cavsumo, numba and Python
-    (processes that share numba's cache share it)."""
+    """The lock file of kernel family `name`: one per installed copy of cavsumo, numba, Python and
+    numba cache directory (processes that share numba's cache share it)."""
     import numba
 
-    key = f"{Path(__file__).resolve().parent}|{numba.__version__}|{sys.version_info[:2]}"
+    cache = os.environ.get("NUMBA_CACHE_DIR", "")
+    key = f"{Path(__file__).resolve().parent}|{numba.__version__}|{sys.version_info[:2]}|{cache}"
     digest = hashlib.sha1(key.encode()).hexdigest()[:12]
     return Path(tempfile.gettempdir()) / f"cavsumo-numba-{name}-{digest}.lock"
 

@@ -31,6 +31,27 @@ def test_import_drops_signals_and_footways(town):
     assert osm.junction_at(town, 11.0041, 48.0001) == "5"
 
 
+def test_signal_free_exports_a_network_once_per_file_version(town, tmp_path):
+    """Every candidate of a network is made signal-free from one plain-XML export per process
+    (`cavsumo osm junctions` on a city map); another file is exported on its own."""
+
+    def types(net):
+        return {c.junction_id: c.node_type for c in osm.candidates(net)}
+
+    first = osm.signal_free(town, "1", tmp_path / "a")
+    again = osm.signal_free(town, "1", tmp_path / "b")
+    other = osm.signal_free(town, "5", tmp_path / "c")
+    body = [net.read_text().split("-->", 1)[1] for net in (first, again, other)]  # without netconvert's header
+    assert body[0] == body[1] != body[2]
+    assert not list((tmp_path / "a").glob("plain.*"))  # the copies it changed are gone
+    assert types(first)["1"] == "right_before_left" == types(other)["5"] != types(first)["5"]
+    assert len([k for k in osm._PLAIN if k[0] == str(town.resolve())]) == 1
+    copy = tmp_path / "copy.net.xml"
+    copy.write_bytes(first.read_bytes())  # another file, with junction 1 already signal-free
+    both = osm.signal_free(copy, "5", tmp_path / "d")
+    assert types(both)["1"] == types(both)["5"] == "right_before_left"
+
+
 def test_cli_lists_junctions(town, capsys):
     assert main(["osm", "junctions", str(town)]) == 0
     out = capsys.readouterr().out

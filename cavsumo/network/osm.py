@@ -13,8 +13,12 @@ assumption). `signal_free` then gives the chosen junction the `right_before_left
 
 from __future__ import annotations
 
+import atexit
 import math
+import shutil
 import subprocess
+import tempfile
+import threading
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -188,6 +192,27 @@ def check_junction(net_path: Path, junction_id: str) -> None:
         raise NetworkError(f"junction {junction_id!r} has {arms} arm(s); strategies need three or more")
 
 
+_PLAIN: dict[tuple, tuple[Path, ...]] = {}  # a network file's version -> its plain XML files (below)
+_PLAIN_LOCK = threading.Lock()
+
+
+def _plain_parts(net_path: Path) -> tuple[Path, ...]:
+    """SUMO's plain XML of a network (plain.nod.xml, .edg.xml, .con.xml and, if any, .tll.xml and
+    .typ.xml), written once per process and file version into a temporary directory: `cavsumo osm
+    junctions` makes every candidate of a network signal-free in turn, from the same plain XML."""
+    path = net_path.resolve()
+    stat = path.stat()
+    key = (str(path), stat.st_size, stat.st_mtime_ns)
+    with _PLAIN_LOCK:  # one export per file version, even when threads ask for it at once
+        parts = _PLAIN.get(key)
+        if parts is None:
+            tmp = Path(tempfile.mkdtemp(prefix="cavsumo-plain-"))
+            atexit.register(shutil.rmtree, tmp, ignore_errors=True)
+            _netconvert(["--sumo-net-file", str(path), "--plain-output-prefix", str(tmp / "plain")], str(net_path))
+            parts = _PLAIN[key] = tuple(sorted(tmp.glob("plain.*")))
+    return parts
+
+
 def signal_free(net_path: Path, junction_id: str | Sequence[str], out_dir: Path) -> Path:
     """A copy of the network in `out_dir/net.xml` with `junction_id` (one id, or several) of type
     right_before_left.
@@ -201,8 +226,10 @@ def signal_free(net_path: Path, junction_id: str | Sequence[str], out_dir: Path)
     for one in sorted(ids):
         check_junction(net_path, one)
     out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     plain = out_dir / "plain"
-    _netconvert(["--sumo-net-file", str(Path(net_path).resolve()), "--plain-output-prefix", str(plain)], str(net_path))
+    for part in _plain_parts(Path(net_path)):
+        shutil.copyfile(part, out_dir / part.name)
     nodes = ET.parse(f"{plain}.nod.xml")
     tl_ids = set()
     for node in nodes.getroot().iter("node"):

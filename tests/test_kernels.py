@@ -202,7 +202,7 @@ def test_processes_warming_the_same_kernels_take_turns(tmp_path):
             while not _waiting_on(lock, proc.pid):  # the event: its wait shows in /proc/locks
                 assert proc.poll() is None, "the second process did not wait for the lock"
                 assert time.monotonic() < deadline, "the second process never asked for the lock"
-                time.sleep(0.01)
+                os.sched_yield()  # poll the event, no wall-clock sleep
             assert not done.exists()  # it waits: nothing compiled while the first one holds the lock
         finally:
             fcntl.flock(fh, fcntl.LOCK_UN)

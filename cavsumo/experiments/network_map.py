@@ -310,9 +310,8 @@ def plot_sweep_maps(maps: SweepMaps, out: Path, *, name: str = "") -> list[Path]
         fig, axes = plt.subplots(
             rows, cols, figsize=(3.6 * cols + 0.8, 3.4 * rows), squeeze=False, layout="constrained"
         )
-        nets = {}
         for ax, slug in zip(axes.flat, drawn):
-            net = nets.setdefault(maps.nets[slug], read_net(maps.nets[slug], internal=False))
+            net = read_net(maps.nets[slug], internal=False)
             _draw(ax, net, maps.delays[slug], maps.collisions[slug], norm, cmap, fontsize=6)
             ax.set_title(labels.get(slug, slug), fontsize=9)
         for ax in list(axes.flat)[len(drawn) :]:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from cavsumo.errors import NetworkError
 from cavsumo.network.build import netconvert_binary
-from cavsumo.network.sumonet import read_net
+from cavsumo.network.sumonet import file_version, read_net
 
 OSM_OPTIONS: tuple[str, ...] = (
     "--geometry.remove",
@@ -200,15 +200,13 @@ def _plain_parts(net_path: Path) -> tuple[Path, ...]:
     """SUMO's plain XML of a network (plain.nod.xml, .edg.xml, .con.xml and, if any, .tll.xml and
     .typ.xml), written once per process and file version into a temporary directory: `cavsumo osm
     junctions` makes every candidate of a network signal-free in turn, from the same plain XML."""
-    path = net_path.resolve()
-    stat = path.stat()
-    key = (str(path), stat.st_size, stat.st_mtime_ns)
+    key = file_version(net_path)
     with _PLAIN_LOCK:  # one export per file version, even when threads ask for it at once
         parts = _PLAIN.get(key)
         if parts is None:
             tmp = Path(tempfile.mkdtemp(prefix="cavsumo-plain-"))
             atexit.register(shutil.rmtree, tmp, ignore_errors=True)
-            _netconvert(["--sumo-net-file", str(path), "--plain-output-prefix", str(tmp / "plain")], str(net_path))
+            _netconvert(["--sumo-net-file", key[0], "--plain-output-prefix", str(tmp / "plain")], str(net_path))
             parts = _PLAIN[key] = tuple(sorted(tmp.glob("plain.*")))
     return parts
 

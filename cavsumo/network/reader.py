@@ -163,7 +163,6 @@ def load_intersection(
     bare models (the paper's four quadrants, the geometric points) with nothing added. Raises NetworkError when the file
     cannot be read or has no usable junction.
     """
-
     net_path = Path(net_path)
     if not net_path.is_file():
         raise NetworkError(f"network file {net_path} does not exist")

@@ -20,20 +20,25 @@ _parsed: OrderedDict[tuple, object] = OrderedDict()
 _lock = threading.Lock()  # `cavsumo osm junctions` reads networks from several threads
 
 
+def file_version(path: Path | str) -> tuple[str, int, int]:
+    """What names one version of a file: its resolved path, size and modification time."""
+    resolved = Path(path).resolve()
+    stat = resolved.stat()
+    return str(resolved), stat.st_size, stat.st_mtime_ns
+
+
 def read_net(net_path: Path | str, *, internal: bool):
     """sumolib's `Net` of the file at `net_path` (`internal`: with the junctions' internal lanes);
     raises what sumolib raises on an unreadable file."""
     import sumolib
 
-    path = Path(net_path).resolve()
-    stat = path.stat()
-    key = (str(path), stat.st_size, stat.st_mtime_ns, internal)
+    key = (*file_version(net_path), internal)
     with _lock:
         net = _parsed.get(key)
         if net is not None:
             _parsed.move_to_end(key)
             return net
-    net = sumolib.net.readNet(str(path), withInternal=internal)  # outside the lock: threads parse in parallel
+    net = sumolib.net.readNet(key[0], withInternal=internal)  # outside the lock: threads parse in parallel
     with _lock:
         _parsed[key] = net
         while len(_parsed) > KEEP:

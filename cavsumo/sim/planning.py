@@ -526,10 +526,11 @@ class Planner:
                     )
                     wanted = max(0.0, speed + u * dt)
                 # never faster than the vehicle can accelerate: SUMO's speed mode for CAVs applies a
-                # commanded speed as it is (after a safety cut lifts, the plan may be far ahead)
-                # (the tolerance: a plan at a_max itself is not rounded down by an ulp)
-                if wanted > speed + r.limits.a_max * dt + 1e-9:
-                    wanted = speed + r.limits.a_max * dt
+                # commanded speed as it is (after a safety cut lifts, the plan may be far ahead); the
+                # tolerance leaves a plan at a_max itself alone (not rounded down by an ulp)
+                reach = speed + r.limits.a_max * dt
+                if wanted > reach + 1e-9:
+                    wanted = reach
                 set_speed(
                     vid,
                     safe_speed(

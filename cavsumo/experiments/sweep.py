@@ -32,7 +32,6 @@ import itertools
 import json
 import os
 import shutil
-import subprocess
 import sys
 import tomllib
 from collections.abc import Callable, Iterable
@@ -45,6 +44,7 @@ import pandas as pd
 
 from cavsumo.config import Scenario, dump_scenario, overrides, resolve_net, scenario_from_dict
 from cavsumo.errors import EXIT_UNSAFE, ConfigError
+from cavsumo.processes import run_cavsumo
 
 # summary fields that measure the machine, not the simulation (differ between reruns)
 TIMING_COLUMNS = ("wall_s", "loop_wall_s", "decision_ms_mean", "decision_ms_max", "kernel_warmup_s")
@@ -203,9 +203,10 @@ def _complete(run_dir: Path) -> dict | None:
 
 
 def run_one(config_path: str, run_dir: str) -> dict:
-    """Run one sweep member in a fresh `python -m cavsumo run` process; never raises."""
+    """Run one sweep member as its own `python -m cavsumo run` process (forked from one that has
+    the run pipeline imported: cavsumo.processes); never raises."""
     cmd = [sys.executable, "-m", "cavsumo", "run", "--scenario", config_path, "--out", run_dir, "--force"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    proc = run_cavsumo(cmd)
     summary = _complete(Path(run_dir))
     if proc.returncode in (0, EXIT_UNSAFE) and summary is not None:
         return summary  # an unsafe run finished: it is kept (and flagged), not rerun

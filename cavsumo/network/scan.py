@@ -20,7 +20,6 @@ import json
 import os
 import re
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -34,6 +33,7 @@ from cavsumo.errors import EXIT_UNSAFE, CavsumoError, ConfigError
 from cavsumo.errors import EXIT_USAGE as EXIT_REFUSED
 from cavsumo.network.osm import Candidate
 from cavsumo.network.zones import ZoneRow
+from cavsumo.processes import run_cavsumo
 
 SCAN_ARMS = (3, 5)  # the scan runs junctions with this many arms (inclusive)
 STATUSES = ("ok", "refused", "unsafe", "failed")
@@ -325,7 +325,7 @@ def scan_one(net: Path, candidate: Candidate, *, scenario: Scenario, cmd: list[s
     c = candidate
     t0 = time.perf_counter()
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+        proc = run_cavsumo(cmd)  # its own process (forked from a preloaded one: cavsumo.processes)
         code, err, out = proc.returncode, proc.stderr or "", proc.stdout or ""
     except OSError as exc:
         code, err, out = -1, f"cannot start {cmd[0]}: {exc}", ""

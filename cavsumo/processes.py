@@ -1,0 +1,251 @@
+"""Child processes for the many short runs of sweeps and scans: `python -m cavsumo ...` command
+lines, each run in its own process, forked from a server process that has already imported
+cavsumo's run pipeline (pandas, numpy, libsumo, numba: 1.5-2.5 s that a fresh interpreter pays
+per run).
+
+A forked run is still one process per run (libsumo holds one simulation per process; a crash, a
+collision or a Ctrl-C stays in it) and gives what the command line gives: its exit code (minus
+the signal that killed it), stdout and stderr. It runs in the caller's current directory and
+environment. multiprocessing's own fork server is not used: it imports the caller's main script
+again in every child (a script without an `if __name__ == "__main__"` guard would run again).
+
+A run is a fresh `python -m cavsumo` process instead where a fork could differ from one
+(docs/design.md "Processes"):
+- no `os.fork` on this platform;
+- the command line is not `sys.executable -m cavsumo ...`;
+- a variable read at import time (Python's, numba's, the BLAS libraries' or cavsumo's own:
+  `IMPORT_TIME_PREFIXES`) changed since the server started, or the Ctrl-C test hook is set
+  (cavsumo.checkpoints: its checkpoints sit in the imports);
+- the server could not be started or has gone.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+from concurrent.futures import Future
+from pathlib import Path
+
+from cavsumo.checkpoints import ENV as CHECKPOINT_ENV
+
+__all__ = ["IMPORT_TIME_PREFIXES", "PRELOAD", "forks", "run_cavsumo"]
+
+PRELOAD = ("cavsumo.cli", "cavsumo.pipeline")  # what the server imports once
+# (not SUMO_HOME: read when a binary is looked up, and set by cavsumo itself: cavsumo.network.build)
+IMPORT_TIME_PREFIXES = ("PYTHON", "NUMBA_", "OMP_", "OPENBLAS_", "MKL_", "NUMEXPR_", "CAVSUMO_", "LD_")
+
+
+def _import_time_env() -> dict[str, str]:
+    return {k: v for k, v in os.environ.items() if k.startswith(IMPORT_TIME_PREFIXES)}
+
+
+class _Server:
+    """The parent's handle on the fork server: requests go to its stdin as JSON lines, each
+    child's exit code comes back on its stdout; a reader thread hands them to the waiting calls."""
+
+    def __init__(self) -> None:
+        self.env = _import_time_env()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "cavsumo.processes"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            bufsize=1,
+        )
+        self.lock = threading.Lock()
+        self.ids = itertools.count()
+        self.waiting: dict[int, Future] = {}
+        self.alive = True
+        threading.Thread(target=self._read, name="cavsumo-fork-server", daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            msg = json.loads(line)
+            with self.lock:
+                fut = self.waiting.pop(msg["id"], None)
+            if fut is not None:
+                fut.set_result(msg["code"])
+        with self.lock:  # the server has gone: every run still waiting is failed
+            self.alive = False
+            lost, self.waiting = list(self.waiting.values()), {}
+        for fut in lost:
+            fut.set_exception(OSError("cavsumo's fork server has gone"))
+
+    def submit(self, request: dict) -> Future | None:
+        """Start one run; its future gives the exit code (None: the server has gone)."""
+        fut: Future = Future()
+        with self.lock:
+            if not self.alive:
+                return None
+            request["id"] = rid = next(self.ids)
+            self.waiting[rid] = fut
+            try:
+                self.proc.stdin.write(json.dumps(request) + "\n")
+                self.proc.stdin.flush()
+            except OSError:
+                self.waiting.pop(rid, None)
+                self.alive = False
+                return None
+        return fut
+
+
+_lock = threading.Lock()
+_server: _Server | None = None
+
+
+def forks(cmd: list[str]) -> bool:
+    """Whether `run_cavsumo(cmd)` forks the run from the server (else: a fresh process)."""
+    if cmd[:3] != [sys.executable, "-m", "cavsumo"] or CHECKPOINT_ENV in os.environ or not hasattr(os, "fork"):
+        return False
+    server = _server
+    return server is None or (server.alive and server.env == _import_time_env())
+
+
+def run_cavsumo(cmd: list[str]) -> subprocess.CompletedProcess:
+    """Run the command line `cmd` (`sys.executable -m cavsumo ...`) to its end, stdin closed and
+    its output captured as text, forked from the server where that is the same (module doc)."""
+    global _server
+    if forks(cmd):
+        with tempfile.TemporaryDirectory(prefix="cavsumo-run-") as tmp:
+            out, err = Path(tmp) / "stdout", Path(tmp) / "stderr"
+            request = {"argv": cmd[3:], "cwd": os.getcwd(), "env": dict(os.environ), "out": str(out), "err": str(err)}
+            with _lock:
+                if _server is None:
+                    try:
+                        _server = _Server()
+                    except OSError:
+                        pass
+                server = _server
+            fut = server.submit(request) if server is not None else None
+            if fut is not None:
+                try:
+                    code = fut.result()
+                except OSError:
+                    pass
+                else:
+                    return subprocess.CompletedProcess(cmd, code, _read(out), _read(err))
+    return subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return ""
+
+
+# ---- the server (`python -m cavsumo.processes`) -----------------------------------------------
+def serve() -> None:
+    """Import the run pipeline, then fork one child per request line until stdin closes; report
+    each child's exit code when it ends. A Ctrl-C to the process group is for the runs, not for
+    the server (it ignores SIGINT, like multiprocessing's fork server)."""
+    import importlib
+    import select
+    import signal
+
+    start_dir = os.getcwd()  # `python -m` put it first on sys.path, as it does the caller's for a fresh process
+    for name in PRELOAD:
+        importlib.import_module(name)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    wake_r, wake_w = os.pipe()
+    for fd in (wake_r, wake_w):
+        os.set_blocking(fd, False)
+    signal.signal(signal.SIGCHLD, lambda signum, frame: None)
+    signal.set_wakeup_fd(wake_w)
+    requests = sys.stdin.fileno()
+    running: dict[int, int] = {}  # pid -> request id
+    buffer = b""
+    while True:
+        try:
+            ready, _, _ = select.select([requests, wake_r], [], [])
+        except InterruptedError:
+            continue
+        if wake_r in ready:
+            while True:
+                try:
+                    if not os.read(wake_r, 4096):
+                        break
+                except BlockingIOError:
+                    break
+        while running:  # reap every child that ended
+            pid, status = os.waitpid(-1, os.WNOHANG)
+            if pid == 0:
+                break
+            rid = running.pop(pid, None)
+            if rid is not None:
+                _answer({"id": rid, "code": os.waitstatus_to_exitcode(status)})
+        if requests in ready:
+            chunk = os.read(requests, 65536)
+            if not chunk:
+                return  # the parent has gone: the runs still going finish on their own
+            buffer += chunk
+            *lines, buffer = buffer.split(b"\n")
+            for line in lines:
+                request = json.loads(line)
+                pid = os.fork()
+                if pid == 0:
+                    os._exit(_child(request, (requests, wake_r, wake_w), start_dir))
+                running[pid] = request["id"]
+
+
+def _answer(msg: dict) -> None:
+    sys.stdout.write(json.dumps(msg) + "\n")
+    sys.stdout.flush()
+
+
+def _child(request: dict, server_fds: tuple[int, ...], start_dir: str) -> int:
+    """In the forked process: the caller's directory, environment and argv, stdin from /dev/null,
+    stdout and stderr to files; then the command line's main. Returns its exit code, after the exit
+    handlers the run registered (the child leaves by os._exit, which runs none)."""
+    import atexit
+    import signal
+    import traceback
+
+    code = 1
+    try:
+        signal.set_wakeup_fd(-1)
+        signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        for fd in server_fds:
+            os.close(fd)
+        atexit._clear()  # the server's own handlers are not this run's
+        for fd, path, flags in (
+            (0, os.devnull, os.O_RDONLY),
+            (1, request["out"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC),
+            (2, request["err"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC),
+        ):
+            new = os.open(path, flags, 0o600)
+            os.dup2(new, fd)
+            os.close(new)
+        os.chdir(request["cwd"])
+        if sys.path and sys.path[0] == start_dir:  # a plug-in module in the caller's directory is found
+            sys.path[0] = request["cwd"]
+        os.environ.clear()
+        os.environ.update(request["env"])
+        argv = request["argv"]
+        sys.argv = [sys.executable, "-m", "cavsumo", *argv]
+        from cavsumo.cli import main
+
+        code = main(argv)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)  # as `python -m cavsumo`: a late Ctrl-C is never exit 0
+        atexit._run_exitfuncs()
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    except BaseException:  # noqa: BLE001 - what a fresh process would print before it died
+        traceback.print_exc()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+    return code
+
+
+if __name__ == "__main__":
+    serve()

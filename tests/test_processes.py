@@ -1,0 +1,124 @@
+"""cavsumo.processes: sweep and scan members forked from a preloaded server give what a fresh
+`python -m cavsumo` process gives (bytes, exit codes, errors), in the caller's directory and
+environment; a Ctrl-C to the process group reaches them; the server leaves with its caller."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from cavsumo import processes
+from cavsumo.processes import forks, run_cavsumo
+from tests.helpers import _netconvert_stand_in, wait_for
+
+CAVSUMO = [sys.executable, "-m", "cavsumo"]
+
+
+def _session_processes(sid: int) -> list[str]:
+    """Command lines of the live processes of session `sid`."""
+    found = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            if os.getsid(int(pid)) != sid:
+                continue
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, ProcessLookupError):
+            continue
+        if state != "Z":
+            found.append(cmdline)
+    return found
+
+
+@pytest.mark.sumo
+def test_a_forked_run_is_the_same_as_a_fresh_process(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # relative paths are the caller's
+    cmd = [*CAVSUMO, "run", "--duration", "30", "--out", "forked", "--force"]
+    assert forks(cmd)
+    forked = run_cavsumo(cmd)
+    assert forked.returncode == 0, forked.stderr
+    assert processes._server is not None and processes._server.alive
+    assert "results:" in forked.stdout
+    fresh = subprocess.run([*CAVSUMO, "run", "--duration", "30", "--out", "fresh"], capture_output=True, text=True)
+    assert fresh.returncode == 0, fresh.stderr
+    for name in ("vehicles.csv", "headways.csv"):  # (decisions.csv has wall times)
+        assert (tmp_path / "forked" / name).read_bytes() == (tmp_path / "fresh" / name).read_bytes(), name
+    # bad input: the same exit code and one-line error
+    bad = [*CAVSUMO, "run", "--strategy", "no-such-strategy", "--out", "bad"]
+    a, b = run_cavsumo(bad), subprocess.run(bad, capture_output=True, text=True)
+    assert (a.returncode, a.stderr) == (b.returncode, b.stderr)
+    assert a.returncode == 2 and a.stderr.startswith("cavsumo: error: unknown strategy")
+    assert not (tmp_path / "bad").exists()
+    # a plug-in module in the caller's directory (first on a fresh process's sys.path) is found
+    source = (Path(__file__).parent / "plugin_example.py").read_text()
+    (tmp_path / "local_plugin.py").write_text(source + "\nMine = LongestQueueFirst\n")
+    plug = [*CAVSUMO, "run", "--duration", "20", "--strategy", "local_plugin:Mine", "--out", "plug"]
+    assert forks(plug)
+    plugged = run_cavsumo(plug)
+    assert plugged.returncode == 0, plugged.stderr
+    assert '"strategy": "local_plugin:Mine"' in (tmp_path / "plug" / "summary.json").read_text()
+
+
+@pytest.mark.sumo
+def test_a_forked_run_sees_the_callers_environment_of_now(tmp_path, monkeypatch):
+    """A variable set after the server started reaches the run (here sumolib's NETCONVERT_BINARY: a
+    stand-in that marks its start and waits for a release file); one read at import time (Python's)
+    makes the run a fresh process instead."""
+    run_cavsumo([*CAVSUMO, "run", "--duration", "10", "--out", str(tmp_path / "first")])  # the server runs
+    binary, mark, release = _netconvert_stand_in(tmp_path)
+    monkeypatch.setenv("NETCONVERT_BINARY", str(binary))
+    cmd = [*CAVSUMO, "run", "--duration", "10", "--lengths", "211,250,250,250", "--out", str(tmp_path / "run")]
+    assert forks(cmd)
+    result: list[subprocess.CompletedProcess] = []
+    worker = threading.Thread(target=lambda: result.append(run_cavsumo(cmd)))
+    worker.start()
+    try:
+        wait_for(lambda: mark.exists() or not worker.is_alive(), timeout_s=120, what="the stand-in netconvert")
+    finally:
+        release.touch()
+        worker.join()
+    assert mark.exists() and result[0].returncode == 0, result[0].stderr
+    monkeypatch.setenv("PYTHONFAULTHANDLER", "1")
+    assert not forks(cmd)
+    again = run_cavsumo([*CAVSUMO, "run", "--duration", "10", "--out", str(tmp_path / "fresh")])
+    assert again.returncode == 0, again.stderr
+
+
+@pytest.mark.sumo
+def test_ctrl_c_to_a_sweeps_process_group_reaches_its_forked_runs(tmp_path):
+    """A terminal's Ctrl-C while a forked member builds its network: the member and the sweep stop
+    (exit 130), nothing is left complete, and the server leaves with the sweep."""
+    binary, mark, release = _netconvert_stand_in(tmp_path)
+    spec = tmp_path / "s.toml"
+    spec.write_text('[run]\nduration_s = 60.0\n[sweep]\nseeds = [1]\n[sweep.grid]\nstrategy = ["fifo"]\n')
+    out = tmp_path / "sw"
+    env = {k: v for k, v in os.environ.items() if k != "CAVSUMO_TEST_PAUSE_AT"}
+    env["NETCONVERT_BINARY"] = str(binary)
+    proc = subprocess.Popen(
+        [*CAVSUMO, "sweep", str(spec), "--out", str(out), "--workers", "1", "--no-progress"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        wait_for(lambda: mark.exists() or proc.poll() is not None, timeout_s=180, what="the member's netconvert")
+        assert proc.poll() is None, proc.stderr.read()
+        assert any("cavsumo.processes" in c for c in _session_processes(proc.pid))  # the member was forked
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        release.touch()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert not list(out.glob("runs/*/summary.json"))
+    wait_for(lambda: not _session_processes(proc.pid), timeout_s=60, what="the fork server to leave")

@@ -521,8 +521,12 @@ def controllers(
 
 
 def sweep_speedup(*, runs: int = 8, duration_s: float = 1200.0, rate: float = 450.0, out: Path | None = None) -> dict:
-    """Wall time of the same CPU-bound sweep with 1 and with 2 local workers (one run each)."""
+    """Wall time of the same CPU-bound sweep with 1 and with 2 local workers (one run each), and
+    with 1 worker whose runs are fresh processes instead of forked ones (cavsumo.processes)."""
+    import os
+
     from cavsumo.experiments.sweep import load_sweep, run_sweep
+    from cavsumo.processes import FORK_ENV
 
     fig: dict = {"runs": float(runs), "duration_s": duration_s}
     with tempfile.TemporaryDirectory() as tmp:
@@ -534,11 +538,24 @@ def sweep_speedup(*, runs: int = 8, duration_s: float = 1200.0, rate: float = 45
             encoding="utf-8",
         )
         plan = load_sweep(spec)
-        for workers in (1, 2):
-            t0 = time.perf_counter()
-            df = run_sweep(plan, out_dir=Path(tmp) / f"w{workers}", workers=workers, progress=False)
-            fig[f"workers_{workers}_s"] = time.perf_counter() - t0
+        for label, workers, fork in (
+            ("workers_1_s", 1, True),
+            ("workers_2_s", 2, True),
+            ("workers_1_fresh_s", 1, False),
+        ):
+            before = os.environ.get(FORK_ENV)
+            os.environ[FORK_ENV] = "1" if fork else "0"
+            try:
+                t0 = time.perf_counter()
+                df = run_sweep(plan, out_dir=Path(tmp) / label, workers=workers, progress=False)
+                fig[label] = time.perf_counter() - t0
+            finally:
+                if before is None:
+                    os.environ.pop(FORK_ENV)
+                else:
+                    os.environ[FORK_ENV] = before
             if not (df["status"] == "complete").all():
                 raise CavsumoError(f"benchmark sweep run failed: {df.loc[df['status'] != 'complete', 'error'].iloc[0]}")
     fig["speedup"] = fig["workers_1_s"] / fig["workers_2_s"]
+    fig["fork_speedup"] = fig["workers_1_fresh_s"] / fig["workers_1_s"]
     return _emit(fig, out)

@@ -380,7 +380,9 @@ def _parser() -> argparse.ArgumentParser:
         help="optimality: time the exact search gets per snapshot to prove the optimum (default 10)",
     )
     bench.add_argument(
-        "--count", type=int, default=200, help="optimality: number of snapshots without --sizes (default 200)"
+        "--count",
+        type=int,
+        help="optimality: number of snapshots without --sizes (default 200); sweep: number of runs (default 8)",
     )
     bench.add_argument("--seed", type=int, default=1, help="seed of the random snapshots (default 1)")
     bench.add_argument("--plot", type=Path, metavar="FILE.png", help="strategies: also draw the figure")
@@ -805,7 +807,7 @@ def _sizes(text: str) -> tuple[int, ...]:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    if args.exact_budget_s <= 0 or args.samples < 1 or args.count < 1:
+    if args.exact_budget_s <= 0 or args.samples < 1 or (args.count is not None and args.count < 1):
         raise ConfigError("bench: --exact-budget-s must be > 0, --samples and --count >= 1")
     from cavsumo import bench
 
@@ -823,7 +825,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         )
     elif args.which == "optimality":
         bench.optimality(
-            count=args.count,
+            count=200 if args.count is None else args.count,
             seed=args.seed,
             out=args.out,
             sizes=args.sizes or (),
@@ -833,7 +835,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif args.which == "controllers":
         bench.controllers(rate=args.rate, duration_s=args.duration, repeat=args.repeat, out=args.out)
     else:
-        bench.sweep_speedup(duration_s=args.duration, rate=args.rate, out=args.out)
+        bench.sweep_speedup(
+            runs=8 if args.count is None else args.count, duration_s=args.duration, rate=args.rate, out=args.out
+        )
     return 0
 
 

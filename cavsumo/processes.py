@@ -11,7 +11,7 @@ again in every child (a script without an `if __name__ == "__main__"` guard woul
 
 A run is a fresh `python -m cavsumo` process instead where a fork could differ from one
 (docs/design.md "Processes"):
-- no `os.fork` on this platform;
+- no `os.fork` on this platform, or `CAVSUMO_FORK=0` in the environment;
 - the command line is not `sys.executable -m cavsumo ...`;
 - a variable read at import time (Python's, numba's, the BLAS libraries' or cavsumo's own:
   `IMPORT_TIME_PREFIXES`) changed since the server started, or the Ctrl-C test hook is set
@@ -33,7 +33,9 @@ from pathlib import Path
 
 from cavsumo.checkpoints import ENV as CHECKPOINT_ENV
 
-__all__ = ["IMPORT_TIME_PREFIXES", "PRELOAD", "forks", "run_cavsumo"]
+__all__ = ["FORK_ENV", "IMPORT_TIME_PREFIXES", "PRELOAD", "forks", "run_cavsumo"]
+
+FORK_ENV = "CAVSUMO_FORK"  # "0": every member a fresh process (an escape hatch, and the benchmark's baseline)
 
 PRELOAD = ("cavsumo.cli", "cavsumo.pipeline")  # what the server imports once
 # (not SUMO_HOME: read when a binary is looked up, and set by cavsumo itself: cavsumo.network.build)
@@ -41,7 +43,7 @@ IMPORT_TIME_PREFIXES = ("PYTHON", "NUMBA_", "OMP_", "OPENBLAS_", "MKL_", "NUMEXP
 
 
 def _import_time_env() -> dict[str, str]:
-    return {k: v for k, v in os.environ.items() if k.startswith(IMPORT_TIME_PREFIXES)}
+    return {k: v for k, v in os.environ.items() if k.startswith(IMPORT_TIME_PREFIXES) and k != FORK_ENV}
 
 
 class _Server:
@@ -101,6 +103,8 @@ _server: _Server | None = None
 def forks(cmd: list[str]) -> bool:
     """Whether `run_cavsumo(cmd)` forks the run from the server (else: a fresh process)."""
     if cmd[:3] != [sys.executable, "-m", "cavsumo"] or CHECKPOINT_ENV in os.environ or not hasattr(os, "fork"):
+        return False
+    if os.environ.get(FORK_ENV, "1") == "0":
         return False
     server = _server
     return server is None or (server.alive and server.env == _import_time_env())

@@ -68,3 +68,18 @@ def exit_code(argv) -> int:
 def test_bench_rejects_impossible_options(argv, message, capsys):
     assert exit_code(["bench", "optimality", *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.sumo
+def test_bench_sweep_times_forked_and_fresh_members(tmp_path, capsys):
+    """`cavsumo bench sweep`: 1 and 2 workers with forked members, 1 worker with fresh processes
+    (cavsumo.processes); the ratios are the figures' own."""
+    out = tmp_path / "sweep.csv"
+    assert main(["bench", "sweep", "--count", "2", "--duration", "10", "--out", str(out)]) == 0
+    assert capsys.readouterr().out.startswith("machine: ")
+    (row,) = read(out)
+    fig = {k: float(v) for k, v in row.items()}
+    for key in ("workers_1_s", "workers_2_s", "workers_1_fresh_s"):
+        assert fig[key] > 0
+    assert fig["speedup"] == pytest.approx(fig["workers_1_s"] / fig["workers_2_s"])
+    assert fig["fork_speedup"] == pytest.approx(fig["workers_1_fresh_s"] / fig["workers_1_s"])

@@ -84,6 +84,10 @@ def test_a_forked_run_sees_the_callers_environment_of_now(tmp_path, monkeypatch)
         release.touch()
         worker.join()
     assert mark.exists() and result[0].returncode == 0, result[0].stderr
+    monkeypatch.setenv("CAVSUMO_FORK", "0")  # the escape hatch
+    assert not forks(cmd)
+    monkeypatch.delenv("CAVSUMO_FORK")
+    assert forks(cmd)
     monkeypatch.setenv("PYTHONFAULTHANDLER", "1")
     assert not forks(cmd)
     again = run_cavsumo([*CAVSUMO, "run", "--duration", "10", "--out", str(tmp_path / "fresh")])

@@ -13,10 +13,11 @@ A run is a fresh `python -m cavsumo` process instead where a fork could differ f
 (docs/design.md "Processes"):
 - no `os.fork` on this platform, or `CAVSUMO_FORK=0` in the environment;
 - the command line is not `sys.executable -m cavsumo ...`;
-- a variable read at import time (Python's, numba's, the BLAS libraries' or cavsumo's own:
-  `IMPORT_TIME_PREFIXES`) changed since the server started, or the Ctrl-C test hook is set
-  (cavsumo.checkpoints: its checkpoints sit in the imports);
+- the Ctrl-C test hook is set (cavsumo.checkpoints: its checkpoints sit in the imports);
 - the server could not be started or has gone.
+Variables read at import time (Python's, numba's, the BLAS libraries' or cavsumo's own:
+`IMPORT_TIME_PREFIXES`) are the server's own: each set of their values seen gets its own server
+(up to `MAX_SERVERS`; then fresh processes).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from pathlib import Path
 
 from cavsumo.checkpoints import ENV as CHECKPOINT_ENV
 
-__all__ = ["FORK_ENV", "IMPORT_TIME_PREFIXES", "PRELOAD", "forks", "run_cavsumo"]
+__all__ = ["FORK_ENV", "IMPORT_TIME_PREFIXES", "MAX_SERVERS", "PRELOAD", "forks", "run_cavsumo"]
 
 FORK_ENV = "CAVSUMO_FORK"  # "0": every member a fresh process (an escape hatch, and the benchmark's baseline)
 
@@ -47,7 +48,7 @@ def _import_time_env() -> dict[str, str]:
 
 
 class _Server:
-    """The parent's handle on the fork server: requests go to its stdin as JSON lines, each
+    """The parent's handle on one fork server: requests go to its stdin as JSON lines, each
     child's exit code comes back on its stdout; a reader thread hands them to the waiting calls."""
 
     def __init__(self) -> None:
@@ -72,6 +73,7 @@ class _Server:
                 fut = self.waiting.pop(msg["id"], None)
             if fut is not None:
                 fut.set_result(msg["code"])
+        self.proc.wait()
         with self.lock:  # the server has gone: every run still waiting is failed
             self.alive = False
             lost, self.waiting = list(self.waiting.values()), {}
@@ -97,34 +99,40 @@ class _Server:
 
 
 _lock = threading.Lock()
-_server: _Server | None = None
+MAX_SERVERS = 4  # one per import-time environment seen (a library may set such a variable once)
+_servers: dict[tuple[tuple[str, str], ...], _Server] = {}
+
+
+def _env_key() -> tuple[tuple[str, str], ...]:
+    return tuple(sorted(_import_time_env().items()))
 
 
 def forks(cmd: list[str]) -> bool:
-    """Whether `run_cavsumo(cmd)` forks the run from the server (else: a fresh process)."""
+    """Whether `run_cavsumo(cmd)` forks the run from a server (else: a fresh process)."""
     if cmd[:3] != [sys.executable, "-m", "cavsumo"] or CHECKPOINT_ENV in os.environ or not hasattr(os, "fork"):
         return False
     if os.environ.get(FORK_ENV, "1") == "0":
         return False
-    server = _server
-    return server is None or (server.alive and server.env == _import_time_env())
+    server = _servers.get(_env_key())
+    return server.alive if server is not None else len(_servers) < MAX_SERVERS
 
 
 def run_cavsumo(cmd: list[str]) -> subprocess.CompletedProcess:
     """Run the command line `cmd` (`sys.executable -m cavsumo ...`) to its end, stdin closed and
-    its output captured as text, forked from the server where that is the same (module doc)."""
-    global _server
+    its output captured as text, forked from the server of the caller's import-time environment
+    where that is the same as a fresh process (module doc)."""
     if forks(cmd):
         with tempfile.TemporaryDirectory(prefix="cavsumo-run-") as tmp:
             out, err = Path(tmp) / "stdout", Path(tmp) / "stderr"
             request = {"argv": cmd[3:], "cwd": os.getcwd(), "env": dict(os.environ), "out": str(out), "err": str(err)}
+            key = _env_key()
             with _lock:
-                if _server is None:
+                server = _servers.get(key)
+                if server is None and len(_servers) < MAX_SERVERS:
                     try:
-                        _server = _Server()
+                        server = _servers[key] = _Server()
                     except OSError:
                         pass
-                server = _server
             fut = server.submit(request) if server is not None else None
             if fut is not None:
                 try:
@@ -224,8 +232,9 @@ def _child(request: dict, server_fds: tuple[int, ...], start_dir: str) -> int:
             (2, request["err"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC),
         ):
             new = os.open(path, flags, 0o600)
-            os.dup2(new, fd)
-            os.close(new)
+            if new != fd:  # (fd 0 was the server's request pipe, closed above: the open may reuse it)
+                os.dup2(new, fd)
+                os.close(new)
         os.chdir(request["cwd"])
         if sys.path and sys.path[0] == start_dir:  # a plug-in module in the caller's directory is found
             sys.path[0] = request["cwd"]

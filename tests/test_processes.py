@@ -43,7 +43,7 @@ def test_a_forked_run_is_the_same_as_a_fresh_process(tmp_path, monkeypatch):
     assert forks(cmd)
     forked = run_cavsumo(cmd)
     assert forked.returncode == 0, forked.stderr
-    assert processes._server is not None and processes._server.alive
+    assert processes._servers[processes._env_key()].alive
     assert "results:" in forked.stdout
     fresh = subprocess.run([*CAVSUMO, "run", "--duration", "30", "--out", "fresh"], capture_output=True, text=True)
     assert fresh.returncode == 0, fresh.stderr
@@ -69,7 +69,7 @@ def test_a_forked_run_is_the_same_as_a_fresh_process(tmp_path, monkeypatch):
 def test_a_forked_run_sees_the_callers_environment_of_now(tmp_path, monkeypatch):
     """A variable set after the server started reaches the run (here sumolib's NETCONVERT_BINARY: a
     stand-in that marks its start and waits for a release file); one read at import time (Python's)
-    makes the run a fresh process instead."""
+    gets a server of its own."""
     run_cavsumo([*CAVSUMO, "run", "--duration", "10", "--out", str(tmp_path / "first")])  # the server runs
     binary, mark, release = _netconvert_stand_in(tmp_path)
     monkeypatch.setenv("NETCONVERT_BINARY", str(binary))
@@ -88,10 +88,13 @@ def test_a_forked_run_sees_the_callers_environment_of_now(tmp_path, monkeypatch)
     assert not forks(cmd)
     monkeypatch.delenv("CAVSUMO_FORK")
     assert forks(cmd)
+    first = processes._servers[processes._env_key()]
     monkeypatch.setenv("PYTHONFAULTHANDLER", "1")
-    assert not forks(cmd)
-    again = run_cavsumo([*CAVSUMO, "run", "--duration", "10", "--out", str(tmp_path / "fresh")])
+    if len(processes._servers) < processes.MAX_SERVERS:
+        assert forks(cmd)
+    again = run_cavsumo([*CAVSUMO, "run", "--duration", "10", "--out", str(tmp_path / "again")])
     assert again.returncode == 0, again.stderr
+    assert processes._servers.get(processes._env_key()) is not first
 
 
 @pytest.mark.sumo

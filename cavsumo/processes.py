@@ -219,13 +219,13 @@ def _child(request: dict, server_fds: tuple[int, ...], start_dir: str) -> int:
     import traceback
 
     code = 1
+    atexit._clear()  # the server's own handlers are not this run's
     try:
         signal.set_wakeup_fd(-1)
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)
         for fd in server_fds:
             os.close(fd)
-        atexit._clear()  # the server's own handlers are not this run's
         for fd, path, flags in (
             (0, os.devnull, os.O_RDONLY),
             (1, request["out"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC),
@@ -241,17 +241,23 @@ def _child(request: dict, server_fds: tuple[int, ...], start_dir: str) -> int:
         os.environ.clear()
         os.environ.update(request["env"])
         argv = request["argv"]
-        sys.argv = [sys.executable, "-m", "cavsumo", *argv]
+        import cavsumo
         from cavsumo.cli import main
 
+        sys.argv = [os.path.join(os.path.dirname(cavsumo.__file__), "__main__.py"), *argv]  # as `python -m` sets it
+
         code = main(argv)
-        signal.signal(signal.SIGINT, signal.SIG_DFL)  # as `python -m cavsumo`: a late Ctrl-C is never exit 0
-        atexit._run_exitfuncs()
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
+    except SystemExit as exc:  # as the interpreter exits: None is 0, a message is printed and 1
+        if exc.code is None or isinstance(exc.code, int):
+            code = exc.code or 0
+        else:
+            print(exc.code, file=sys.stderr)
+            code = 1
     except BaseException:  # noqa: BLE001 - what a fresh process would print before it died
         traceback.print_exc()
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)  # as `python -m cavsumo`: a late Ctrl-C is never exit 0
+        atexit._run_exitfuncs()  # as the interpreter does on any exit but a signal's
         for stream in (sys.stdout, sys.stderr):
             try:
                 stream.flush()

@@ -18,6 +18,12 @@ from tests.helpers import _netconvert_stand_in, wait_for
 CAVSUMO = [sys.executable, "-m", "cavsumo"]
 
 
+@pytest.fixture(autouse=True)
+def _forking(monkeypatch):
+    """These tests are about forked runs: not turned off by a CAVSUMO_FORK=0 in the caller's shell."""
+    monkeypatch.delenv(processes.FORK_ENV, raising=False)
+
+
 def _session_processes(sid: int) -> list[str]:
     """Command lines of the live processes of session `sid`."""
     found = []
@@ -55,6 +61,11 @@ def test_a_forked_run_is_the_same_as_a_fresh_process(tmp_path, monkeypatch):
     assert (a.returncode, a.stderr) == (b.returncode, b.stderr)
     assert a.returncode == 2 and a.stderr.startswith("cavsumo: error: unknown strategy")
     assert not (tmp_path / "bad").exists()
+    # the command line's own exits (argparse's SystemExit: help is 0, an unknown option 2)
+    for argv in (["--help"], ["run", "--no-such-option"], ["--version"]):
+        a, b = run_cavsumo([*CAVSUMO, *argv]), subprocess.run([*CAVSUMO, *argv], capture_output=True, text=True)
+        assert (a.returncode, a.stdout, a.stderr) == (b.returncode, b.stdout, b.stderr), argv
+        assert a.returncode == (2 if "--no-such-option" in argv else 0)
     # a plug-in module in the caller's directory (first on a fresh process's sys.path) is found
     source = (Path(__file__).parent / "plugin_example.py").read_text()
     (tmp_path / "local_plugin.py").write_text(source + "\nMine = LongestQueueFirst\n")
@@ -84,9 +95,9 @@ def test_a_forked_run_sees_the_callers_environment_of_now(tmp_path, monkeypatch)
         release.touch()
         worker.join()
     assert mark.exists() and result[0].returncode == 0, result[0].stderr
-    monkeypatch.setenv("CAVSUMO_FORK", "0")  # the escape hatch
+    monkeypatch.setenv(processes.FORK_ENV, "0")  # the escape hatch
     assert not forks(cmd)
-    monkeypatch.delenv("CAVSUMO_FORK")
+    monkeypatch.delenv(processes.FORK_ENV)
     assert forks(cmd)
     first = processes._servers[processes._env_key()]
     monkeypatch.setenv("PYTHONFAULTHANDLER", "1")

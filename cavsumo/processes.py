@@ -14,10 +14,14 @@ A run is a fresh `python -m cavsumo` process instead where a fork could differ f
 - no `os.fork` on this platform, or `CAVSUMO_FORK=0` in the environment;
 - the command line is not `sys.executable -m cavsumo ...`;
 - the Ctrl-C test hook is set (cavsumo.checkpoints: its checkpoints sit in the imports);
-- the server could not be started or has gone.
-Variables read at import time (Python's, numba's, the BLAS libraries' or cavsumo's own:
-`IMPORT_TIME_PREFIXES`) are the server's own: each set of their values seen gets its own server
-(up to `MAX_SERVERS`; then fresh processes).
+- the server could not be started or has gone (its runs die with it: Linux's parent-death
+  signal; a run it took is started again fresh, unless a Ctrl-C took the server down: then the
+  run is interrupted, exit 130).
+Variables read at import time (Python's, numba's, the BLAS libraries', the locale's, SUMO's or
+cavsumo's own: `IMPORT_TIME_PREFIXES`) are the server's own, and so is the cavsumo it imported
+(from a checkout in the current directory, or the installed one): each set of these seen gets its
+own server (up to `MAX_SERVERS`; then fresh processes). A caller that forks (os.fork,
+multiprocessing's fork) starts servers of its own in the copy.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -34,32 +39,68 @@ from pathlib import Path
 
 from cavsumo.checkpoints import ENV as CHECKPOINT_ENV
 
-__all__ = ["FORK_ENV", "IMPORT_TIME_PREFIXES", "MAX_SERVERS", "PRELOAD", "forks", "run_cavsumo"]
+__all__ = [
+    "FORK_ENV",
+    "IMPORT_TIME_PREFIXES",
+    "MAX_SERVERS",
+    "PRELOAD",
+    "ServerGone",
+    "forks",
+    "run_cavsumo",
+]
 
 FORK_ENV = "CAVSUMO_FORK"  # "0": every member a fresh process (an escape hatch, and the benchmark's baseline)
 
-PRELOAD = ("cavsumo.cli", "cavsumo.pipeline")  # what the server imports once
-# (not SUMO_HOME: read when a binary is looked up, and set by cavsumo itself: cavsumo.network.build)
-IMPORT_TIME_PREFIXES = ("PYTHON", "NUMBA_", "OMP_", "OPENBLAS_", "MKL_", "NUMEXPR_", "CAVSUMO_", "LD_")
+PRELOAD = ("cavsumo.cli", "cavsumo.pipeline", "numba")  # what the server imports once
+IMPORT_TIME_PREFIXES = (
+    "PYTHON",
+    "NUMBA_",
+    "NPY_",
+    "NUMPY_",
+    "OMP_",
+    "OPENBLAS_",
+    "MKL_",
+    "NUMEXPR_",
+    "KMP_",
+    "GOMP_",
+    "BLIS_",
+    "GOTO_",
+    "CAVSUMO_",
+    "LD_",
+    "LANG",  # (with LC_*: the encoding of stdio, fixed when the interpreter starts)
+    "LC_",
+    "TZ",
+    "SUMO_HOME",  # (with PROJ_*: libsumo's and sumo's imports set them where unset)
+    "PROJ_",
+)
 
 
 def _import_time_env() -> dict[str, str]:
     return {k: v for k, v in os.environ.items() if k.startswith(IMPORT_TIME_PREFIXES) and k != FORK_ENV}
 
 
+class ServerGone(OSError):
+    """The fork server ended before it answered; `interrupted`: a Ctrl-C (SIGINT) ended it."""
+
+    def __init__(self, *, interrupted: bool) -> None:
+        super().__init__("cavsumo's fork server has gone" + (" (Ctrl-C)" if interrupted else ""))
+        self.interrupted = interrupted
+
+
 class _Server:
     """The parent's handle on one fork server: requests go to its stdin as JSON lines, each
     child's exit code comes back on its stdout; a reader thread hands them to the waiting calls."""
 
-    def __init__(self) -> None:
+    def __init__(self, argv: list[str] | None = None) -> None:
         self.env = _import_time_env()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "cavsumo.processes"],
+            argv or [sys.executable, "-m", "cavsumo.processes"],  # (argv: a stand-in server, for tests)
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             text=True,
             bufsize=1,
         )
+        self.fds = (self.proc.stdin.fileno(), self.proc.stdout.fileno())
         self.lock = threading.Lock()
         self.ids = itertools.count()
         self.waiting: dict[int, Future] = {}
@@ -67,18 +108,27 @@ class _Server:
         threading.Thread(target=self._read, name="cavsumo-fork-server", daemon=True).start()
 
     def _read(self) -> None:
-        for line in self.proc.stdout:
-            msg = json.loads(line)
+        try:
+            for line in self.proc.stdout:
+                try:
+                    msg = json.loads(line)
+                    rid, code = msg["id"], msg["code"]
+                except (ValueError, KeyError, TypeError):
+                    continue  # not an answer (a line cut short as the server was killed)
+                with self.lock:
+                    fut = self.waiting.pop(rid, None)
+                if fut is not None:
+                    fut.set_result(code)
+        finally:  # the server has gone (or its pipe broke): every run still waiting is failed
+            try:
+                code = self.proc.wait()
+            except BaseException:  # noqa: BLE001 - the waiting calls must hear of it whatever happened
+                code = None
             with self.lock:
-                fut = self.waiting.pop(msg["id"], None)
-            if fut is not None:
-                fut.set_result(msg["code"])
-        self.proc.wait()
-        with self.lock:  # the server has gone: every run still waiting is failed
-            self.alive = False
-            lost, self.waiting = list(self.waiting.values()), {}
-        for fut in lost:
-            fut.set_exception(OSError("cavsumo's fork server has gone"))
+                self.alive = False
+                lost, self.waiting = list(self.waiting.values()), {}
+            for fut in lost:
+                fut.set_exception(ServerGone(interrupted=code == -signal.SIGINT))
 
     def submit(self, request: dict) -> Future | None:
         """Start one run; its future gives the exit code (None: the server has gone)."""
@@ -104,7 +154,35 @@ _servers: dict[tuple[tuple[str, str], ...], _Server] = {}
 
 
 def _env_key() -> tuple[tuple[str, str], ...]:
-    return tuple(sorted(_import_time_env().items()))
+    """What a fresh `python -m cavsumo` here would import differently: the import-time variables,
+    and a cavsumo package in the current directory (first on its sys.path: a checkout)."""
+    here = os.getcwd()
+    local = here if os.path.isfile(os.path.join(here, "cavsumo", "__init__.py")) else ""
+    return (("cavsumo from", local), *sorted(_import_time_env().items()))
+
+
+_abandoned: list[_Server] = []  # the parent's servers in a forked caller: kept, never closed through
+
+
+def _forget_servers() -> None:
+    """In a forked copy of a caller (os.fork, multiprocessing's fork): the servers and their reader
+    threads are the parent's. Their pipes are closed here (a server sees its end when its parent
+    leaves), and this process starts servers of its own."""
+    global _lock
+    _lock = threading.Lock()
+    for server in _servers.values():
+        server.alive = False
+        for fd in server.fds:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        _abandoned.append(server)  # (their file objects' buffers may hold the parent's locks: not closed)
+    _servers.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_servers)
 
 
 def forks(cmd: list[str]) -> bool:
@@ -137,8 +215,9 @@ def run_cavsumo(cmd: list[str]) -> subprocess.CompletedProcess:
             if fut is not None:
                 try:
                     code = fut.result()
-                except OSError:
-                    pass
+                except ServerGone as exc:
+                    if exc.interrupted:  # a Ctrl-C to the group: the run is interrupted, not started again
+                        return subprocess.CompletedProcess(cmd, 130, _read(out), _read(err) or f"{exc}\n")
                 else:
                     return subprocess.CompletedProcess(cmd, code, _read(out), _read(err))
     return subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
@@ -154,16 +233,24 @@ def _read(path: Path) -> str:
 # ---- the server (`python -m cavsumo.processes`) -----------------------------------------------
 def serve() -> None:
     """Import the run pipeline, then fork one child per request line until stdin closes; report
-    each child's exit code when it ends. A Ctrl-C to the process group is for the runs, not for
-    the server (it ignores SIGINT, like multiprocessing's fork server)."""
+    each child's exit code when it ends (on a pipe of its own: what the imports print goes to
+    stderr). A Ctrl-C to the process group is for the runs, not for the server (it ignores
+    SIGINT, like multiprocessing's fork server). When stdin closes it waits for its runs."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # first: a Ctrl-C while it imports is the runs' too
     import importlib
     import select
-    import signal
 
+    answers = os.fdopen(os.dup(1), "w", encoding="utf-8")
+    os.dup2(2, 1)
     start_dir = os.getcwd()  # `python -m` put it first on sys.path, as it does the caller's for a fresh process
+    before = dict(os.environ)
     for name in PRELOAD:
         importlib.import_module(name)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # what the imports set (libsumo's: SUMO_HOME, PROJ_LIB, PROJ_DATA where unset); the caller's
+    # values of these before its imports are the server's (they are import-time variables)
+    imported_env = {k: v for k, v in os.environ.items() if before.get(k) != v}
+    parent_death = _parent_death_signal()
+    server_pid = os.getpid()
     wake_r, wake_w = os.pipe()
     for fd in (wake_r, wake_w):
         os.set_blocking(fd, False)
@@ -190,36 +277,64 @@ def serve() -> None:
                 break
             rid = running.pop(pid, None)
             if rid is not None:
-                _answer({"id": rid, "code": os.waitstatus_to_exitcode(status)})
+                _answer(answers, {"id": rid, "code": os.waitstatus_to_exitcode(status)})
         if requests in ready:
             chunk = os.read(requests, 65536)
-            if not chunk:
-                return  # the parent has gone: the runs still going finish on their own
+            if not chunk:  # the parent has gone: the runs still going finish on their own
+                for pid in running:
+                    try:
+                        os.waitpid(pid, 0)
+                    except ChildProcessError:
+                        pass
+                return
             buffer += chunk
             *lines, buffer = buffer.split(b"\n")
             for line in lines:
                 request = json.loads(line)
                 pid = os.fork()
                 if pid == 0:
-                    os._exit(_child(request, (requests, wake_r, wake_w), start_dir))
+                    code = 1
+                    try:
+                        parent_death(server_pid)
+                        fds = (requests, wake_r, wake_w, answers.fileno())
+                        code = _child(request, fds, start_dir, imported_env)
+                    finally:
+                        os._exit(code)
                 running[pid] = request["id"]
 
 
-def _answer(msg: dict) -> None:
-    sys.stdout.write(json.dumps(msg) + "\n")
-    sys.stdout.flush()
+def _answer(answers, msg: dict) -> None:
+    answers.write(json.dumps(msg) + "\n")
+    answers.flush()
 
 
-def _child(request: dict, server_fds: tuple[int, ...], start_dir: str) -> int:
+def _parent_death_signal():
+    """A function for the forked child that makes it die with the server (Linux's
+    PR_SET_PDEATHSIG), so that a run is never left going when the caller starts it again fresh."""
+    try:
+        import ctypes
+
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return lambda server_pid: None
+
+    def die_with(server_pid: int) -> None:
+        prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if os.getppid() != server_pid:  # the server died before that: so does the run
+            os._exit(1)
+
+    return die_with
+
+
+def _child(request: dict, server_fds: tuple[int, ...], start_dir: str, imported_env: dict[str, str]) -> int:
     """In the forked process: the caller's directory, environment and argv, stdin from /dev/null,
     stdout and stderr to files; then the command line's main. Returns its exit code, after the exit
-    handlers the run registered (the child leaves by os._exit, which runs none)."""
+    handlers (the child leaves by os._exit, which runs none; those of the server's imports are
+    those a fresh process's imports register)."""
     import atexit
-    import signal
     import traceback
 
     code = 1
-    atexit._clear()  # the server's own handlers are not this run's
     try:
         signal.set_wakeup_fd(-1)
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
@@ -240,6 +355,7 @@ def _child(request: dict, server_fds: tuple[int, ...], start_dir: str) -> int:
             sys.path[0] = request["cwd"]
         os.environ.clear()
         os.environ.update(request["env"])
+        os.environ.update(imported_env)  # as a fresh process's imports set them
         argv = request["argv"]
         import cavsumo
         from cavsumo.cli import main

@@ -2,6 +2,7 @@
 `python -m cavsumo` process gives (bytes, exit codes, errors), in the caller's directory and
 environment; a Ctrl-C to the process group reaches them; the server leaves with its caller."""
 
+import json
 import os
 import signal
 import subprocess
@@ -11,11 +12,13 @@ from pathlib import Path
 
 import pytest
 
+import cavsumo
 from cavsumo import processes
 from cavsumo.processes import forks, run_cavsumo
 from tests.helpers import _netconvert_stand_in, wait_for
 
 CAVSUMO = [sys.executable, "-m", "cavsumo"]
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(autouse=True)
@@ -66,14 +69,27 @@ def test_a_forked_run_is_the_same_as_a_fresh_process(tmp_path, monkeypatch):
         a, b = run_cavsumo([*CAVSUMO, *argv]), subprocess.run([*CAVSUMO, *argv], capture_output=True, text=True)
         assert (a.returncode, a.stdout, a.stderr) == (b.returncode, b.stdout, b.stderr), argv
         assert a.returncode == (2 if "--no-such-option" in argv else 0)
-    # a plug-in module in the caller's directory (first on a fresh process's sys.path) is found
+    # a plug-in module in the caller's directory (first on a fresh process's sys.path) is found; it
+    # sees what sumo's package sets at import where the caller has none (SUMO_HOME, PROJ_LIB, PROJ_DATA)
     source = (Path(__file__).parent / "plugin_example.py").read_text()
-    (tmp_path / "local_plugin.py").write_text(source + "\nMine = LongestQueueFirst\n")
-    plug = [*CAVSUMO, "run", "--duration", "20", "--strategy", "local_plugin:Mine", "--out", "plug"]
-    assert forks(plug)
-    plugged = run_cavsumo(plug)
-    assert plugged.returncode == 0, plugged.stderr
-    assert '"strategy": "local_plugin:Mine"' in (tmp_path / "plug" / "summary.json").read_text()
+    probe = (
+        "import json, os\n"
+        'with open(os.environ["PROBE_OUT"], "w") as fh:\n'
+        '    json.dump({k: os.environ.get(k) for k in ("SUMO_HOME", "PROJ_LIB", "PROJ_DATA")}, fh)\n'
+    )
+    (tmp_path / "local_plugin.py").write_text(source + "\nMine = LongestQueueFirst\n" + probe)
+    for name in ("SUMO_HOME", "PROJ_LIB", "PROJ_DATA"):
+        monkeypatch.delenv(name, raising=False)
+    seen = {}
+    for how, call in (("forked", run_cavsumo), ("fresh", lambda c: subprocess.run(c, capture_output=True, text=True))):
+        monkeypatch.setenv("PROBE_OUT", str(tmp_path / f"{how}.json"))
+        plug = [*CAVSUMO, "run", "--duration", "20", "--strategy", "local_plugin:Mine", "--out", f"plug-{how}"]
+        assert how == "fresh" or forks(plug)
+        plugged = call(plug)
+        assert plugged.returncode == 0, plugged.stderr
+        assert '"strategy": "local_plugin:Mine"' in (tmp_path / f"plug-{how}" / "summary.json").read_text()
+        seen[how] = json.loads((tmp_path / f"{how}.json").read_text())
+    assert seen["forked"] == seen["fresh"] and seen["fresh"]["SUMO_HOME"], seen
 
 
 @pytest.mark.sumo
@@ -140,3 +156,76 @@ def test_ctrl_c_to_a_sweeps_process_group_reaches_its_forked_runs(tmp_path):
     assert proc.returncode == 130, err
     assert not list(out.glob("runs/*/summary.json"))
     wait_for(lambda: not _session_processes(proc.pid), timeout_s=60, what="the fork server to leave")
+
+
+def test_a_forked_caller_starts_servers_of_its_own(tmp_path):
+    """A caller forked after its server started (os.fork, multiprocessing's fork) does not wait on
+    the parent's server, whose answers go to the parent: its runs fork from a server of its own."""
+    script = tmp_path / "forked_caller.py"
+    script.write_text(
+        "import os, sys\n"
+        "from cavsumo.processes import forks, run_cavsumo\n"
+        "cmd = [sys.executable, '-m', 'cavsumo', '--version']\n"
+        "assert run_cavsumo(cmd).returncode == 0\n"
+        "pid = os.fork()\n"
+        "if pid == 0:\n"
+        "    print('child', forks(cmd), run_cavsumo(cmd).stdout.strip(), flush=True)\n"
+        "    sys.exit(0)\n"
+        "_, status = os.waitpid(pid, 0)\n"
+        "print('parent', os.waitstatus_to_exitcode(status), run_cavsumo(cmd).returncode, flush=True)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines() == ["child True cavsumo " + cavsumo.__version__, "parent 0 0"], done.stdout
+
+
+def _children(pid: int) -> list[int]:
+    return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+
+
+def _gone(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True
+
+
+@pytest.mark.sumo
+def test_a_run_dies_with_its_server_and_is_run_again_fresh(tmp_path, monkeypatch):
+    """A server killed while it runs a member: the member dies with it (never two copies of one run
+    writing the same folder) and the caller runs it again as a fresh process."""
+    assert run_cavsumo([*CAVSUMO, "--version"]).returncode == 0  # the server runs
+    server = processes._servers[processes._env_key()]
+    binary, mark, release = _netconvert_stand_in(tmp_path)
+    monkeypatch.setenv("NETCONVERT_BINARY", str(binary))
+    out = tmp_path / "run"
+    cmd = [*CAVSUMO, "run", "--duration", "10", "--lengths", "212,250,250,250", "--out", str(out)]
+    result: list[subprocess.CompletedProcess] = []
+    worker = threading.Thread(target=lambda: result.append(run_cavsumo(cmd)))
+    worker.start()
+    try:
+        wait_for(lambda: mark.exists() or not worker.is_alive(), timeout_s=120, what="the stand-in netconvert")
+        (member,) = _children(server.proc.pid)
+        os.kill(server.proc.pid, signal.SIGKILL)
+        wait_for(lambda: _gone(member), timeout_s=60, what="the member to die with its server")
+    finally:
+        release.touch()
+        worker.join()
+    assert result[0].returncode == 0, result[0].stderr
+    assert '"status": "complete"' in (out / "summary.json").read_text()
+    assert not forks(cmd)  # that environment's later runs are fresh processes
+
+
+@pytest.mark.parametrize(("death", "code"), [("os.kill(os.getpid(), signal.SIGINT)", 130), ("os._exit(3)", 0)])
+def test_a_server_gone_before_it_answered(monkeypatch, death, code):
+    """A server that ends before it answers (a stand-in that reads one request): a Ctrl-C ended it
+    (SIGINT, before it could ignore them) and the run is interrupted (130), not started again;
+    otherwise the run is started again as a fresh process."""
+    stand_in = f"import os, signal, sys; sys.stdin.readline(); {death}"
+    server = processes._Server([sys.executable, "-c", stand_in])
+    monkeypatch.setitem(processes._servers, processes._env_key(), server)
+    done = run_cavsumo([*CAVSUMO, "--version"])
+    assert done.returncode == code, done.stderr
+    assert (done.stdout.strip() == f"cavsumo {cavsumo.__version__}") == (code == 0)
+    assert not server.alive

@@ -93,14 +93,28 @@ class _Server:
 
     def __init__(self, argv: list[str] | None = None) -> None:
         self.env = _import_time_env()
-        self.proc = subprocess.Popen(
-            argv or [sys.executable, "-m", "cavsumo.processes"],  # (argv: a stand-in server, for tests)
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            text=True,
-            bufsize=1,
-        )
-        self.fds = (self.proc.stdin.fileno(), self.proc.stdout.fileno())
+        # the pipes are made here and noted before the server starts: a copy of this process forked
+        # meanwhile closes them too (_forget_servers)
+        requests_r, requests_w = os.pipe()
+        answers_r, answers_w = os.pipe()
+        self.fds = (requests_w, answers_r)
+        _pipe_fds.update(self.fds)
+        try:
+            self.proc = subprocess.Popen(
+                argv or [sys.executable, "-m", "cavsumo.processes"],  # (argv: a stand-in server, for tests)
+                stdin=requests_r,
+                stdout=answers_w,
+            )
+        except BaseException:
+            for fd in self.fds:
+                _pipe_fds.discard(fd)
+                os.close(fd)
+            raise
+        finally:
+            os.close(requests_r)
+            os.close(answers_w)
+        self.requests = open(requests_w, "w", encoding="utf-8")  # noqa: SIM115 - open as long as the server
+        self.answers = open(answers_r, encoding="utf-8")  # noqa: SIM115
         self.lock = threading.Lock()
         self.ids = itertools.count()
         self.waiting: dict[int, Future] = {}
@@ -109,15 +123,19 @@ class _Server:
 
     def _read(self) -> None:
         try:
-            for line in self.proc.stdout:
+            for line in self.answers:
                 try:
                     msg = json.loads(line)
-                    rid, code = msg["id"], msg["code"]
-                except (ValueError, KeyError, TypeError):
-                    continue  # not an answer (a line cut short as the server was killed)
+                    rid, code = msg["id"], msg.get("code")
+                except (ValueError, KeyError, TypeError, AttributeError):
+                    continue  # not an answer (a line an import printed, or one cut short as the server was killed)
                 with self.lock:
                     fut = self.waiting.pop(rid, None)
-                if fut is not None:
+                if fut is None:
+                    continue
+                if msg.get("failed"):  # it could not fork: the run is started fresh
+                    fut.set_exception(ServerGone(interrupted=False))
+                else:
                     fut.set_result(code)
         finally:  # the server has gone (or its pipe broke): every run still waiting is failed
             try:
@@ -130,6 +148,16 @@ class _Server:
             for fut in lost:
                 fut.set_exception(ServerGone(interrupted=code == -signal.SIGINT))
 
+    def close(self) -> None:
+        """Let the server go: it sees its requests end, waits for its runs and leaves."""
+        with self.lock:
+            self.alive = False
+            try:
+                self.requests.close()
+            except OSError:
+                pass
+            _pipe_fds.discard(self.fds[0])
+
     def submit(self, request: dict) -> Future | None:
         """Start one run; its future gives the exit code (None: the server has gone)."""
         fut: Future = Future()
@@ -139,8 +167,8 @@ class _Server:
             request["id"] = rid = next(self.ids)
             self.waiting[rid] = fut
             try:
-                self.proc.stdin.write(json.dumps(request) + "\n")
-                self.proc.stdin.flush()
+                self.requests.write(json.dumps(request) + "\n")
+                self.requests.flush()
             except OSError:
                 self.waiting.pop(rid, None)
                 self.alive = False
@@ -162,6 +190,7 @@ def _env_key() -> tuple[tuple[str, str], ...]:
 
 
 _abandoned: list[_Server] = []  # the parent's servers in a forked caller: kept, never closed through
+_pipe_fds: set[int] = set()  # this process's ends of every server's pipes
 
 
 def _forget_servers() -> None:
@@ -170,13 +199,14 @@ def _forget_servers() -> None:
     leaves), and this process starts servers of its own."""
     global _lock
     _lock = threading.Lock()
+    for fd in _pipe_fds:  # (also those of a server another thread was starting)
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _pipe_fds.clear()
     for server in _servers.values():
         server.alive = False
-        for fd in server.fds:
-            try:
-                os.close(fd)
-            except OSError:
-                pass
         _abandoned.append(server)  # (their file objects' buffers may hold the parent's locks: not closed)
     _servers.clear()
 
@@ -238,7 +268,6 @@ def serve() -> None:
     SIGINT, like multiprocessing's fork server). When stdin closes it waits for its runs."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # first: a Ctrl-C while it imports is the runs' too
     import importlib
-    import select
 
     answers = os.fdopen(os.dup(1), "w", encoding="utf-8")
     os.dup2(2, 1)
@@ -248,9 +277,12 @@ def serve() -> None:
         importlib.import_module(name)
     # what the imports set (libsumo's: SUMO_HOME, PROJ_LIB, PROJ_DATA where unset); the caller's
     # values of these before its imports are the server's (they are import-time variables)
-    imported_env = {k: v for k, v in os.environ.items() if before.get(k) != v}
+    imported_env = {
+        k: os.environ.get(k)
+        for k in set(before) | set(os.environ)
+        if k.startswith(IMPORT_TIME_PREFIXES) and before.get(k) != os.environ.get(k)
+    }  # (None: deleted)
     parent_death = _parent_death_signal()
-    server_pid = os.getpid()
     wake_r, wake_w = os.pipe()
     for fd in (wake_r, wake_w):
         os.set_blocking(fd, False)
@@ -258,6 +290,23 @@ def serve() -> None:
     signal.set_wakeup_fd(wake_w)
     requests = sys.stdin.fileno()
     running: dict[int, int] = {}  # pid -> request id
+    try:
+        _serve_requests(requests, wake_r, wake_w, answers, running, (start_dir, imported_env, parent_death))
+    finally:  # however it ends: its runs finish on their own (they die with it: _parent_death_signal)
+        for pid in running:
+            try:
+                os.waitpid(pid, 0)
+            except ChildProcessError:
+                pass
+
+
+def _serve_requests(requests: int, wake_r: int, wake_w: int, answers, running: dict[int, int], child_args) -> None:
+    """The server's loop: fork a child per request line, answer each ended child's exit code;
+    returns when the caller has gone (stdin closed)."""
+    import select
+
+    start_dir, imported_env, parent_death = child_args
+    server_pid = os.getpid()
     buffer = b""
     while True:
         try:
@@ -271,6 +320,9 @@ def serve() -> None:
                         break
                 except BlockingIOError:
                     break
+        chunk = os.read(requests, 65536) if requests in ready else None
+        if chunk == b"":  # the caller has gone: no one to answer (its pipe is broken)
+            return
         while running:  # reap every child that ended
             pid, status = os.waitpid(-1, os.WNOHANG)
             if pid == 0:
@@ -278,34 +330,38 @@ def serve() -> None:
             rid = running.pop(pid, None)
             if rid is not None:
                 _answer(answers, {"id": rid, "code": os.waitstatus_to_exitcode(status)})
-        if requests in ready:
-            chunk = os.read(requests, 65536)
-            if not chunk:  # the parent has gone: the runs still going finish on their own
-                for pid in running:
-                    try:
-                        os.waitpid(pid, 0)
-                    except ChildProcessError:
-                        pass
-                return
-            buffer += chunk
-            *lines, buffer = buffer.split(b"\n")
-            for line in lines:
+        if not chunk:
+            continue
+        buffer += chunk
+        *lines, buffer = buffer.split(b"\n")
+        for line in lines:
+            try:
                 request = json.loads(line)
+                rid = request["id"]
+            except (ValueError, KeyError, TypeError):
+                continue  # not a request of run_cavsumo's
+            try:
                 pid = os.fork()
-                if pid == 0:
-                    code = 1
-                    try:
-                        parent_death(server_pid)
-                        fds = (requests, wake_r, wake_w, answers.fileno())
-                        code = _child(request, fds, start_dir, imported_env)
-                    finally:
-                        os._exit(code)
-                running[pid] = request["id"]
+            except OSError:  # no process to be had: the caller runs it fresh (or reports that failure)
+                _answer(answers, {"id": rid, "failed": True})
+                continue
+            if pid == 0:
+                code = 1
+                try:
+                    parent_death(server_pid)
+                    fds = (requests, wake_r, wake_w, answers.fileno())
+                    code = _child(request, fds, start_dir, imported_env)
+                finally:
+                    os._exit(code)
+            running[pid] = rid
 
 
 def _answer(answers, msg: dict) -> None:
-    answers.write(json.dumps(msg) + "\n")
-    answers.flush()
+    try:
+        answers.write(json.dumps(msg) + "\n")
+        answers.flush()
+    except OSError:  # the caller has gone (its end of the pipe is closed): the runs go on
+        pass
 
 
 def _parent_death_signal():
@@ -326,7 +382,7 @@ def _parent_death_signal():
     return die_with
 
 
-def _child(request: dict, server_fds: tuple[int, ...], start_dir: str, imported_env: dict[str, str]) -> int:
+def _child(request: dict, server_fds: tuple[int, ...], start_dir: str, imported_env: dict[str, str | None]) -> int:
     """In the forked process: the caller's directory, environment and argv, stdin from /dev/null,
     stdout and stderr to files; then the command line's main. Returns its exit code, after the exit
     handlers (the child leaves by os._exit, which runs none; those of the server's imports are
@@ -355,7 +411,11 @@ def _child(request: dict, server_fds: tuple[int, ...], start_dir: str, imported_
             sys.path[0] = request["cwd"]
         os.environ.clear()
         os.environ.update(request["env"])
-        os.environ.update(imported_env)  # as a fresh process's imports set them
+        for key, value in imported_env.items():  # as a fresh process's imports set them
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
         argv = request["argv"]
         import cavsumo
         from cavsumo.cli import main

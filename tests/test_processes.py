@@ -2,6 +2,7 @@
 `python -m cavsumo` process gives (bytes, exit codes, errors), in the caller's directory and
 environment; a Ctrl-C to the process group reaches them; the server leaves with its caller."""
 
+import contextlib
 import json
 import os
 import signal
@@ -23,8 +24,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(autouse=True)
 def _forking(monkeypatch):
-    """These tests are about forked runs: not turned off by a CAVSUMO_FORK=0 in the caller's shell."""
+    """These tests are about forked runs: not turned off by a CAVSUMO_FORK=0 in the caller's shell,
+    and each starts with no server (others' environments do not use up MAX_SERVERS); its own
+    servers leave after it."""
     monkeypatch.delenv(processes.FORK_ENV, raising=False)
+    servers: dict = {}
+    monkeypatch.setattr(processes, "_servers", servers)
+    yield
+    for server in servers.values():
+        server.close()
 
 
 def _session_processes(sid: int) -> list[str]:
@@ -175,20 +183,38 @@ def test_a_forked_caller_starts_servers_of_its_own(tmp_path):
         "print('parent', os.waitstatus_to_exitcode(status), run_cavsumo(cmd).returncode, flush=True)\n"
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
-    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=300)
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.splitlines() == ["child True cavsumo " + cavsumo.__version__, "parent 0 0"], done.stdout
+    proc = subprocess.Popen(
+        [sys.executable, str(script)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,
+    )
+    try:
+        out, err = proc.communicate(timeout=300)
+    finally:  # a hung copy (and its server) must not outlive the test
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert proc.returncode == 0, err
+    assert out.splitlines() == ["child True cavsumo " + cavsumo.__version__, "parent 0 0"], out
 
 
 def _children(pid: int) -> list[int]:
     return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
 
 
-def _gone(pid: int) -> bool:
+def _state(pid: int) -> str:
+    """The process's state letter (Z: ended, not yet reaped), "" once it is gone."""
     try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
     except OSError:
-        return True
+        return ""
+
+
+def _gone(pid: int) -> bool:
+    return _state(pid) in ("Z", "")
 
 
 @pytest.mark.sumo
@@ -229,3 +255,67 @@ def test_a_server_gone_before_it_answered(monkeypatch, death, code):
     assert done.returncode == code, done.stderr
     assert (done.stdout.strip() == f"cavsumo {cavsumo.__version__}") == (code == 0)
     assert not server.alive
+
+
+def test_a_server_whose_start_prints_to_stdout_still_answers(tmp_path, monkeypatch):
+    """What the server's start prints on stdout (a sitecustomize here) is not taken for an answer."""
+    (tmp_path / "sitecustomize.py").write_text("print('hello from sitecustomize')\n")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(tmp_path), str(ROOT)])))
+    cmd = [*CAVSUMO, "--version"]
+    assert forks(cmd)
+    result: list[subprocess.CompletedProcess] = []
+    worker = threading.Thread(target=lambda: result.append(run_cavsumo(cmd)), daemon=True)
+    worker.start()
+    wait_for(lambda: not worker.is_alive(), timeout_s=120, what="the forked run's answer")
+    assert result[0].returncode == 0 and result[0].stdout == f"cavsumo {cavsumo.__version__}\n", result[0]
+    assert processes._servers[processes._env_key()].alive
+
+
+@pytest.mark.sumo
+def test_runs_outlive_a_caller_that_died(tmp_path):
+    """The caller dies with two forked runs going; one ends while the server, stopped, has not yet
+    seen the caller's end: the server, answering no one, still waits for the other, which completes."""
+    script = tmp_path / "caller.py"
+    script.write_text(
+        "import os, sys, threading\n"
+        "from pathlib import Path\n"
+        "from cavsumo import processes\n"
+        "from tests.helpers import _netconvert_stand_in, wait_for\n"
+        "tmp = Path(sys.argv[1])\n"
+        "for name, lengths in (('a', '214,250,250,250'), ('b', '215,250,250,250')):\n"
+        "    (tmp / name).mkdir()\n"
+        "    binary, mark, _ = _netconvert_stand_in(tmp / name)\n"
+        "    os.environ['NETCONVERT_BINARY'] = str(binary)\n"
+        "    cmd = [sys.executable, '-m', 'cavsumo', 'run', '--duration', '10', '--lengths', lengths,\n"
+        "           '--out', str(tmp / name / 'run')]\n"
+        "    threading.Thread(target=processes.run_cavsumo, args=(cmd,), daemon=True).start()\n"
+        "    wait_for(mark.exists, timeout_s=120, what='the stand-in netconvert')\n"
+        "(server,) = processes._servers.values()\n"
+        "print(server.proc.pid, flush=True)\n"
+        "sys.stdin.read()\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    caller = subprocess.Popen(
+        [sys.executable, str(script), str(tmp_path)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=ROOT,
+    )
+    server = int(caller.stdout.readline())
+    members = _children(server)
+    assert len(members) == 2
+    os.kill(server, signal.SIGSTOP)
+    try:
+        caller.kill()
+        caller.wait()
+        (tmp_path / "a" / "netconvert.release").touch()  # run a ends while the server is stopped
+        wait_for(lambda: any(_state(pid) == "Z" for pid in members), timeout_s=120, what="run a to end")
+    finally:
+        os.kill(server, signal.SIGCONT)  # it wakes to the caller's end and run a's at once
+    assert '"status": "complete"' in (tmp_path / "a" / "run" / "summary.json").read_text()
+    (tmp_path / "b" / "netconvert.release").touch()
+    wait_for(lambda: (tmp_path / "b" / "run" / "summary.json").exists(), timeout_s=120, what="run b to complete")
+    assert '"status": "complete"' in (tmp_path / "b" / "run" / "summary.json").read_text()
+    wait_for(lambda: _gone(server), timeout_s=60, what="the server to leave after its runs")

@@ -35,6 +35,11 @@ def _forking(monkeypatch):
         server.close()
 
 
+def _with_checkout() -> dict[str, str]:
+    """The environment with this checkout first on PYTHONPATH (for scripts that import cavsumo and tests)."""
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+
+
 def _session_processes(sid: int) -> list[str]:
     """Command lines of the live processes of session `sid`."""
     found = []
@@ -182,13 +187,12 @@ def test_a_forked_caller_starts_servers_of_its_own(tmp_path):
         "_, status = os.waitpid(pid, 0)\n"
         "print('parent', os.waitstatus_to_exitcode(status), run_cavsumo(cmd).returncode, flush=True)\n"
     )
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
     proc = subprocess.Popen(
         [sys.executable, str(script)],
+        env=_with_checkout(),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env=env,
         start_new_session=True,
     )
     try:
@@ -243,7 +247,11 @@ def test_a_run_dies_with_its_server_and_is_run_again_fresh(tmp_path, monkeypatch
     assert not forks(cmd)  # that environment's later runs are fresh processes
 
 
-@pytest.mark.parametrize(("death", "code"), [("os.kill(os.getpid(), signal.SIGINT)", 130), ("os._exit(3)", 0)])
+SIGINT_DEATH = "signal.signal(signal.SIGINT, signal.SIG_DFL); os.kill(os.getpid(), signal.SIGINT)"  # (the
+# test may run with SIGINT ignored, as a shell's background job: a Ctrl-C that kills is the default action)
+
+
+@pytest.mark.parametrize(("death", "code"), [(SIGINT_DEATH, 130), ("os._exit(3)", 0)])
 def test_a_server_gone_before_it_answered(monkeypatch, death, code):
     """A server that ends before it answers (a stand-in that reads one request): a Ctrl-C ended it
     (SIGINT, before it could ignore them) and the run is interrupted (130), not started again;
@@ -294,13 +302,12 @@ def test_runs_outlive_a_caller_that_died(tmp_path):
         "print(server.proc.pid, flush=True)\n"
         "sys.stdin.read()\n"
     )
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
     caller = subprocess.Popen(
         [sys.executable, str(script), str(tmp_path)],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
-        env=env,
+        env=_with_checkout(),
         cwd=ROOT,
     )
     server = int(caller.stdout.readline())

@@ -195,15 +195,14 @@ _pipe_fds: set[int] = set()  # this process's ends of every server's pipes
 
 def _forget_servers() -> None:
     """In a forked copy of a caller (os.fork, multiprocessing's fork): the servers and their reader
-    threads are the parent's. Their pipes are closed here (a server sees its end when its parent
-    leaves), and this process starts servers of its own."""
+    threads are the parent's. The copy lets go of their pipes (a server sees its end when its
+    parent leaves), and starts servers of its own."""
     global _lock
     _lock = threading.Lock()
+    null = os.open(os.devnull, os.O_RDWR)
     for fd in _pipe_fds:  # (also those of a server another thread was starting)
-        try:
-            os.close(fd)
-        except OSError:
-            pass
+        os.dup2(null, fd)  # not closed: the file objects still own these numbers, which stay theirs
+    os.close(null)
     _pipe_fds.clear()
     for server in _servers.values():
         server.alive = False

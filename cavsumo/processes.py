@@ -92,7 +92,6 @@ class _Server:
     child's exit code comes back on its stdout; a reader thread hands them to the waiting calls."""
 
     def __init__(self, argv: list[str] | None = None) -> None:
-        self.env = _import_time_env()
         # the pipes are made here and noted before the server starts: a copy of this process forked
         # meanwhile closes them too (_forget_servers)
         requests_r, requests_w = os.pipe()
@@ -290,7 +289,16 @@ def serve() -> None:
     requests = sys.stdin.fileno()
     running: dict[int, int] = {}  # pid -> request id
     try:
-        _serve_requests(requests, wake_r, wake_w, answers, running, (start_dir, imported_env, parent_death))
+        _serve_requests(
+            requests,
+            wake_r,
+            wake_w,
+            answers,
+            running,
+            start_dir=start_dir,
+            imported_env=imported_env,
+            parent_death=parent_death,
+        )
     finally:  # however it ends: its runs finish on their own (they die with it: _parent_death_signal)
         for pid in running:
             try:
@@ -299,12 +307,21 @@ def serve() -> None:
                 pass
 
 
-def _serve_requests(requests: int, wake_r: int, wake_w: int, answers, running: dict[int, int], child_args) -> None:
+def _serve_requests(
+    requests: int,
+    wake_r: int,
+    wake_w: int,
+    answers,
+    running: dict[int, int],
+    *,
+    start_dir: str,
+    imported_env: dict[str, str | None],
+    parent_death,
+) -> None:
     """The server's loop: fork a child per request line, answer each ended child's exit code;
     returns when the caller has gone (stdin closed)."""
     import select
 
-    start_dir, imported_env, parent_death = child_args
     server_pid = os.getpid()
     buffer = b""
     while True:

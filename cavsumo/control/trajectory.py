@@ -104,15 +104,20 @@ class Trajectory:
         if t >= times[-1]:
             xe, ve = self._final
             return xe + ve * (t - times[-1])
-        i, s = self._piece(t)
-        return kinematics.position(self.x[i], self.v[i], self.u[i], self.jerk[i], s)
+        if t <= self.t0:
+            return self.x[0]
+        i = bisect_right(times, t) - 1  # (the step loop asks twice per CAV and step: inlined `_piece`)
+        return kinematics.position(self.x[i], self.v[i], self.u[i], self.jerk[i], t - times[i])
 
     def velocity(self, t: float) -> float:
         """Planned speed at absolute time t."""
-        if t >= self.times[-1]:
+        times = self.times
+        if t >= times[-1]:
             return self._final[1]
-        i, s = self._piece(t)
-        return kinematics.speed(self.v[i], self.u[i], self.jerk[i], s)
+        if t <= self.t0:
+            return self.v[0]
+        i = bisect_right(times, t) - 1
+        return kinematics.speed(self.v[i], self.u[i], self.jerk[i], t - times[i])
 
     def acceleration(self, t: float) -> float:
         """Planned acceleration at absolute time t (0 after the end)."""

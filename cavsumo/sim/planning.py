@@ -484,7 +484,7 @@ class Planner:
                 hold = (
                     vid in late
                     or late_ahead
-                    or early(r, t)
+                    or (r.restart_vc and early(r, t))  # only a restarted CAV can be early
                     or (bool(slowed) and self._foe_slowed(r, slowed))
                     or (bg is not None and self._background_holds(r, t, dt))
                 )
@@ -650,6 +650,8 @@ class Planner:
         later, than the schedule allowed."""
         b = -self.setup.sc.vehicle.a_min
         cut = self.safety.cut  # the last step's
+        if not cut:  # most steps: only CAVs in the junction can count
+            return [r for r in self.tracker.active.values() if r.phase != APPROACH and r.slowed]
         out = []
         for r in self.tracker.active.values():
             if r.phase != APPROACH:

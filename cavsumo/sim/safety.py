@@ -47,6 +47,8 @@ class SafetyMonitor:
         veh = setup.sc.vehicle
         self.mixed = setup.sc.demand.background_share > 0
         self.lead_scale = math.sqrt(-veh.a_min / emergency_brake(veh))
+        self._brake = -veh.a_min  # full braking (m/s^2)
+        self._room = veh.length_m + veh.min_gap_m  # a body and its gap behind a standing queue
         # lanes from which a CAV reaches a lane split inside its zone: (split, distance to it, sure)
         self.split_lanes: dict[str, list[tuple[LaneSplit, float, bool]]] = {}
         for zone in setup.zones.values():
@@ -106,11 +108,19 @@ class SafetyMonitor:
         found = sumo.vehicle.getLeader(vid, SAFETY_LOOKAHEAD_M)
         leader, gap = found if found and found[0] else ("", math.inf)
         beside = self._beside(vid) if to_line is not None and self.split_lanes else ()
-        if not leader and not hold and lane_leader is None and not beside:
+        alone = not hold and lane_leader is None and not beside
+        if alone and not leader:
             return wanted
         gap -= SAFETY_MARGIN_M  # getLeader's gap is net of the min gap, below which SUMO counts a collision
-        a_min = self.setup.sc.vehicle.a_min
-        b = -a_min
+        b = self._brake
+        if alone and (to_line is None or not to_line < gap < to_line + path_length + self._room):
+            # the common case, without reading the leader's speed: `wanted` is safe even behind a
+            # standing leader (no faster one lowers the bound below), and the leader cannot be a
+            # standing queue past the junction that holds it (`_hold`)
+            c = gap - speed * dt / 2
+            if c > 0.0 and wanted <= -b * dt / 2 + math.sqrt((b * dt / 2) ** 2 + 2 * b * c) + 1e-9:
+                return wanted
+        a_min = -b
         v_lead = self._as_braking(sumo.vehicle.getSpeed(leader)) if leader else 0.0
         limits = []  # (gap, speed of what is ahead, cause, always on its path)
         if leader:

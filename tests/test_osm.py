@@ -52,6 +52,32 @@ def test_signal_free_exports_a_network_once_per_file_version(town, tmp_path):
     assert types(both)["1"] == types(both)["5"] == "right_before_left"
 
 
+def test_signal_free_reuses_the_last_builds_of_the_process(town, tmp_path, monkeypatch):
+    """A repeated run on the same file version and junctions copies the net built before instead
+    of running netconvert again; a changed file, other junctions or an evicted build are built."""
+    source = tmp_path / "src.net.xml"
+    source.write_bytes(town.read_bytes())
+    builds = []
+    real = osm._netconvert
+    monkeypatch.setattr(osm, "_netconvert", lambda args, what: builds.append(args) or real(args, what))
+
+    first = osm.signal_free(source, ["1", "5"], tmp_path / "a")
+    assert len(builds) == 2  # the plain-XML export and the rebuild
+    again = osm.signal_free(source, ["5", "1"], tmp_path / "b")
+    assert len(builds) == 2 and again.read_bytes() == first.read_bytes()
+    osm.signal_free(source, "1", tmp_path / "c")  # other junctions: built
+    assert len(builds) == 3
+    for k, ids in enumerate(("5", "9", ["1", "9"], ["5", "9"])):  # four more: the first is evicted
+        osm.signal_free(source, ids, tmp_path / f"e{k}")
+    assert len(builds) == 7
+    osm.signal_free(source, ["1", "5"], tmp_path / "f")
+    assert len(builds) == 8
+    source.write_bytes(town.read_bytes() + b"\n")  # another version of the file: exported and built again
+    changed = osm.signal_free(source, ["1", "5"], tmp_path / "g")
+    assert len(builds) == 10 and changed.read_text().split("-->", 1)[1] == first.read_text().split("-->", 1)[1]
+    assert len(list(osm._built_dir[0].glob("*.net.xml"))) <= osm._BUILT_KEEP
+
+
 def test_cli_lists_junctions(town, capsys):
     assert main(["osm", "junctions", str(town)]) == 0
     out = capsys.readouterr().out

@@ -14,12 +14,15 @@ assumption). `signal_free` then gives the chosen junction the `right_before_left
 from __future__ import annotations
 
 import atexit
+import itertools
 import math
+import os
 import shutil
 import subprocess
 import tempfile
 import threading
 import xml.etree.ElementTree as ET
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,7 +81,6 @@ def import_osm(osm_file: Path, out_dir: Path) -> Path:
     once the network is read back and has a road for passenger cars: a failed import leaves
     no (partial or empty) `net.xml`, an existing one untouched, and removes the directories
     it created."""
-    import os
 
     osm_file = Path(osm_file)
     if not osm_file.is_file():
@@ -211,6 +213,45 @@ def _plain_parts(net_path: Path) -> tuple[Path, ...]:
     return parts
 
 
+_BUILT: OrderedDict[tuple, Path] = OrderedDict()  # (file version, junction ids) -> a copy of its signal-free net
+_BUILT_KEEP = 4  # the last few only: a scan builds one per junction
+_BUILT_LOCK = threading.Lock()
+_built_dir: list[Path] = []  # this process's directory of copies (made on first use)
+_built_no = itertools.count()
+
+
+def _cleanup(path: Path, pid: int) -> None:
+    if os.getpid() == pid:  # not in a forked copy that exits normally: the directory is its parent's
+        shutil.rmtree(path, ignore_errors=True)
+
+
+def _reuse(key: tuple, net: Path) -> bool:
+    """Copy the net built for `key` earlier in this process to `net`; False when there is none."""
+    with _BUILT_LOCK:
+        built = _BUILT.get(key)
+        if built is None:
+            return False
+        _BUILT.move_to_end(key)
+    try:
+        shutil.copyfile(built, net)
+    except OSError:  # its copy is gone (removed by a forked copy's exit): built again
+        return False
+    return True
+
+
+def _remember(key: tuple, net: Path) -> None:
+    with _BUILT_LOCK:
+        if not _built_dir:
+            _built_dir.append(Path(tempfile.mkdtemp(prefix="cavsumo-signal-free-")))
+            atexit.register(_cleanup, _built_dir[0], os.getpid())
+        copy = _built_dir[0] / f"{next(_built_no)}.net.xml"
+        shutil.copyfile(net, copy)
+        _BUILT[key] = copy
+        while len(_BUILT) > _BUILT_KEEP:
+            _, old = _BUILT.popitem(last=False)
+            old.unlink(missing_ok=True)
+
+
 def signal_free(net_path: Path, junction_id: str | Sequence[str], out_dir: Path) -> Path:
     """A copy of the network in `out_dir/net.xml` with `junction_id` (one id, or several) of type
     right_before_left.
@@ -218,13 +259,18 @@ def signal_free(net_path: Path, junction_id: str | Sequence[str], out_dir: Path)
     The network goes through SUMO's plain XML (nodes, edges, connections, signal plans):
     the junction's type is changed and its signal plan dropped there, then netconvert
     rebuilds it (patching a signalised junction of a built net directly crashes
-    netconvert 1.28 on some networks). Coordinates and geo-reference are kept.
+    netconvert 1.28 on some networks). Coordinates and geo-reference are kept. The last few
+    networks built are kept for the process: a run repeated on the same file version and
+    junctions (seeds, strategies, a benchmark's repeats) copies its net instead of rebuilding it.
     """
     ids = {junction_id} if isinstance(junction_id, str) else set(junction_id)
     for one in sorted(ids):
         check_junction(net_path, one)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    key = (file_version(net_path), frozenset(ids))
+    if _reuse(key, out_dir / "net.xml"):
+        return out_dir / "net.xml"
     plain = out_dir / "plain"
     for part in _plain_parts(Path(net_path)):
         shutil.copyfile(part, out_dir / part.name)
@@ -271,4 +317,5 @@ def signal_free(net_path: Path, junction_id: str | Sequence[str], out_dir: Path)
     )
     for part in out_dir.glob("plain.*"):
         part.unlink()
+    _remember(key, net)
     return net

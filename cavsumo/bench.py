@@ -107,7 +107,11 @@ def network(
     out: Path | None = None,
 ) -> dict:
     """Wall time of a network run with every junction controlled vs bare SUMO on the same
-    signal-free network and routes (right-before-left junctions, no control)."""
+    signal-free network and routes (right-before-left junctions, no control).
+
+    The medians are over `repeat` runs in this process; the first run also loads the compiled
+    kernels and builds the signal-free net (later runs copy it: cavsumo.network.osm.signal_free),
+    so its total is reported on its own as `cavsumo_first_total_s`."""
     from cavsumo.config import NetworkConfig, PluginConfig, sumo_net
 
     net = Path(net) if net else sumo_net("grid6")
@@ -125,9 +129,11 @@ def network(
         "bare_sumo_s": statistics.median(bare),
         "cavsumo_loop_s": statistics.median(loop),
         "cavsumo_total_s": statistics.median(full),
+        "cavsumo_first_total_s": full[0],
     }
     fig["ratio_loop"] = fig["cavsumo_loop_s"] / fig["bare_sumo_s"]
     fig["ratio_total"] = fig["cavsumo_total_s"] / fig["bare_sumo_s"]
+    fig["ratio_first_total"] = fig["cavsumo_first_total_s"] / fig["bare_sumo_s"]
     return _emit(fig, out)
 
 

@@ -346,7 +346,8 @@ def _parser() -> argparse.ArgumentParser:
         "strategies: decision time and sequences evaluated vs number of CAVs; "
         "optimality: gap of each strategy to the exact optimum (and exact vs the HiGHS MILP); "
         "controllers: cost per vehicle per step and whole-run wall time, analytic vs cbf-qp; "
-        "sweep: the same 8-run sweep with 1 and 2 workers.",
+        "sweep: the same 8-run sweep with 1 and 2 workers; "
+        "network: a grid6 run with every junction under DR vs bare SUMO on the same signal-free net.",
     )
     bench.add_argument(
         "which",
@@ -357,10 +358,10 @@ def _parser() -> argparse.ArgumentParser:
         "--rate", type=float, default=450.0, metavar="VEH_H", help="overhead: arrival rate per lane (default 450)"
     )
     bench.add_argument(
-        "--duration", type=float, default=1200.0, metavar="S", help="overhead: simulated time (default 1200)"
+        "--duration", type=float, default=1200.0, metavar="S", help="overhead, network: simulated time (default 1200)"
     )
     bench.add_argument(
-        "--repeat", type=int, default=3, help="overhead: repetitions, the median is reported (default 3)"
+        "--repeat", type=int, default=3, help="overhead, network: repetitions, the median is reported (default 3)"
     )
     bench.add_argument(
         "--samples", type=int, default=10, help="strategies, optimality --sizes: snapshots per size (default 10)"
@@ -807,8 +808,14 @@ def _sizes(text: str) -> tuple[int, ...]:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    if args.exact_budget_s <= 0 or args.samples < 1 or (args.count is not None and args.count < 1):
-        raise ConfigError("bench: --exact-budget-s must be > 0, --samples and --count >= 1")
+    if (
+        args.exact_budget_s <= 0
+        or args.samples < 1
+        or args.repeat < 1
+        or args.duration <= 0
+        or (args.count is not None and args.count < 1)
+    ):
+        raise ConfigError("bench: --exact-budget-s and --duration must be > 0, --samples, --repeat and --count >= 1")
     from cavsumo import bench
 
     if args.which == "overhead":

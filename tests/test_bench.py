@@ -1,4 +1,4 @@
-"""`cavsumo bench strategies` and `cavsumo bench optimality` on tiny sizes: the machine line,
+"""`cavsumo bench strategies`, `optimality`, `sweep` and `network` on tiny sizes: the machine line,
 both kernels in one run, the CSV rows, the proof shares. Figures are not asserted (they are
 benchmarks, docs/measurements.md); their consistency is."""
 
@@ -62,12 +62,36 @@ def exit_code(argv) -> int:
     [
         (["--sizes", "0,5"], "sizes must be >= 1"),
         (["--sizes", "five"], "expected comma-separated integers"),
-        (["--exact-budget-s", "0"], "--exact-budget-s must be > 0"),
+        (["--exact-budget-s", "0"], "--exact-budget-s and --duration must be > 0"),
     ],
 )
 def test_bench_rejects_impossible_options(argv, message, capsys):
     assert exit_code(["bench", "optimality", *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["--repeat", "0"], ["--duration", "0"]])
+def test_bench_network_rejects_impossible_options_before_running(argv, tmp_path, capsys):
+    out = tmp_path / "n.csv"
+    assert exit_code(["bench", "network", *argv, "--out", str(out)]) == 2
+    assert "--repeat" in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.sumo
+def test_bench_network_reports_medians_and_the_first_run_apart(tmp_path, capsys):
+    """`cavsumo bench network` on a short grid6 run, twice in one process: every junction
+    controlled, both ratios consistent with their times, the first run's total on its own."""
+    out = tmp_path / "n.csv"
+    assert main(["bench", "network", "--duration", "60", "--repeat", "2", "--out", str(out)]) == 0
+    assert capsys.readouterr().out.startswith("machine: ")
+    (row,) = read(out)
+    assert row["network"] == "grid6.net.xml" and row["strategy"] == "dr" and int(row["junctions"]) == 10
+    assert int(row["vehicles"]) > 0
+    bare, loop, total = float(row["bare_sumo_s"]), float(row["cavsumo_loop_s"]), float(row["cavsumo_total_s"])
+    assert 0 < bare and 0 < loop < total and float(row["cavsumo_first_total_s"]) > 0
+    assert float(row["ratio_loop"]) == pytest.approx(loop / bare, rel=1e-3)
+    assert float(row["ratio_total"]) == pytest.approx(total / bare, rel=1e-3)
+    assert float(row["ratio_first_total"]) == pytest.approx(float(row["cavsumo_first_total_s"]) / bare, rel=1e-3)
 
 
 @pytest.mark.sumo

@@ -166,7 +166,8 @@ def check_controller(controller, *, params: dict[str, Any] | None = None, cases:
     """The controller contract on `cases` random single-CAV plans (no leader) stepped at 0.1 s:
     `plan` reaches the stop line at the requested time, `command` returns finite accelerations
     within the limits, the speed stays in [0, v_max], the CAV arrives within 0.2 s of its plan,
-    and the same inputs give the same commands."""
+    the same inputs give the same commands, and one that says `tracks_plan` commands exactly the
+    plan's speed one step ahead (the loop computes that command without calling it)."""
     from cavsumo.config import VehicleConfig
     from cavsumo.control.base import CONTROLLERS
     from cavsumo.control.trajectory import Limits
@@ -223,6 +224,11 @@ def check_controller(controller, *, params: dict[str, Any] | None = None, cases:
                     leader_speed=None,
                     limits=limits,
                 )
+                if getattr(ctrl, "tracks_plan", False) and a != (traj.velocity(t + dt) - v) / dt:
+                    raise ContractError(  # the loop computes such a command inline (Controller.tracks_plan)
+                        f"case {case}: tracks_plan is True but command returned {a!r} m/s², not the plan's "
+                        f"speed one step ahead at t={t:.1f}"
+                    )
                 if not math.isfinite(a) or a < limits.a_min - 1e-6 or a > limits.a_max + 1e-6:
                     raise ContractError(
                         f"case {case}: command returned {a!r} m/s², outside "

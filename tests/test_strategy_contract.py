@@ -70,6 +70,30 @@ def test_controller_contract(name):
     check_controller(name)
 
 
+def test_only_a_controller_that_says_so_has_its_command_computed_inline():
+    """Controller.tracks_plan: the analytic controller's command is the plan's speed one step
+    ahead, so the loop computes it without the call; a subclass with its own command is called
+    (unless it says it tracks the plan, which the checker then holds it to)."""
+    from cavsumo.control.analytic import AnalyticController
+    from cavsumo.control.cbf_qp import CbfQpController
+
+    class Own(AnalyticController):
+        def command(self, **kw):
+            return 0.5 * super().command(**kw)
+
+    class Claims(Own):
+        tracks_plan = True
+
+    class Inherits(AnalyticController):
+        pass
+
+    assert AnalyticController.tracks_plan and Inherits.tracks_plan
+    assert not CbfQpController.tracks_plan and not Own.tracks_plan
+    check_controller(AnalyticController)
+    with pytest.raises(ContractError, match="tracks_plan is True"):
+        check_controller(Claims)
+
+
 def test_the_controller_checker_catches_bad_commands():
     from cavsumo.control.analytic import AnalyticController
 
@@ -96,3 +120,32 @@ def test_unknown_strategy_lists_known():
         STRATEGIES.create("magic", {})
     for name in NAMES:
         assert name in str(err.value)
+
+
+@pytest.mark.sumo
+def test_the_loop_calls_a_controller_with_its_own_command(tmp_path):
+    """A plug-in controller deriving from the analytic one with its own `command`: the step loop
+    calls it for every planned CAV and step (it is not computed inline), and its commands drive
+    the run (its CAVs accelerate at most 0.1 m/s², the analytic controller's more)."""
+    from cavsumo.config import RunConfig, Scenario
+    from cavsumo.control.analytic import AnalyticController
+    from cavsumo.control.base import CONTROLLERS
+    from cavsumo.pipeline import run_scenario
+
+    calls = []
+
+    @CONTROLLERS.register("test-gentle")
+    class Gentle(AnalyticController):
+        def command(self, **kw):
+            calls.append(kw["t"])
+            return min(super().command(**kw), 0.1)
+
+    sc = Scenario(run=RunConfig(duration_s=60.0, seed=3))
+    try:
+        gentle = run_scenario(sc.replace(controller="test-gentle"), out_dir=tmp_path / "gentle")
+    finally:
+        CONTROLLERS._items.pop("test-gentle")
+    plain = run_scenario(sc, out_dir=tmp_path / "plain")
+    assert gentle.summary["collisions"] == 0 and len(gentle.vehicles) > 5
+    assert len(calls) > 100
+    assert gentle.summary["max_accel_mps2"] <= 0.1 + 1e-6 < plain.summary["max_accel_mps2"]

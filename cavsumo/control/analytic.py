@@ -271,6 +271,8 @@ class AnalyticController(Controller):
     SUMO realises exactly that speed, so the plan is tracked without feedback gains.
     """
 
+    tracks_plan = True  # `command` below: the loop computes it inline
+
     def __init__(self) -> None:
         pass
 

@@ -20,6 +20,15 @@ class Controller:
     """Base class for lower-level controllers."""
 
     name: ClassVar[str] = ""
+    # True: `command` is exactly (trajectory.velocity(t + dt) - speed) / dt, so the step loop
+    # computes it without the call (one call per CAV and step saved); a subclass with its own
+    # `command` is False unless it says so
+    tracks_plan: ClassVar[bool] = False
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        if "command" in cls.__dict__ and "tracks_plan" not in cls.__dict__:
+            cls.tracks_plan = False
 
     def plan(
         self,

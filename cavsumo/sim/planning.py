@@ -446,6 +446,7 @@ class Planner:
         get_speed = sumo.vehicle.getSpeed
         safe_speed = self.safety.safe_speed
         command = self.controller.command
+        tracks_plan = self.controller.tracks_plan
         vlen = self.setup.sc.vehicle.length_m
         active = self.tracker.active
         gone = []
@@ -477,7 +478,7 @@ class Planner:
                     prev = r
                     continue
                 dist = r.zone_length - r.travelled
-                line_speed = r.line_speed
+                line_speed = r.restart_vc or r.vc  # (r.line_speed, without the property call)
                 # held: a foe slowed down in the junction blocks its path, or it lost its slot and
                 # waits to be sequenced again (so does a CAV behind one that lost its slot: it is
                 # sequenced again with that one)
@@ -514,16 +515,19 @@ class Planner:
                         if vid not in late:  # the CAVs behind one that lost its slot follow it (above)
                             self._cascade(r, t)
                         traj = r.trajectory
-                    u = command(
-                        t=t,
-                        dt=dt,
-                        distance=dist,
-                        speed=speed,
-                        trajectory=traj,
-                        leader_gap=gap,
-                        leader_speed=lead_v,
-                        limits=r.limits,
-                    )
+                    if tracks_plan:  # the controller's command, without the call (Controller.tracks_plan)
+                        u = (traj.velocity(t + dt) - speed) / dt
+                    else:
+                        u = command(
+                            t=t,
+                            dt=dt,
+                            distance=dist,
+                            speed=speed,
+                            trajectory=traj,
+                            leader_gap=gap,
+                            leader_speed=lead_v,
+                            limits=r.limits,
+                        )
                     wanted = max(0.0, speed + u * dt)
                 # never faster than the vehicle can accelerate: SUMO's speed mode for CAVs applies a
                 # commanded speed as it is (after a safety cut lifts, the plan may be far ahead); the
@@ -651,6 +655,8 @@ class Planner:
         b = -self.setup.sc.vehicle.a_min
         cut = self.safety.cut  # the last step's
         if not cut:  # most steps: only CAVs in the junction can count
+            if not self.tracker.in_junction:
+                return []
             return [r for r in self.tracker.active.values() if r.phase != APPROACH and r.slowed]
         out = []
         for r in self.tracker.active.values():

@@ -60,7 +60,8 @@ class SafetyMonitor:
     def new_step(self) -> None:
         """Start a step's bookkeeping of holds and cuts."""
         self.blocked.clear()
-        self.cut_before, self.cut = self.cut, set()
+        if self.cut or self.cut_before:  # (most steps neither: no new set)
+            self.cut_before, self.cut = self.cut, set()
 
     def was_cut(self, vid: str) -> bool:
         """Whether a limit of the last line of defence cut this CAV's speed in this step or the one before

@@ -100,6 +100,7 @@ class ZoneTracker:
         # CAVs past the junction hold their crossing speed until their route ends there (the
         # outgoing edge): no SUMO car-following with other time gaps closes in on the junction
         self.exiting: dict[str, Tracked] = {}
+        self.in_junction = 0  # active CAVs past their stop line (the planner skips its look for slowed ones without)
         self.done: list[Tracked] = []
         self.lane_queue: dict[int, list[str]] = {}  # CAVs per lane in physical order
         self.order: list[str] = []  # current plan order (vehicle ids)
@@ -310,6 +311,7 @@ class ZoneTracker:
                 if x >= r.zone_length:
                     r.t_arrive = interpolate(t - dt, x_prev, v_prev, v, dt, r.zone_length)
                     r.phase = JUNCTION
+                    self.in_junction += 1
             if r.phase == JUNCTION:
                 while r.passed < len(r.uses) and x >= r.zone_length + r.uses[r.passed][1]:
                     z, s = r.uses[r.passed]
@@ -356,6 +358,8 @@ class ZoneTracker:
     def finish(self, vid: str) -> Tracked:
         """End the tracking of a CAV (crossed, or gone from SUMO)."""
         r = self.active.pop(vid)
+        if r.phase == JUNCTION:
+            self.in_junction -= 1
         self.lane_queue[r.lane].remove(vid)
         if not math.isnan(r.t_arrive):
             self._release_reservations(r)

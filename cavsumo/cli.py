@@ -808,14 +808,15 @@ def _sizes(text: str) -> tuple[int, ...]:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    if (
-        args.exact_budget_s <= 0
-        or args.samples < 1
-        or args.repeat < 1
-        or args.duration <= 0
-        or (args.count is not None and args.count < 1)
+    for bad, what in (
+        (args.exact_budget_s <= 0, f"--exact-budget-s must be > 0, got {args.exact_budget_s:g}"),
+        (args.duration <= 0, f"--duration must be > 0, got {args.duration:g}"),
+        (args.samples < 1, f"--samples must be >= 1, got {args.samples}"),
+        (args.repeat < 1, f"--repeat must be >= 1, got {args.repeat}"),
+        (args.count is not None and args.count < 1, f"--count must be >= 1, got {args.count}"),
     ):
-        raise ConfigError("bench: --exact-budget-s and --duration must be > 0, --samples, --repeat and --count >= 1")
+        if bad:
+            raise ConfigError(f"bench: {what}")
     from cavsumo import bench
 
     if args.which == "overhead":

@@ -169,7 +169,7 @@ def check_controller(controller, *, params: dict[str, Any] | None = None, cases:
     the same inputs give the same commands, and one that says `tracks_plan` commands exactly the
     plan's speed one step ahead (the loop computes that command without calling it)."""
     from cavsumo.config import VehicleConfig
-    from cavsumo.control.base import CONTROLLERS
+    from cavsumo.control.base import CONTROLLERS, inline_command
     from cavsumo.control.trajectory import Limits
     from cavsumo.scheduling.bounds import earliest_trackable_arrival, latest_arrival
 
@@ -224,7 +224,7 @@ def check_controller(controller, *, params: dict[str, Any] | None = None, cases:
                     leader_speed=None,
                     limits=limits,
                 )
-                if getattr(ctrl, "tracks_plan", False) and a != (traj.velocity(t + dt) - v) / dt:
+                if inline_command(ctrl) and a != (traj.velocity(t + dt) - v) / dt:
                     raise ContractError(  # the loop computes such a command inline (Controller.tracks_plan)
                         f"case {case}: tracks_plan is True but command returned {a!r} m/s², not the plan's "
                         f"speed one step ahead at t={t:.1f}"

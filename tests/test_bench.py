@@ -62,7 +62,7 @@ def exit_code(argv) -> int:
     [
         (["--sizes", "0,5"], "sizes must be >= 1"),
         (["--sizes", "five"], "expected comma-separated integers"),
-        (["--exact-budget-s", "0"], "--exact-budget-s and --duration must be > 0"),
+        (["--exact-budget-s", "0"], "--exact-budget-s must be > 0"),
     ],
 )
 def test_bench_rejects_impossible_options(argv, message, capsys):
@@ -70,11 +70,13 @@ def test_bench_rejects_impossible_options(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("argv", [["--repeat", "0"], ["--duration", "0"]])
-def test_bench_network_rejects_impossible_options_before_running(argv, tmp_path, capsys):
+@pytest.mark.parametrize(
+    "argv, message", [(["--repeat", "0"], "--repeat must be >= 1"), (["--duration", "0"], "--duration must be > 0")]
+)
+def test_bench_network_rejects_impossible_options_before_running(argv, message, tmp_path, capsys):
     out = tmp_path / "n.csv"
     assert exit_code(["bench", "network", *argv, "--out", str(out)]) == 2
-    assert "--repeat" in capsys.readouterr().err and not out.exists()
+    assert message in capsys.readouterr().err and not out.exists()
 
 
 @pytest.mark.sumo
@@ -88,7 +90,9 @@ def test_bench_network_reports_medians_and_the_first_run_apart(tmp_path, capsys)
     assert row["network"] == "grid6.net.xml" and row["strategy"] == "dr" and int(row["junctions"]) == 10
     assert int(row["vehicles"]) > 0
     bare, loop, total = float(row["bare_sumo_s"]), float(row["cavsumo_loop_s"]), float(row["cavsumo_total_s"])
-    assert 0 < bare and 0 < loop < total and float(row["cavsumo_first_total_s"]) > 0
+    first = float(row["cavsumo_first_total_s"])
+    assert 0 < bare and 0 < loop < total and first > 0
+    assert first != total  # the first run alone, not the median of two (which is their mean)
     assert float(row["ratio_loop"]) == pytest.approx(loop / bare, rel=1e-3)
     assert float(row["ratio_total"]) == pytest.approx(total / bare, rel=1e-3)
     assert float(row["ratio_first_total"]) == pytest.approx(float(row["cavsumo_first_total_s"]) / bare, rel=1e-3)

@@ -78,6 +78,36 @@ def test_signal_free_reuses_the_last_builds_of_the_process(town, tmp_path, monke
     assert len(list(osm._built_dir[0].glob("*.net.xml"))) <= osm._BUILT_KEEP
 
 
+def test_a_forked_child_keeps_its_signal_free_builds_apart(town, tmp_path):
+    """A forked process (a sweep member, a user's multiprocessing) starts with no kept builds and
+    writes its copies elsewhere: neither process is handed the other's net."""
+    import os
+
+    source = tmp_path / "src.net.xml"
+    source.write_bytes(town.read_bytes())
+    mine = osm.signal_free(source, "1", tmp_path / "parent")
+    kept = dict(osm._BUILT)
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: report what it found, build another junction, leave at once
+        try:
+            fresh = not osm._BUILT and not osm._built_dir
+            osm.signal_free(source, "5", tmp_path / "child")
+            apart = osm._built_dir[0] not in {c.parent for c in kept.values()}
+            osm._cleanup(osm._built_dir[0], os.getpid())
+            os.write(write, b"ok" if fresh and apart else b"shared")
+        finally:
+            os._exit(0)
+    os.close(write)
+    with os.fdopen(read, "rb") as fh:
+        answer = fh.read()
+    os.waitpid(pid, 0)
+    assert answer == b"ok"
+    assert osm._BUILT == kept and all(c.is_file() for c in kept.values())
+    again = osm.signal_free(source, "1", tmp_path / "again")
+    assert again.read_bytes() == mine.read_bytes()
+
+
 def test_cli_lists_junctions(town, capsys):
     assert main(["osm", "junctions", str(town)]) == 0
     out = capsys.readouterr().out

@@ -6,6 +6,7 @@ seed, and the plan is feasible whenever the current plan with new CAVs appended 
 
 import pytest
 
+from cavsumo.control.base import inline_command
 from cavsumo.strategies import STRATEGIES
 from cavsumo.strategies.base import CrossingPlan, Strategy, append_new, plan_of
 from cavsumo.testing import ContractError, check_controller, check_strategy
@@ -87,8 +88,28 @@ def test_only_a_controller_that_says_so_has_its_command_computed_inline():
     class Inherits(AnalyticController):
         pass
 
-    assert AnalyticController.tracks_plan and Inherits.tracks_plan
-    assert not CbfQpController.tracks_plan and not Own.tracks_plan
+    class Under(Claims):
+        pass
+
+    class Disclaims(AnalyticController):
+        tracks_plan = False
+
+    class GentleMixin:
+        def command(self, **kw):
+            return min(super().command(**kw), 0.1)
+
+    class Mixed(GentleMixin, AnalyticController):
+        pass
+
+    class Replaced(AnalyticController):
+        def __init__(self):
+            self.command = lambda **kw: 0.0
+
+    assert AnalyticController.tracks_plan and Inherits.tracks_plan and Under.tracks_plan
+    assert not CbfQpController.tracks_plan and not Own.tracks_plan and not Disclaims.tracks_plan
+    assert not Mixed.tracks_plan  # its command comes from a mixin that does not say so
+    assert inline_command(AnalyticController()) and not inline_command(Mixed())
+    assert not inline_command(Replaced())  # the instance's own command is called
     check_controller(AnalyticController)
     with pytest.raises(ContractError, match="tracks_plan is True"):
         check_controller(Claims)

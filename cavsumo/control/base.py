@@ -21,14 +21,21 @@ class Controller:
 
     name: ClassVar[str] = ""
     # True: `command` is exactly (trajectory.velocity(t + dt) - speed) / dt, so the step loop
-    # computes it without the call (one call per CAV and step saved); a subclass with its own
-    # `command` is False unless it says so
+    # computes it without the call (one call per CAV and step saved). A class whose `command`
+    # comes from a class (or mixin) that does not say so itself is False: see __init_subclass__
     tracks_plan: ClassVar[bool] = False
 
     def __init_subclass__(cls, **kwargs) -> None:
         super().__init_subclass__(**kwargs)
-        if "command" in cls.__dict__ and "tracks_plan" not in cls.__dict__:
-            cls.tracks_plan = False
+        # the nearest class in the MRO that defines `command` or `tracks_plan` decides: its own
+        # claim, or False for a `command` without one
+        for klass in cls.__mro__:
+            if "tracks_plan" in klass.__dict__:
+                cls.tracks_plan = bool(klass.__dict__["tracks_plan"])
+                return
+            if "command" in klass.__dict__:
+                cls.tracks_plan = False
+                return
 
     def plan(
         self,
@@ -75,6 +82,12 @@ class Controller:
     def fallbacks(self) -> int:
         """Steps where the controller could not meet its constraints (0 if it has none)."""
         return getattr(self, "infeasible", 0)
+
+
+def inline_command(controller: Controller) -> bool:
+    """Whether the step loop may compute `controller`'s command itself (Controller.tracks_plan):
+    its class says so and the instance does not replace `command`."""
+    return bool(getattr(controller, "tracks_plan", False)) and "command" not in getattr(controller, "__dict__", {})
 
 
 CONTROLLERS: Registry[Controller] = Registry(

@@ -225,6 +225,19 @@ def _cleanup(path: Path, pid: int) -> None:
         shutil.rmtree(path, ignore_errors=True)
 
 
+def _forget_builds() -> None:
+    """In a forked child: a cache of its own (the parent's copies stay the parent's to replace and
+    remove; sharing their names would hand one process another's net)."""
+    global _BUILT_LOCK, _built_no
+    _BUILT.clear()
+    _built_dir.clear()
+    _built_no = itertools.count()
+    _BUILT_LOCK = threading.Lock()  # (another thread of the parent may have held it at the fork)
+
+
+os.register_at_fork(after_in_child=_forget_builds)
+
+
 def _reuse(key: tuple, net: Path) -> bool:
     """Copy the net built for `key` earlier in this process to `net`; False when there is none."""
     with _BUILT_LOCK:
@@ -234,7 +247,7 @@ def _reuse(key: tuple, net: Path) -> bool:
         _BUILT.move_to_end(key)
     try:
         shutil.copyfile(built, net)
-    except OSError:  # its copy is gone (removed by a forked copy's exit): built again
+    except OSError:  # its copy is gone (evicted meanwhile by another thread): built again
         return False
     return True
 
@@ -245,8 +258,14 @@ def _remember(key: tuple, net: Path) -> None:
             _built_dir.append(Path(tempfile.mkdtemp(prefix="cavsumo-signal-free-")))
             atexit.register(_cleanup, _built_dir[0], os.getpid())
         copy = _built_dir[0] / f"{next(_built_no)}.net.xml"
-        shutil.copyfile(net, copy)
+        part = copy.with_name(copy.name + ".part")
+        shutil.copyfile(net, part)
+        os.replace(part, copy)  # never a half-written copy under its name
+        old = _BUILT.get(key)
+        if old is not None:  # (another thread built the same meanwhile)
+            old.unlink(missing_ok=True)
         _BUILT[key] = copy
+        _BUILT.move_to_end(key)
         while len(_BUILT) > _BUILT_KEEP:
             _, old = _BUILT.popitem(last=False)
             old.unlink(missing_ok=True)
@@ -260,8 +279,9 @@ def signal_free(net_path: Path, junction_id: str | Sequence[str], out_dir: Path)
     the junction's type is changed and its signal plan dropped there, then netconvert
     rebuilds it (patching a signalised junction of a built net directly crashes
     netconvert 1.28 on some networks). Coordinates and geo-reference are kept. The last few
-    networks built are kept for the process: a run repeated on the same file version and
-    junctions (seeds, strategies, a benchmark's repeats) copies its net instead of rebuilding it.
+    networks built are kept for the process (a forked child starts with none): a run repeated on
+    the same file version and junctions (seeds, strategies, a benchmark's repeats) copies its net
+    instead of rebuilding it; the copy keeps the first build's netconvert header.
     """
     ids = {junction_id} if isinstance(junction_id, str) else set(junction_id)
     for one in sorted(ids):

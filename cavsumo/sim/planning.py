@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 
-from cavsumo.control.base import Controller
+from cavsumo.control.base import Controller, inline_command
 from cavsumo.control.following import LeaderPath, RearEndInfeasible, constant_speed, keeps_distance
 from cavsumo.control.trajectory import Trajectory
 from cavsumo.errors import InfeasibleError, SimulationError
@@ -60,6 +60,7 @@ class Planner:
         self.safety = safety
         self.strategy = strategy
         self.controller = controller
+        self._inline_command = controller is not None and inline_command(controller)  # (Controller.tracks_plan)
         self.decisions: list[Decision] = []
         self.infeasible_plans = 0  # arrivals the controller could not meet (the closest feasible one was used)
         self.plans_rejected = 0  # strategy plans with a CAV past its latest arrival, replaced by the current plan
@@ -446,7 +447,7 @@ class Planner:
         get_speed = sumo.vehicle.getSpeed
         safe_speed = self.safety.safe_speed
         command = self.controller.command
-        tracks_plan = self.controller.tracks_plan
+        tracks_plan = self._inline_command
         vlen = self.setup.sc.vehicle.length_m
         active = self.tracker.active
         gone = []

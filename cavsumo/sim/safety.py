@@ -114,10 +114,10 @@ class SafetyMonitor:
             return wanted
         gap -= SAFETY_MARGIN_M  # getLeader's gap is net of the min gap, below which SUMO counts a collision
         b = self._brake
-        if alone and (to_line is None or not to_line < gap < to_line + path_length + self._room):
+        if alone and (to_line is None or not (gap > to_line and gap - to_line - path_length < self._room)):
             # the common case, without reading the leader's speed: `wanted` is safe even behind a
             # standing leader (no faster one lowers the bound below), and the leader cannot be a
-            # standing queue past the junction that holds it (`_hold`)
+            # standing queue past the junction that holds it (`_hold`'s test, the same arithmetic)
             c = gap - speed * dt / 2
             if c > 0.0 and wanted <= -b * dt / 2 + math.sqrt((b * dt / 2) ** 2 + 2 * b * c) + 1e-9:
                 return wanted

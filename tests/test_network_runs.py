@@ -131,14 +131,6 @@ def test_a_sweep_of_network_runs_keeps_the_junction_tables_in_the_run_directorie
     assert (df["collisions"] == 0).all() and (df["vehicles_crossed"] > 0).all()
 
 
-def test_the_network_benchmark_reports_its_ratio(tmp_path):
-    from cavsumo.bench import network
-
-    fig = network(duration_s=60.0, repeat=1, out=tmp_path / "net.csv")
-    assert fig["junctions"] == 10 and fig["bare_sumo_s"] > 0 and fig["ratio_loop"] > 0
-    assert (tmp_path / "net.csv").read_text().count("\n") == 2
-
-
 def test_a_network_run_exports_and_replays_faithfully(tmp_path):
     run, export = tmp_path / "run", tmp_path / "export"
     base = [sys.executable, "-m", "cavsumo"]

@@ -235,7 +235,8 @@ def _forget_builds() -> None:
     _BUILT_LOCK = threading.Lock()  # (another thread of the parent may have held it at the fork)
 
 
-os.register_at_fork(after_in_child=_forget_builds)
+if hasattr(os, "register_at_fork"):  # (POSIX only: elsewhere there is no fork)
+    os.register_at_fork(after_in_child=_forget_builds)
 
 
 def _reuse(key: tuple, net: Path) -> bool:

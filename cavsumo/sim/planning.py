@@ -479,14 +479,14 @@ class Planner:
                     prev = r
                     continue
                 dist = r.zone_length - r.travelled
-                line_speed = r.restart_vc or r.vc  # (r.line_speed, without the property call)
+                line_speed = r.line_speed
                 # held: a foe slowed down in the junction blocks its path, or it lost its slot and
                 # waits to be sequenced again (so does a CAV behind one that lost its slot: it is
                 # sequenced again with that one)
                 hold = (
                     vid in late
                     or late_ahead
-                    or (r.restart_vc and early(r, t))  # only a restarted CAV can be early
+                    or early(r, t)
                     or (bool(slowed) and self._foe_slowed(r, slowed))
                     or (bg is not None and self._background_holds(r, t, dt))
                 )

@@ -55,7 +55,22 @@ def test_compiled_dr_gives_the_reference_plans(alpha):
     for case in range(60):
         rng = random.Random(500 + case)
         snap = contract_snapshot(rng, rng.randrange(1, 16), reason="arrival", tight=case % 2 == 1)
-        assert fast.plan(snap) == python.plan(snap)
+        expected = python.plan(snap)
+        assert fast.plan(snap) == expected
+        assert fast._plan_compiled(snap) == expected  # the kernel itself, also where `plan` takes the python path
+
+
+def test_compiled_dr_takes_the_python_path_only_below_its_threshold(monkeypatch):
+    """Small zones skip the packing (it costs more than the kernel saves there); larger ones use the kernel."""
+    from cavsumo.strategies import dynamic_resequencing as drm
+
+    fast = STRATEGIES.create("dr", {"kernel": "compiled"})
+    packed = []
+    monkeypatch.setattr(kernels, "pack", lambda p, _pack=kernels.pack: packed.append(p.size) or _pack(p))
+    rng = random.Random(7)
+    for n in (1, drm.PYTHON_BELOW - 1, drm.PYTHON_BELOW, drm.PYTHON_BELOW + 4):
+        fast.plan(contract_snapshot(rng, n, reason="arrival"))
+    assert packed == [drm.PYTHON_BELOW, drm.PYTHON_BELOW + 4]
 
 
 def mcts(seed=3, **params):

@@ -119,6 +119,12 @@ class JunctionControl:
         """One step at time t (the state SUMO just computed; `departed` and `gone`: SUMO's
         insertions and removals this step); True when a CAV left the junction."""
         tracker, planner, queue, period = self.tracker, self.planner, self.point_queue, self.period
+        if not (departed or gone or tracker.active or tracker.exiting) and queue is None and self.background is None:
+            wake = tracker.wake
+            if not wake or wake[0][0] > t:  # idle (a third of a network's junction steps): nothing to do
+                while t >= self.next_period - 1e-9:
+                    self.next_period += period  # type: ignore[operator]
+                return False
         if gone:
             tracker.drop_vanished(gone)
         new = tracker.arrivals(t, departed)

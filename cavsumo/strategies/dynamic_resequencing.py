@@ -10,7 +10,9 @@ insertion point are recomputed, so earlier CAVs can be delayed.
 
 `kernel = "compiled"` evaluates the insertion positions in numba
 (cavsumo/scheduling/kernels.py:best_insertion), with the same arithmetic in the same
-order as the "python" reference, so both return the same plan.
+order as the "python" reference, so both return the same plan. Below PYTHON_BELOW CAVs the
+compiled kernel takes the python path too: packing the snapshot into arrays costs more than
+the insertion loop saves there (docs/strategies.md "Kernels").
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from __future__ import annotations
 from cavsumo.scheduling.compiled import check_kernel
 from cavsumo.scheduling.schedule import ScheduleState, feasible, objective, place
 from cavsumo.strategies.base import STRATEGIES, CrossingPlan, Strategy, ZoneSnapshot, fixed_prefix
+
+PYTHON_BELOW = 10  # CAVs in the zone under which the reference is faster than packing for the kernel
 
 
 @STRATEGIES.register("dr")
@@ -42,9 +46,9 @@ class DynamicResequencing(Strategy):
             self.warmup_s = kernels.warm()
 
     def plan(self, snapshot: ZoneSnapshot) -> CrossingPlan:
-        if self.kernel == "compiled":
-            return self._plan_compiled(snapshot)
         problem = snapshot.problem
+        if self.kernel == "compiled" and problem.size >= PYTHON_BELOW:
+            return self._plan_compiled(snapshot)
         # the kept order, committed CAVs first (their times are fixed, everyone else is
         # scheduled after them), re-timed from the current state
         prefix = fixed_prefix(snapshot)

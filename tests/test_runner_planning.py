@@ -111,3 +111,83 @@ def test_an_infinite_arrival_is_planned_to_the_earliest(runner):
     lo, _ = runner.planner.window(r, 5.0)
     traj = runner.planner._trajectory(r, 5.0, float("inf"))
     assert traj.end == pytest.approx(lo)
+
+
+def test_a_plan_kept_behind_an_unchanged_leader_plan_is_not_re_solved_every_step(runner):
+    """A CAV held off its plan whose re-plan found no plan to its slot that keeps the distance
+    behind its leader's plan keeps that plan; for KEPT_RETRY_S it is not re-solved again while
+    its leader's plan, its position and its speed stay as they were (above capacity those
+    searches were most of the loop's time), but at once when one of them changes or the slot
+    is out of its reach."""
+    from cavsumo.sim.planning import KEPT_RETRY_S
+
+    t = 10.0
+    lead = _cav(runner, "lead", travelled=200.0, speed=0.0)  # standing 50 m before the line
+    lead.trajectory = runner.controller.plan(
+        t0=t, distance=50.0, speed=0.0, arrival_time=t + 8.0, final_speed=lead.line_speed, limits=lead.limits
+    )
+    lead.traj_x0, lead.planned = lead.travelled, lead.trajectory.end
+    f = _cav(runner, "f", travelled=192.0, speed=0.0)  # standing behind it
+    runner.tracker.active = {"lead": lead, "f": f}
+    runner.tracker.lane_queue = {0: ["lead", "f"]}
+    planner = runner.planner
+    a = lead.planned + 0.5  # no plan to this time keeps the distance behind the leader
+    planner._retarget(f, t, a)
+    assert f.kept is None and abs(f.planned - a) < 1e-9  # the first plan to it: the free plan, kept by the schedule
+    planner._retarget(f, t + 0.1, a)  # re-solved to the time it has: nothing better, the plan is kept
+    assert f.kept is not None and f.kept[0] == t + 0.1 and abs(f.planned - a) < 1e-9
+    kept = f.kept
+
+    def waits(at, **change):
+        f.kept = kept
+        saved = {k: getattr(f, k) for k in change}
+        for k, v in change.items():
+            setattr(f, k, v)
+        try:
+            return planner._still_kept(f, at)
+        finally:
+            for k, v in saved.items():
+                setattr(f, k, v)
+
+    assert waits(t + 0.2) and waits(t + 0.1 + KEPT_RETRY_S - 0.05)
+    assert not waits(t + 0.1 + KEPT_RETRY_S)  # tried again after a while
+    assert f.kept is None
+    assert not waits(t + 0.2, travelled=192.1) and not waits(t + 0.2, speed=0.1)  # it moved
+    assert not waits(t + 0.2, planned=t + 1.0)  # a slot it can no longer reach: found lost at once
+    f.kept = kept
+    old = lead.trajectory
+    lead.trajectory = runner.controller.plan(
+        t0=t + 0.2, distance=50.0, speed=0.0, arrival_time=t + 9.0, final_speed=lead.line_speed, limits=lead.limits
+    )
+    try:
+        assert not planner._still_kept(f, t + 0.2)  # the leader has a new plan
+    finally:
+        lead.trajectory = old
+
+
+def test_a_cav_ahead_of_its_plan_is_planned_from_where_it_is_not_kept_on_the_old_plan(runner):
+    """A CAV that drove ahead of its plan (following a CAV that waited for a new slot) and gets
+    no plan to its slot that keeps the distance behind its leader takes the free plan from where it
+    is: the old plan would have it stand where it already is (Ingolstadt DR, 900 veh/h, seed 2: it
+    was told to stop at once from 4.8 m/s, and the CAV behind hit it)."""
+    t = 10.0
+    lead = _cav(runner, "lead", travelled=200.0, speed=0.0)
+    lead.trajectory = runner.controller.plan(
+        t0=t, distance=50.0, speed=0.0, arrival_time=t + 8.0, final_speed=lead.line_speed, limits=lead.limits
+    )
+    lead.traj_x0, lead.planned = lead.travelled, lead.trajectory.end
+    f = _cav(runner, "f", travelled=192.0, speed=0.0)
+    runner.tracker.active = {"lead": lead, "f": f}
+    runner.tracker.lane_queue = {0: ["lead", "f"]}
+    planner = runner.planner
+    a = lead.planned + 0.5
+    planner._retarget(f, t, a)
+    old = f.trajectory
+    f.travelled, f.speed = 194.0, 3.0  # 2 m ahead of a plan that still stands
+    assert f.travelled - f.traj_x0 - old.position(t + 0.5) > 1.0
+    unresolved = planner.rear_end_unresolved
+    planner._retarget(f, t + 0.5, a)
+    assert f.trajectory is not old and f.trajectory.t0 == t + 0.5 and f.traj_x0 == 194.0
+    assert f.trajectory.velocity(t + 0.6) > 2.0  # no stop from 3 m/s within a step
+    assert abs(f.planned - a) < 1e-9 and planner.rear_end_unresolved == unresolved + 1
+    assert f.kept is None

@@ -170,3 +170,43 @@ def test_the_loop_calls_a_controller_with_its_own_command(tmp_path):
     assert gentle.summary["collisions"] == 0 and len(gentle.vehicles) > 5
     assert len(calls) > 100
     assert gentle.summary["max_accel_mps2"] <= 0.1 + 1e-6 < plain.summary["max_accel_mps2"]
+
+
+@pytest.mark.sumo
+def test_the_loop_never_brakes_a_cav_harder_than_it_can(tmp_path):
+    """A command below full braking (a stale plan asking a CAV to stand where it already is, or a
+    plug-in's) is applied at a_min: followers keep their distance for a leader that brakes at
+    a_min, so a CAV stopped within a step is hit from behind (Ingolstadt DR, 900 veh/h, seed 2:
+    two collisions). Only the safety monitor may cut harder, and in this run it does not."""
+    import xml.etree.ElementTree as ET
+
+    from cavsumo.config import RunConfig, Scenario
+    from cavsumo.control.analytic import AnalyticController
+    from cavsumo.control.base import CONTROLLERS
+    from cavsumo.pipeline import run_scenario
+
+    @CONTROLLERS.register("test-harsh")
+    class Harsh(AnalyticController):
+        def command(self, **kw):
+            return -1000.0 if kw["t"] >= 20.0 else super().command(**kw)  # "stop now" from 20 s on
+
+    sc = Scenario(run=RunConfig(duration_s=40.0, seed=3, fcd=True))
+    try:
+        res = run_scenario(sc.replace(controller="test-harsh"), out_dir=tmp_path / "harsh")
+    finally:
+        CONTROLLERS._items.pop("test-harsh")
+    assert res.summary["collisions"] == 0 and res.summary["safety_interventions"] == 0
+    last: dict[str, float] = {}
+    worst = 0.0
+    braked = set()
+    for step in ET.parse(tmp_path / "harsh" / "fcd.xml").getroot().iter("timestep"):
+        for veh in step.iter("vehicle"):
+            vid, v = veh.get("id"), float(veh.get("speed"))
+            if vid in last:
+                worst = min(worst, (v - last[vid]) / sc.run.step_s)
+                if v < last[vid] - 1e-6 and float(step.get("time")) > 20.0:
+                    braked.add(vid)
+            last[vid] = v
+    a_min = sc.vehicle.a_min
+    assert len(braked) >= 3, braked  # the commands were applied: CAVs braked
+    assert worst >= a_min - 1e-6, worst  # at a_min at most

@@ -37,6 +37,8 @@ REQUEUE_RETRY_S = 1.0  # a CAV that lost its slot waits this long (doubled each 
 REQUEUE_RETRY_MAX_S = 8.0  # to this) before it is sequenced again: stop-and-go past the junction costs re-plans
 EXIT_CLEAR_S = 1.0  # and its exit has been clear this long
 BEHIND_RETRY_S = 1.0  # a CAV's earliest arrival behind its leader is searched again no sooner than this
+KEPT_RETRY_S = 0.5  # a plan kept behind an unchanged leader plan is re-solved again no sooner than this
+KEPT_TOL_M, KEPT_TOL_MPS = 0.05, 0.05  # unless the CAV moved or changed speed by more than this since
 
 
 class Planner:
@@ -397,8 +399,13 @@ class Planner:
         except RearEndInfeasible as exc:
             # keep the schedule (the lateral headways rest on it); the safety check guards the gap,
             # and the next decision gets the earliest arrival that does keep the distance
-            if same:
-                return r.trajectory  # already the unconstrained plan to this time
+            if same and r.travelled - r.traj_x0 - r.trajectory.position(t) <= TRACKING_TOL_M:
+                # already the unconstrained plan to this time, and not one it is ahead of (that one
+                # would have it stop where it stands: it takes the free plan from here, below)
+                lead = self.tracker.leader(r)
+                if lead is not None and lead.phase == APPROACH and lead.trajectory is not None:
+                    r.kept = (t, r.travelled, r.speed, lead.trajectory, lead.traj_x0)
+                return r.trajectory
             self.rear_end_unresolved += 1
             # the search is costly: not every step of a hold, and not behind a CAV that lost its slot
             # (that one's plan is not what it will do)
@@ -509,7 +516,11 @@ class Planner:
                         gap = dist - (prev.zone_length - prev.travelled) - vlen
                         lead_v = prev.speed
                         observe(gap, speed)
-                    if abs(r.travelled - r.traj_x0 - traj.position(t)) > TRACKING_TOL_M and r.planned is not None:
+                    if (
+                        abs(r.travelled - r.traj_x0 - traj.position(t)) > TRACKING_TOL_M
+                        and r.planned is not None
+                        and (r.kept is None or not self._still_kept(r, t))
+                    ):
                         # the controller deviated (e.g. a barrier held it back): re-solve to the same time
                         self.tracking_replans += 1
                         self._retarget(r, t, r.planned)
@@ -536,6 +547,12 @@ class Planner:
                 reach = speed + r.limits.a_max * dt
                 if wanted > reach + 1e-9:
                     wanted = reach
+                # nor slower than it can brake (the safety monitor alone may cut harder): its followers
+                # keep their distance for a leader that brakes at a_min, and a plan it drove ahead of
+                # (following a CAV that waited for a new slot) may ask it to stand where it already is
+                floor = speed + r.limits.a_min * dt
+                if wanted < floor - 1e-9:
+                    wanted = floor
                 set_speed(
                     vid,
                     safe_speed(
@@ -555,6 +572,29 @@ class Planner:
                 prev = r
         for vid in self.safety.blocked:
             active[vid].blocked_at = t
+
+    def _still_kept(self, r: Tracked, t: float) -> bool:
+        """Whether r's tracking re-plan can wait: its last one kept its plan because no plan to its
+        slot keeps the distance behind its leader's plan, less than KEPT_RETRY_S ago, and nothing
+        that re-plan rests on has changed (the leader's plan, r's position and speed). A CAV held
+        behind a queue would otherwise search the leader's shadow for a join every step (above
+        capacity most of the loop's time) to the same end. A slot it can no longer reach ends the
+        wait at once: the re-plan then finds it lost (`_trajectory`)."""
+        at, x, v, path, x0 = r.kept
+        lead = self.tracker.leader(r)
+        if (
+            t >= at + KEPT_RETRY_S
+            or lead is None
+            or lead.trajectory is not path
+            or lead.traj_x0 != x0
+            or lead.phase != APPROACH
+            or abs(r.travelled - x) > KEPT_TOL_M
+            or abs(r.speed - v) > KEPT_TOL_MPS
+        ):
+            r.kept = None
+            return False
+        lo, hi = self.window(r, t)
+        return lo - LATE_TOL_S <= r.planned <= hi + LATE_TOL_S
 
     def _background_floor(self, r: Tracked, t: float) -> float:
         bg = self.background

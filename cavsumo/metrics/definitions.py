@@ -213,7 +213,7 @@ SUMMARY = (
         "count",
         "Plans re-solved to the same arrival because the CAV was more than 0.1 m off its planned position (e.g. "
         "held back by the CBF or a safety cut); one that kept its plan behind an unchanged leader plan waits up "
-        "to 0.5 s before the next ([controllers.md](controllers.md) \"Tracking\").",
+        'to 0.5 s before the next ([controllers.md](controllers.md) "Tracking").',
     ),
     _m(
         "safety_interventions",

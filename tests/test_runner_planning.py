@@ -154,6 +154,14 @@ def test_a_plan_kept_behind_an_unchanged_leader_plan_is_not_re_solved_every_step
     assert f.kept is None
     assert not waits(t + 0.2, travelled=192.1) and not waits(t + 0.2, speed=0.1)  # it moved
     assert not waits(t + 0.2, planned=t + 1.0)  # a slot it can no longer reach: found lost at once
+    f.kept, own = kept, f.trajectory
+    f.trajectory = runner.controller.plan(
+        t0=t + 0.2, distance=58.0, speed=0.0, arrival_time=a + 2.0, final_speed=f.line_speed, limits=f.limits
+    )
+    try:
+        assert not planner._still_kept(f, t + 0.2)  # a new plan of its own since (a decision, a new slot)
+    finally:
+        f.trajectory = own
     f.kept = kept
     old = lead.trajectory
     lead.trajectory = runner.controller.plan(
@@ -191,3 +199,54 @@ def test_a_cav_ahead_of_its_plan_is_planned_from_where_it_is_not_kept_on_the_old
     assert f.trajectory.velocity(t + 0.6) > 2.0  # no stop from 3 m/s within a step
     assert abs(f.planned - a) < 1e-9 and planner.rear_end_unresolved == unresolved + 1
     assert f.kept is None
+
+
+def test_the_loop_skips_the_tracking_re_plan_of_a_kept_plan_and_makes_it_later(runner, monkeypatch):
+    """`Planner.control` itself: a CAV off its plan whose last re-plan kept it behind an unchanged
+    leader plan is not re-planned until KEPT_RETRY_S has passed (the speeds it sets are recorded
+    instead of sent to SUMO, and the safety monitor passes them on: not what is tested here)."""
+    from cavsumo.sim import planning
+    from cavsumo.sim.planning import KEPT_RETRY_S, TRACKING_TOL_M
+
+    t = 10.0
+    lead = _cav(runner, "lead", travelled=200.0, speed=0.0)
+    lead.trajectory = constant_speed(t0=t, speed=0.0)  # it stands, on its plan (not re-planned itself)
+    lead.traj_x0, lead.planned = lead.travelled, t + 30.0
+    f = _cav(runner, "f", travelled=192.0, speed=0.0)
+    runner.tracker.active = {"lead": lead, "f": f}
+    runner.tracker.lane_queue = {0: ["lead", "f"]}
+    runner.tracker.exiting = {}
+    planner = runner.planner
+    a = t + 8.0  # a plan to it would run into the standing leader
+    planner._retarget(f, t, a)
+    planner._retarget(f, t + 0.1, a)
+    assert f.kept is not None
+    sent = {}
+    monkeypatch.setattr(planning.sumo.vehicle, "setSpeed", lambda vid, v: sent.__setitem__(vid, v))
+    monkeypatch.setattr(planner.safety, "safe_speed", lambda vid, speed, wanted, dt, t, **kw: wanted)
+    # f stands while its plan moves on: off it by more than the tolerance
+    at = t + 0.1 + KEPT_RETRY_S - 0.1
+    assert abs(f.travelled - f.traj_x0 - f.trajectory.position(at)) > TRACKING_TOL_M
+    before = planner.tracking_replans
+    planner.control(at, 0.1)
+    assert planner.tracking_replans == before and set(sent) == {"lead", "f"}  # waited: no re-plan
+    planner.control(t + 0.1 + KEPT_RETRY_S, 0.1)
+    assert planner.tracking_replans == before + 1  # and re-planned once the wait is over
+
+
+def test_an_idle_junction_skips_its_step_but_keeps_its_period_and_its_pending_cavs(runner, monkeypatch):
+    """A junction with no CAV, none pending due and no insertion or removal this step does
+    nothing but advance its period; a pending CAV due now, or any insertion, takes the full step."""
+    control = runner.control
+    tracker = control.tracker
+    tracker.active, tracker.exiting, tracker.lane_queue = {}, {}, {}
+    looked = []
+    monkeypatch.setattr(tracker, "arrivals", lambda t, departed: looked.append(t) or [])
+    monkeypatch.setattr(control, "period", 2.0)
+    monkeypatch.setattr(control, "next_period", 2.0)
+    monkeypatch.setattr(tracker, "wake", [(5.0, 0, "pending")])
+    assert control.step(2.0, 0.1, (), set()) is False
+    assert looked == [] and control.next_period == 4.0  # idle: its period still moves on
+    control.step(5.0, 0.1, (), set())  # the pending CAV is due: looked at
+    control.step(5.1, 0.1, ("somewhere",), set())  # an insertion anywhere in the network: looked at
+    assert looked == [5.0, 5.1]

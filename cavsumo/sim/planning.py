@@ -179,6 +179,7 @@ class Planner:
                 continue
             self.restarts += restarted
             r.planned = None
+            r.kept = None
             r.slots_lost += 1
             r.requeued = t
             self.slots_lost += 1
@@ -404,7 +405,7 @@ class Planner:
                 # would have it stop where it stands: it takes the free plan from here, below)
                 lead = self.tracker.leader(r)
                 if lead is not None and lead.phase == APPROACH and lead.trajectory is not None:
-                    r.kept = (t, r.travelled, r.speed, lead.trajectory, lead.traj_x0)
+                    r.kept = (t, r.travelled, r.speed, lead.trajectory, lead.traj_x0, r.trajectory)
                 return r.trajectory
             self.rear_end_unresolved += 1
             # the search is costly: not every step of a hold, and not behind a CAV that lost its slot
@@ -576,14 +577,15 @@ class Planner:
     def _still_kept(self, r: Tracked, t: float) -> bool:
         """Whether r's tracking re-plan can wait: its last one kept its plan because no plan to its
         slot keeps the distance behind its leader's plan, less than KEPT_RETRY_S ago, and nothing
-        that re-plan rests on has changed (the leader's plan, r's position and speed). A CAV held
+        that re-plan rests on has changed (r's plan, the leader's plan, r's position and speed). A CAV held
         behind a queue would otherwise search the leader's shadow for a join every step (above
         capacity most of the loop's time) to the same end. A slot it can no longer reach ends the
         wait at once: the re-plan then finds it lost (`_trajectory`)."""
-        at, x, v, path, x0 = r.kept
+        at, x, v, path, x0, own = r.kept
         lead = self.tracker.leader(r)
         if (
-            t >= at + KEPT_RETRY_S
+            t >= at + KEPT_RETRY_S - 1e-9
+            or r.trajectory is not own  # a new plan since (a decision, a new slot)
             or lead is None
             or lead.trajectory is not path
             or lead.traj_x0 != x0

@@ -66,7 +66,7 @@ class Tracked:
     restart_vc: float = 0.0  # > 0: lost its slot too close to the line to reach vc; planned to this speed there
     lane_change_mode: int | None = None  # SUMO's before the zone locked its lane (None: not locked)
     # its last re-plan kept its plan (none to its slot keeps the distance behind its leader's plan):
-    # (when, its distance and speed then, its leader's plan and that plan's start); None: not so
+    # (when, its distance and speed then, its leader's plan and that plan's start, its own plan); None: not so
     kept: tuple | None = None
 
     @property

@@ -113,6 +113,21 @@ def test_an_infinite_arrival_is_planned_to_the_earliest(runner):
     assert traj.end == pytest.approx(lo)
 
 
+def _standing_pair(runner, t, *, lead_plan=None, lead_arrival=None):
+    """A CAV standing 50 m before the line, planned from `t` to cross 8 s later (or on `lead_plan`,
+    arriving at `lead_arrival`), and one standing 8 m behind it: the tracker's only CAVs."""
+    lead = _cav(runner, "lead", travelled=200.0, speed=0.0)
+    lead.trajectory = lead_plan or runner.controller.plan(
+        t0=t, distance=50.0, speed=0.0, arrival_time=t + 8.0, final_speed=lead.line_speed, limits=lead.limits
+    )
+    lead.traj_x0 = lead.travelled
+    lead.planned = lead.trajectory.end if lead_arrival is None else lead_arrival
+    f = _cav(runner, "f", travelled=192.0, speed=0.0)
+    runner.tracker.active = {"lead": lead, "f": f}
+    runner.tracker.lane_queue = {0: ["lead", "f"]}
+    return lead, f
+
+
 def test_a_plan_kept_behind_an_unchanged_leader_plan_is_not_re_solved_every_step(runner):
     """A CAV held off its plan whose re-plan found no plan to its slot that keeps the distance
     behind its leader's plan keeps that plan; for KEPT_RETRY_S it is not re-solved again while
@@ -122,14 +137,7 @@ def test_a_plan_kept_behind_an_unchanged_leader_plan_is_not_re_solved_every_step
     from cavsumo.sim.planning import KEPT_RETRY_S
 
     t = 10.0
-    lead = _cav(runner, "lead", travelled=200.0, speed=0.0)  # standing 50 m before the line
-    lead.trajectory = runner.controller.plan(
-        t0=t, distance=50.0, speed=0.0, arrival_time=t + 8.0, final_speed=lead.line_speed, limits=lead.limits
-    )
-    lead.traj_x0, lead.planned = lead.travelled, lead.trajectory.end
-    f = _cav(runner, "f", travelled=192.0, speed=0.0)  # standing behind it
-    runner.tracker.active = {"lead": lead, "f": f}
-    runner.tracker.lane_queue = {0: ["lead", "f"]}
+    lead, f = _standing_pair(runner, t)
     planner = runner.planner
     a = lead.planned + 0.5  # no plan to this time keeps the distance behind the leader
     planner._retarget(f, t, a)
@@ -179,14 +187,7 @@ def test_a_cav_ahead_of_its_plan_is_planned_from_where_it_is_not_kept_on_the_old
     is: the old plan would have it stand where it already is (Ingolstadt DR, 900 veh/h, seed 2: it
     was told to stop at once from 4.8 m/s, and the CAV behind hit it)."""
     t = 10.0
-    lead = _cav(runner, "lead", travelled=200.0, speed=0.0)
-    lead.trajectory = runner.controller.plan(
-        t0=t, distance=50.0, speed=0.0, arrival_time=t + 8.0, final_speed=lead.line_speed, limits=lead.limits
-    )
-    lead.traj_x0, lead.planned = lead.travelled, lead.trajectory.end
-    f = _cav(runner, "f", travelled=192.0, speed=0.0)
-    runner.tracker.active = {"lead": lead, "f": f}
-    runner.tracker.lane_queue = {0: ["lead", "f"]}
+    lead, f = _standing_pair(runner, t)
     planner = runner.planner
     a = lead.planned + 0.5
     planner._retarget(f, t, a)
@@ -209,12 +210,8 @@ def test_the_loop_skips_the_tracking_re_plan_of_a_kept_plan_and_makes_it_later(r
     from cavsumo.sim.planning import KEPT_RETRY_S, TRACKING_TOL_M
 
     t = 10.0
-    lead = _cav(runner, "lead", travelled=200.0, speed=0.0)
-    lead.trajectory = constant_speed(t0=t, speed=0.0)  # it stands, on its plan (not re-planned itself)
-    lead.traj_x0, lead.planned = lead.travelled, t + 30.0
-    f = _cav(runner, "f", travelled=192.0, speed=0.0)
-    runner.tracker.active = {"lead": lead, "f": f}
-    runner.tracker.lane_queue = {0: ["lead", "f"]}
+    # the leader stands, on its plan (not re-planned itself)
+    lead, f = _standing_pair(runner, t, lead_plan=constant_speed(t0=t, speed=0.0), lead_arrival=t + 30.0)
     runner.tracker.exiting = {}
     planner = runner.planner
     a = t + 8.0  # a plan to it would run into the standing leader

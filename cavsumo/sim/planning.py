@@ -337,6 +337,12 @@ class Planner:
         )
         return lo, hi
 
+    def _reachable(self, r: Tracked, t: float, a: float) -> bool:
+        """Whether arrival `a` is in r's window from its current state, within LATE_TOL_S (else a
+        plan kept to it has lost its slot)."""
+        lo, hi = self.window(r, t)
+        return lo - LATE_TOL_S <= a <= hi + LATE_TOL_S
+
     def _earliest_behind(self, r: Tracked, a: float, kw: dict) -> float:
         """The first arrival after `a` (on a 0.5 s grid, up to 10 s later and the latest feasible)
         with a plan that keeps the distance behind the leader; `a` itself when there is none.
@@ -416,8 +422,7 @@ class Planner:
             return exc.free
         except InfeasibleError:
             if same:  # millimetres of tracking error off a plan at its earliest: keep following it
-                lo, hi = self.window(r, t)
-                if not lo - LATE_TOL_S <= a <= hi + LATE_TOL_S and self.safety.was_cut(r.vid):
+                if not self._reachable(r, t, a) and self.safety.was_cut(r.vid):
                     self.late.add(r.vid)  # more than that, after a cut: it lost its slot
                 return r.trajectory
             self.infeasible_plans += 1
@@ -595,8 +600,7 @@ class Planner:
         ):
             r.kept = None
             return False
-        lo, hi = self.window(r, t)
-        return lo - LATE_TOL_S <= r.planned <= hi + LATE_TOL_S
+        return self._reachable(r, t, r.planned)
 
     def _background_floor(self, r: Tracked, t: float) -> float:
         bg = self.background

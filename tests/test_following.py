@@ -156,3 +156,35 @@ def test_the_check_at_the_last_failing_point_agrees_with_the_whole_grid():
             bound.hint = k
             assert bound.holds(plan) == whole
     assert seen[True] > 0 and seen[False] > 0  # both answers were checked
+
+
+def test_a_dead_end_rejects_only_plans_the_grid_rejects():
+    """`_Bound.dead_end`: no plan from the start state that ends past it keeps the limits (the join
+    search skips those candidates unsolved); checked on random followers, leaders and join times,
+    where it finds dead ends and where it does not."""
+    from cavsumo.control.following import _Bound
+
+    lead = _leader()
+    rng = np.random.default_rng(3)
+    pruned = kept = 0
+    for _ in range(150):
+        t0 = float(rng.uniform(0.0, 30.0))
+        speed = float(rng.uniform(0.0, 15.0))
+        path = LeaderPath(offset=float(rng.uniform(-10.0, 40.0)) - lead.position(t0), path=lead)
+        arrival = float(rng.uniform(t0 + 5.0, 75.0))
+        bound = _Bound(path, SPACING, 3.0, t0, arrival)
+        dead = bound.dead_end(speed)
+        for t1 in np.linspace(t0 + 0.5, arrival, 12):
+            for x1 in (5.0, 30.0, 80.0):
+                try:
+                    arc = energy_optimal(
+                        t0=t0, distance=x1, speed=speed, arrival_time=float(t1), final_speed=3.0, limits=LIM
+                    )
+                except InfeasibleError:
+                    continue
+                if arc.end >= dead:
+                    pruned += 1
+                    assert not bound.holds(arc), (t0, speed, t1, x1)
+                else:
+                    kept += 1
+    assert pruned > 50 and kept > 50

@@ -40,6 +40,7 @@ TOL_M = 0.01  # positions closer than this to the constraint still count as sati
 LAG_S = 0.2  # the leader's stopping point is taken this much earlier (covers one step of up to 0.2 s)
 JOIN_TOL_M = 0.05  # a follower this little ahead of the shadow (tracking noise) may still join it
 GRACE_S = 2.0  # a plan may take this long to remove a violation it starts with
+DEAD_END_SLACK_M = 1e-6  # `_Bound.dead_end` is sure only this far beyond rounding
 
 
 class RearEndInfeasible(InfeasibleError):
@@ -133,6 +134,25 @@ class _Bound:
             return True
         self.hint = int(np.argmax(viol - allow))
         return False
+
+    def dead_end(self, v0: float) -> float:
+        """The first grid time from which no plan starting at the grid's start at position 0 and
+        speed v0 keeps both limits, whatever it does (inf: none such): no plan brakes harder than
+        the bound's `brake` nor backs up, so it is at least as far as full braking takes it, and
+        its stopping point (x + v^2 / 2b) never comes nearer than v0^2 / 2b. A join search skips
+        the candidates `holds` would reject there (the same result, without their solves)."""
+        ts, b = self.ts, self.brake
+        stop0 = v0 * v0 / (2 * b)
+        v_first = max(0.0 - float(self.pos_cap[0]), stop0 - float(self.stop_cap[0]))  # `holds`' viol[0]
+        if not v_first == v_first:
+            return math.inf
+        v_first = max(v_first, 0.0)
+        kept = min(v_first, JOIN_TOL_M)
+        allow = TOL_M + kept + (v_first - kept) * np.minimum(np.maximum(1.0 - (ts - ts[0]) / GRACE_S, 0.0), 1.0)
+        tau = np.minimum(ts - ts[0], v0 / b)
+        least = np.maximum(v0 * tau - 0.5 * b * tau * tau - self.pos_cap, stop0 - self.stop_cap)
+        dead = np.flatnonzero(least > allow + DEAD_END_SLACK_M)
+        return float(ts[dead[0]]) if len(dead) else math.inf
 
     def _fails_at(self, plan: Trajectory, k: int) -> bool:
         """Whether `plan` breaks a limit at grid point k > 0 (False when unsure: a NaN)."""
@@ -234,6 +254,9 @@ def follow_plan(
     bound = check if same_grid else _Bound(leader, spacing, brake, t0, arrival_time)
 
     tried: dict[float, tuple[float, Trajectory] | None] = {}
+    # a join ending past this breaks the limits whatever its arc (a plan may end a hair before its
+    # arrival time: its last grid point is then one earlier)
+    dead = bound.dead_end(speed) + 1e-5
 
     def join(t1: float) -> tuple[float, Trajectory] | None:
         """Energy and plan of joining the shadow at t1 (None: no such arc keeps the distance);
@@ -243,6 +266,8 @@ def follow_plan(
         return tried[t1]
 
     def _join(t1: float) -> tuple[float, Trajectory] | None:
+        if t1 >= dead:
+            return None
         x1 = leader.offset + lead.position(t1 - tau) - spacing
         v1 = lead.velocity(t1 - tau)
         if x1 < -JOIN_TOL_M or not limits.v_min - 1e-6 <= v1 <= limits.v_max + 1e-6:

@@ -142,6 +142,7 @@ class _Bound:
         its stopping point (x + v^2 / 2b) never comes nearer than v0^2 / 2b. A join search skips
         the candidates `holds` would reject there (the same result, without their solves)."""
         ts, b = self.ts, self.brake
+        v0 = max(v0, 0.0)  # as the plans start (energy_optimal)
         stop0 = v0 * v0 / (2 * b)
         v_first = max(0.0 - float(self.pos_cap[0]), stop0 - float(self.stop_cap[0]))  # `holds`' viol[0]
         if not v_first == v_first:

@@ -29,6 +29,14 @@ def piece_energy(u: float, j: float, h: float) -> float:
     return h * (u * u + h * (u * j + h * j * j / 3))
 
 
+def least_energy(distance: float, speed: float, final_speed: float, duration: float) -> float:
+    """``int u^2 dt`` of the unconstrained optimum from (0, speed) to (distance, final_speed) in
+    `duration` > 0 (docs/controllers.md "The unconstrained optimum"): no plan between those states
+    takes less, whatever its bounds."""
+    L, v0, vc, T = distance, speed, final_speed, duration
+    return 4.0 * (3.0 * L * L - 3.0 * L * T * (v0 + vc) + T * T * (v0 * v0 + v0 * vc + vc * vc)) / T**3
+
+
 def braking(v0: float, v1: float, decel: float) -> tuple[float, float]:
     """Time and distance to brake from v0 down to v1 at `decel` > 0 (a CAV above v_max)."""
     return (v0 - v1) / decel, (v0 * v0 - v1 * v1) / (2.0 * decel)

@@ -258,6 +258,19 @@ def test_random_feasible_cases():
             assert max(piece_jumps(tr), default=0.0) < 1e-6, (L, v0, vc, T, lim)
 
 
+def test_no_bounded_plan_takes_less_than_the_unconstrained_optimum():
+    # the join search's energy floor (cavsumo.control.following): kinematics.least_energy
+    from cavsumo import kinematics
+
+    rng = random.Random(8)
+    for _ in range(300):
+        L, v0, vc, T, lim = random_case(rng)
+        if T <= 0:
+            continue
+        tr = plan(L, v0, vc, T, lim)
+        assert kinematics.least_energy(L, v0, vc, T) <= tr.energy() * (1 + 1e-9) + 1e-12
+
+
 def test_energy_decreases_away_from_sigma_hat():
     # more time (up to the unconstrained optimum's) never costs more energy near sigma-hat
     sh, _ = window(250.0, 10.0, 10.0, LIM)

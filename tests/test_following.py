@@ -188,3 +188,51 @@ def test_a_dead_end_rejects_only_plans_the_grid_rejects():
                 else:
                     kept += 1
     assert pruned > 50 and kept > 50
+
+
+def test_the_join_search_shortcuts_pick_what_the_whole_search_picks(monkeypatch):
+    """The join search skips candidates past a dead end and candidates whose energy floor cannot
+    beat the best join found: it picks the very plan the whole search picks, and raises where that
+    raises (random followers behind a leader that stops; the shortcuts switched off for the
+    reference)."""
+    import math
+
+    from cavsumo.control import following
+
+    lead = _leader()
+    rng = np.random.default_rng(11)
+    cases = []
+    for _ in range(80):
+        t0 = float(rng.uniform(0.0, 6.0))
+        dist = float(rng.uniform(230.0, 300.0))
+        cases.append(
+            dict(
+                t0=t0,
+                distance=dist,
+                speed=float(rng.uniform(8.0, 15.0)),
+                arrival_time=60.0 + float(rng.uniform(0.3, 15.0)),
+                final_speed=VC,
+                limits=LIM,
+                leader=LeaderPath(offset=dist - 250.0 + float(rng.uniform(-25.0, 0.0)), path=lead),
+                spacing=SPACING,
+            )
+        )
+
+    def outcomes():
+        out = []
+        for kw in cases:
+            try:
+                plan = follow_plan(energy_optimal, **kw)
+                out.append((plan.following, plan.times, plan.x, plan.v, plan.u, plan.jerk))
+            except RearEndInfeasible:
+                out.append("rear-end")
+            except InfeasibleError:
+                out.append("infeasible")
+        return out
+
+    fast = outcomes()
+    monkeypatch.setattr(following._Bound, "dead_end", lambda self, v0: math.inf)
+    monkeypatch.setattr(following, "JOIN_ENERGY_RTOL", math.inf)
+    assert outcomes() == fast
+    joins = sum(1 for o in fast if isinstance(o, tuple) and o[0])
+    assert joins >= 10 and fast.count("rear-end") >= 5, (joins, fast.count("rear-end"))

@@ -58,7 +58,7 @@ def energy_unconstrained(*, distance: float, speed: float, duration: float, fina
     L, v0, vc, T = float(distance), float(speed), float(final_speed), float(duration)
     if not T > 0:
         raise ValueError(f"duration must be > 0, got {T}")
-    return 2.0 * (3.0 * L * L - 3.0 * L * T * (v0 + vc) + T * T * (v0 * v0 + v0 * vc + vc * vc)) / T**3
+    return 0.5 * kinematics.least_energy(L, v0, vc, T)
 
 
 def unconstrained_coefficients(

@@ -41,6 +41,7 @@ LAG_S = 0.2  # the leader's stopping point is taken this much earlier (covers on
 JOIN_TOL_M = 0.05  # a follower this little ahead of the shadow (tracking noise) may still join it
 GRACE_S = 2.0  # a plan may take this long to remove a violation it starts with
 DEAD_END_SLACK_M = 1e-6  # `_Bound.dead_end` is sure only this far beyond rounding
+JOIN_ENERGY_RTOL = 1e-4  # a join's energy floor must pass the best by this much (plans clamped onto a bound)
 
 
 class RearEndInfeasible(InfeasibleError):
@@ -254,59 +255,72 @@ def follow_plan(
     same_grid = free.t0 == t0 and free_end == max(arrival_time, t0)
     bound = check if same_grid else _Bound(leader, spacing, brake, t0, arrival_time)
 
+    # each candidate is solved once (the finer searches revisit coarse ones); None: no join there
+    # that keeps the distance, or none that could be the least
     tried: dict[float, tuple[float, Trajectory] | None] = {}
     # a join ending past this breaks the limits whatever its arc (a plan may end a hair before its
     # arrival time: its last grid point is then one earlier)
     dead = bound.dead_end(speed) + 1e-5
+    least = math.inf  # the least energy of a join found so far
 
-    def join(t1: float) -> tuple[float, Trajectory] | None:
-        """Energy and plan of joining the shadow at t1 (None: no such arc keeps the distance);
-        each candidate time is tried once (the finer searches revisit coarse ones)."""
-        if t1 not in tried:
-            tried[t1] = _join(t1)
-        return tried[t1]
-
-    def _join(t1: float) -> tuple[float, Trajectory] | None:
+    def target(t1: float) -> tuple[float, float, list[Piece]] | None:
+        """Where and how fast the shadow is at t1, and its pieces on to the stop line (None: no join there)."""
         if t1 >= dead:
             return None
         x1 = leader.offset + lead.position(t1 - tau) - spacing
         v1 = lead.velocity(t1 - tau)
         if x1 < -JOIN_TOL_M or not limits.v_min - 1e-6 <= v1 <= limits.v_max + 1e-6:
             return None
+        return max(x1, 0.0), min(max(v1, limits.v_min), limits.v_max), _cut(lead, t1 - tau, s_star)
+
+    def floor(t1: float, x1: float, v1: float, shadow: list[Piece]) -> float:
+        """No join at t1 takes less energy: no arc takes less than the unconstrained optimum."""
+        e = kinematics.least_energy(x1, max(speed, 0.0), v1, t1 - t0)
+        return e + sum(kinematics.piece_energy(u, j, h) for h, u, j in shadow)
+
+    def join(t1: float, x1: float, v1: float, shadow: list[Piece]) -> tuple[float, Trajectory] | None:
+        """Energy and plan of joining the shadow at t1 (None: no arc there keeps the distance)."""
         try:
-            arc = plan(
-                t0=t0,
-                distance=max(x1, 0.0),
-                speed=speed,
-                arrival_time=t1,
-                final_speed=min(max(v1, limits.v_min), limits.v_max),
-                limits=limits,
-            )
+            arc = plan(t0=t0, distance=x1, speed=speed, arrival_time=t1, final_speed=v1, limits=limits)
         except InfeasibleError:
             return None
         if not bound.holds(arc):
             return None
-        pieces = [(h, u, j) for h, u, j in zip(np.diff(arc.times), arc.u, arc.jerk)] + _cut(lead, t1 - tau, s_star)
+        pieces = [(h, u, j) for h, u, j in zip(np.diff(arc.times), arc.u, arc.jerk)] + shadow
         joined = from_pieces(t0, speed, pieces, arrival_time, following=True)
         return joined.energy(), joined
 
+    def found_on(times: np.ndarray) -> list[tuple[float, tuple[float, Trajectory]]]:
+        """The joins at `times` that could be the least, in time order (what the search picks from:
+        the first of the least). They are solved in the order of their energy floors, and one whose
+        floor passes the least energy found is not solved: it would lose."""
+        nonlocal least
+        todo = []
+        for t1 in map(float, times):
+            if t1 not in tried:
+                aim = target(t1)
+                if aim is None:
+                    tried[t1] = None
+                else:
+                    todo.append((floor(t1, *aim), t1, aim))
+        for e_floor, t1, aim in sorted(todo, key=lambda c: c[0]):
+            joined = join(t1, *aim) if e_floor <= least * (1.0 + JOIN_ENERGY_RTOL) + 1e-9 else None
+            tried[t1] = joined
+            if joined is not None:
+                least = min(least, joined[0])
+        return [(t1, tried[t1]) for t1 in map(float, times) if tried[t1] is not None]
+
     # coarse candidates first, then finer ones around the best
-    coarse = [float(t) for t in np.arange(first, arrival_time - 1e-6, JOIN_COARSE_S)]
-    found = [(t1, j) for t1 in coarse if (j := join(t1)) is not None]
+    found = found_on(np.arange(first, arrival_time - 1e-6, JOIN_COARSE_S))
     if not found:  # a join may only exist between the coarse candidates
-        found = [
-            (float(t1), j)
-            for t1 in np.arange(first, arrival_time - 1e-6, JOIN_STEP_S)
-            if (j := join(float(t1))) is not None
-        ]
+        found = found_on(np.arange(first, arrival_time - 1e-6, JOIN_STEP_S))
     best = None
     if found:
         t_best, best = min(found, key=lambda tj: tj[1][0])
-        for t1 in np.arange(
-            max(first, t_best - JOIN_COARSE_S), min(t_best + JOIN_COARSE_S, arrival_time - 1e-6), JOIN_STEP_S
+        for _, j in found_on(
+            np.arange(max(first, t_best - JOIN_COARSE_S), min(t_best + JOIN_COARSE_S, arrival_time - 1e-6), JOIN_STEP_S)
         ):
-            j = join(float(t1))
-            if j is not None and j[0] < best[0]:
+            if j[0] < best[0]:
                 best = j
     if best is None:
         raise RearEndInfeasible(

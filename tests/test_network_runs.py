@@ -80,6 +80,19 @@ def test_every_accepted_junction_coordinated_for_600_s_without_a_collision(tmp_p
     assert checked > 100
 
 
+def test_a_cav_does_not_enter_behind_traffic_that_could_stop_it_in_the_junction(tmp_path):
+    """SUMO's square far above capacity (exact, 900 veh/h per origin, seed 2): a slow CAV entered
+    A0 behind one crossing at 2 m/s, which stopped 13 m on; it stood in the junction and a foe
+    already committed at its crossing speed hit it (t = 76.8 s). A CAV now enters only if the
+    vehicle ahead past the junction, braking fully from then on, leaves room for its body."""
+    net = NetworkConfig(net=str(sumo_net("square")), junctions=("all",))
+    sc = Scenario(run=RunConfig(duration_s=80.0, seed=2), network=net)
+    sc = sc.replace(strategy=PluginConfig("exact", PARAMS["exact"]), demand__rate=900.0)
+    s = run_scenario(sc, out_dir=tmp_path / "run").summary
+    assert s["status"] == "complete" and s["collisions"] == 0
+    assert s["junctions_controlled"] == 4 and s["slots_lost"] > 50  # far above capacity: CAVs are held
+
+
 def test_the_same_seed_gives_the_same_network_run(tmp_path):
     a = run_scenario(_scenario("dr", junctions=("0/0", "0/1", "1/1"), duration=120.0), out_dir=tmp_path / "a")
     b = run_scenario(_scenario("dr", junctions=("0/0", "0/1", "1/1"), duration=120.0), out_dir=tmp_path / "b")

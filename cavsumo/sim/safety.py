@@ -3,7 +3,7 @@ gaps it watches (docs/controllers.md "The last line of defence").
 
 Every speed goes through `safe_speed`: a CAV may never go faster than lets it stop behind
 whatever is ahead on its route if that one brakes fully, and it does not enter the junction
-while a standing queue leaves no room behind it past the junction (a network run's spillback
+while the traffic ahead past it, braking fully, could leave no room behind it (a network run's spillback
 from a downstream junction: "don't block the box"). With a sound plan it never cuts;
 each cut is counted (`interventions`). The rear-end gaps of same-lane CAVs are compared with
 a time-gap barrier (the CBF-QP's, or 1.8 s for other controllers) and their minimum kept.
@@ -25,7 +25,6 @@ BARRIER_TOL_M = 0.05
 SAFETY_MARGIN_M = 0.05
 SAFETY_LOOKAHEAD_M = 200.0
 SAFETY_LOG_MAX = 1000  # cuts kept in the record (all are counted)
-STANDING_MPS = 0.5  # a vehicle ahead slower than this past the junction is a standing queue
 STOP_SLACK_M = 0.5  # a stop target this much inside the braking distance is still taken (SUMO brakes harder)
 
 
@@ -48,7 +47,7 @@ class SafetyMonitor:
         self.mixed = setup.sc.demand.background_share > 0
         self.lead_scale = math.sqrt(-veh.a_min / emergency_brake(veh))
         self._brake = -veh.a_min  # full braking (m/s^2)
-        self._room = veh.length_m + veh.min_gap_m  # a body and its gap behind a standing queue
+        self._room = veh.length_m + veh.min_gap_m  # a body and its gap behind a queue past the junction
         # lanes from which a CAV reaches a lane split inside its zone: (split, distance to it, sure)
         self.split_lanes: dict[str, list[tuple[LaneSplit, float, bool]]] = {}
         for zone in setup.zones.values():
@@ -100,8 +99,8 @@ class SafetyMonitor:
         Before the junction (`to_line`: its distance to the stop line, `path_length`: its path
         through the junction, `crossing_speed`: its speed there, `lane_leader`: bumper gap and
         speed of the CAV ahead from its lane, now in the junction) a CAV does not enter when it
-        could not clear the junction (a standing queue leaves no room past it) or the planner holds
-        it (`hold`: a foe of its path slowed down in the junction, or it or a CAV ahead on its lane
+        could not clear the junction (the vehicle ahead past it, braking fully, would leave no room)
+        or the planner holds it (`hold`: a foe of its path slowed down in the junction, or it or a CAV ahead on its lane
         lost its slot and waits to be sequenced again). It
         stops at its hold point, where it can still reach the crossing speed by the line, or else
         at the line; the planner then sequences it again. A CAV `following` (no plan to keep: it
@@ -117,7 +116,7 @@ class SafetyMonitor:
         if alone and (to_line is None or not (gap > to_line and gap - to_line - path_length < self._room)):
             # the common case, without reading the leader's speed: `wanted` is safe even behind a
             # standing leader (no faster one lowers the bound below), and the leader cannot be a
-            # standing queue past the junction that holds it (`_hold`'s test, the same arithmetic)
+            # queue past the junction that holds it (`_hold`'s test with the leader standing: the bound)
             c = gap - speed * dt / 2
             if c > 0.0 and wanted <= -b * dt / 2 + math.sqrt((b * dt / 2) ** 2 + 2 * b * c) + 1e-9:
                 return wanted
@@ -217,16 +216,17 @@ class SafetyMonitor:
         hold: bool,
     ) -> float | None:
         """Where a CAV before the junction must stop (distance ahead) because it could not clear the
-        junction (a standing queue leaves no room past it) or the planner holds it, or None. Traffic
-        ahead that is merely slower does not hold it: a CAV it slows down in the junction is
+        junction (the vehicle ahead past it, braking fully, would leave no room) or the planner holds
+        it, or None. Traffic ahead that is merely slower does not hold it: a CAV it slows down in the junction is
         scheduled from where it is, and holds the CAVs whose paths it blocks (cavsumo/sim/planning.py)."""
         veh = self.setup.sc.vehicle
-        # a standing vehicle ahead past the stop line, with no room for the CAV's body behind it
+        # a vehicle ahead past the stop line that, braking fully from now on (as a CAV may: SUMO's
+        # emergency rate for an uncontrolled one, `_as_braking`), would stop leaving no room for the
+        # CAV's body behind it: a CAV that entered could be stopped in the junction, in its foes' way
         blocked = (
-            v_lead < STANDING_MPS
-            and math.isfinite(gap)
+            math.isfinite(gap)
             and gap > to_line
-            and gap - to_line - path_length < veh.length_m + veh.min_gap_m
+            and gap + v_lead * v_lead / (2 * b) - to_line - path_length < veh.length_m + veh.min_gap_m
         )
         if blocked:
             self.blocked.add(vid)  # the planner waits for the exit to clear before it plans it again

@@ -17,7 +17,7 @@ from cavsumo.demand.poisson import emergency_brake
 from cavsumo.network.zones import LaneSplit
 from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
-from cavsumo.sim.records import SafetyCut, hold_distance
+from cavsumo.sim.records import SLOWED_MPS, SafetyCut, hold_distance
 from cavsumo.sim.tracker import ZoneTracker
 
 BARRIER_TOL_M = 0.05
@@ -25,6 +25,7 @@ BARRIER_TOL_M = 0.05
 SAFETY_MARGIN_M = 0.05
 SAFETY_LOOKAHEAD_M = 200.0
 SAFETY_LOG_MAX = 1000  # cuts kept in the record (all are counted)
+STANDING_MPS = 0.5  # a vehicle ahead slower than this past the junction stands (whatever the crossing speed)
 STOP_SLACK_M = 0.5  # a stop target this much inside the braking distance is still taken (SUMO brakes harder)
 
 
@@ -220,11 +221,13 @@ class SafetyMonitor:
         it, or None. Traffic ahead that is merely slower does not hold it: a CAV it slows down in the junction is
         scheduled from where it is, and holds the CAVs whose paths it blocks (cavsumo/sim/planning.py)."""
         veh = self.setup.sc.vehicle
-        # a vehicle ahead past the stop line that, braking fully from now on (as a CAV may: SUMO's
-        # emergency rate for an uncontrolled one, `_as_braking`), would stop leaving no room for the
-        # CAV's body behind it: a CAV that entered could be stopped in the junction, in its foes' way
+        # a vehicle ahead past the stop line, standing or slowed below the CAV's crossing speed (by
+        # traffic further on), that braking fully from now on (as a CAV may; SUMO's emergency rate
+        # for an uncontrolled one, `_as_braking`) would stop leaving no room for the CAV's body
+        # behind it: a CAV that entered could be stopped in the junction, in its foes' way
         blocked = (
-            math.isfinite(gap)
+            v_lead < max(crossing_speed - SLOWED_MPS, STANDING_MPS)
+            and math.isfinite(gap)
             and gap > to_line
             and gap + v_lead * v_lead / (2 * b) - to_line - path_length < veh.length_m + veh.min_gap_m
         )

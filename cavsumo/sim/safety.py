@@ -3,9 +3,9 @@ gaps it watches (docs/controllers.md "The last line of defence").
 
 Every speed goes through `safe_speed`: a CAV may never go faster than lets it stop behind
 whatever is ahead on its route if that one brakes fully, and it does not enter the junction
-while the traffic ahead past it, braking fully, could leave no room behind it (a network run's spillback
-from a downstream junction: "don't block the box"). With a sound plan it never cuts;
-each cut is counted (`interventions`). The rear-end gaps of same-lane CAVs are compared with
+while the vehicle ahead past it stands, or is slowed and braking fully could stop, leaving no room
+behind it (a network run's spillback from a downstream junction: "don't block the box"). With a
+sound plan it never cuts; each cut is counted (`interventions`). The rear-end gaps of same-lane CAVs are compared with
 a time-gap barrier (the CBF-QP's, or 1.8 s for other controllers) and their minimum kept.
 """
 
@@ -100,9 +100,10 @@ class SafetyMonitor:
         Before the junction (`to_line`: its distance to the stop line, `path_length`: its path
         through the junction, `crossing_speed`: its speed there, `lane_leader`: bumper gap and
         speed of the CAV ahead from its lane, now in the junction) a CAV does not enter when it
-        could not clear the junction (the vehicle ahead past it, braking fully, would leave no room)
-        or the planner holds it (`hold`: a foe of its path slowed down in the junction, or it or a CAV ahead on its lane
-        lost its slot and waits to be sequenced again). It
+        could not clear the junction (the vehicle ahead past it stands, or is slowed and braking
+        fully would stop, leaving no room) or the planner holds it (`hold`: a foe of its path slowed
+        down in the junction, or it or a CAV ahead on its lane lost its slot and waits to be
+        sequenced again). It
         stops at its hold point, where it can still reach the crossing speed by the line, or else
         at the line; the planner then sequences it again. A CAV `following` (no plan to keep: it
         waits behind one that lost its slot) just drives up to what is ahead: not an intervention."""
@@ -217,9 +218,10 @@ class SafetyMonitor:
         hold: bool,
     ) -> float | None:
         """Where a CAV before the junction must stop (distance ahead) because it could not clear the
-        junction (the vehicle ahead past it, braking fully, would leave no room) or the planner holds
-        it, or None. Traffic ahead that is merely slower does not hold it: a CAV it slows down in the junction is
-        scheduled from where it is, and holds the CAVs whose paths it blocks (cavsumo/sim/planning.py)."""
+        junction (the vehicle ahead past it stands, or is slowed and braking fully would stop, leaving
+        no room) or the planner holds it, or None. Traffic ahead that is merely slower with room to
+        spare does not hold it: a CAV it slows down in the junction is scheduled from where it is,
+        and holds the CAVs whose paths it blocks (cavsumo/sim/planning.py)."""
         veh = self.setup.sc.vehicle
         # a vehicle ahead past the stop line, standing or slowed below the CAV's crossing speed (by
         # traffic further on), that braking fully from now on (as a CAV may; SUMO's emergency rate

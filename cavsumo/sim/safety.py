@@ -231,7 +231,7 @@ class SafetyMonitor:
             v_lead < max(crossing_speed - SLOWED_MPS, STANDING_MPS)
             and math.isfinite(gap)
             and gap > to_line
-            and gap + v_lead * v_lead / (2 * b) - to_line - path_length < veh.length_m + veh.min_gap_m
+            and gap + v_lead * v_lead / (2 * b) - to_line - path_length < self._room
         )
         if blocked:
             self.blocked.add(vid)  # the planner waits for the exit to clear before it plans it again

@@ -111,3 +111,28 @@ def test_bench_sweep_times_forked_and_fresh_members(tmp_path, capsys):
         assert fig[key] > 0
     assert fig["speedup"] == pytest.approx(fig["workers_1_s"] / fig["workers_2_s"])
     assert fig["fork_speedup"] == pytest.approx(fig["workers_1_fresh_s"] / fig["workers_1_s"])
+
+
+@pytest.mark.sumo
+def test_libsumo_from_cpp_reads_what_the_python_module_reads():
+    """benchmarks/libsumo_from_cpp.py: its C++ library, linked against the wheel's libsumo, reads the
+    same speeds, odometers, fuel and leader gaps as libsumo's Python module in the same process."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    if shutil.which("g++") is None:
+        pytest.skip("g++ is not installed")
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "libsumo_from_cpp.py"
+    done = subprocess.run(
+        [sys.executable, str(script), "--duration", "160", "--every", "10"], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("machine: ")
+    seen = next(line for line in lines if line.startswith("vehicles read:"))
+    count, differ = (int(part.split(":")[1]) for part in seen.split(";"))
+    assert count > 0 and differ == 0
+    costs = [line for line in lines if "µs a vehicle" in line]
+    assert len(costs) == 4 and all(float(line.split(":")[1].split()[0]) > 0 for line in costs)

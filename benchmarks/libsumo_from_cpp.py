@@ -75,17 +75,15 @@ def build(tmp: Path) -> ctypes.CDLL:
     return lib
 
 
-def demand(tmp: Path, duration_s: float) -> tuple[Path, Path]:
-    """The network benchmark's signal-free grid6 and routes (a cavsumo run writes both)."""
-    from cavsumo.config import NetworkConfig, PluginConfig, RunConfig, Scenario, sumo_net
+def demand(tmp: Path, duration_s: float) -> tuple[Path, Path, float]:
+    """The network benchmark's signal-free grid6, its routes (a cavsumo run writes both) and step."""
+    from cavsumo.bench import network_scenario
+    from cavsumo.config import sumo_net
     from cavsumo.pipeline import run_scenario
 
-    sc = Scenario(
-        run=RunConfig(duration_s=duration_s, seed=1),
-        network=NetworkConfig(net=str(sumo_net("grid6")), junctions=("all",)),
-    ).replace(strategy=PluginConfig("dr"), demand__rate=300.0)
+    sc = network_scenario(net=sumo_net("grid6"), strategy="dr", rate=300.0, duration_s=duration_s)
     res = run_scenario(sc, out_dir=tmp / "run")
-    return res.out_dir / "net.xml", res.out_dir / "routes.rou.xml"
+    return res.out_dir / "net.xml", res.out_dir / "routes.rou.xml", sc.run.step_s
 
 
 def main() -> None:
@@ -100,16 +98,17 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         lib = build(tmp)
-        net, routes = demand(tmp, args.duration)
+        net, routes, step_s = demand(tmp, args.duration)
         (tmp / "bare").mkdir()
-        sumo.start(net=net, routes=routes, out_dir=tmp / "bare", step_s=0.1, seed=1, duration_s=args.duration)
+        sumo.start(net=net, routes=routes, out_dir=tmp / "bare", step_s=step_s, seed=1, duration_s=args.duration)
+        warmup = int(round(100.0 / step_s))
         V = sumo.vehicle
         cost = {"getters, python": 0.0, "getters, c++": 0.0, "getLeader, python": 0.0, "getLeader, c++": 0.0}
         seen = differ = 0
         try:
-            for k in range(int(round(args.duration / 0.1))):
+            for k in range(int(round(args.duration / step_s))):
                 sumo.step()
-                if k % args.every or k < 1000:
+                if k % args.every or k < warmup:
                     continue
                 ids = V.getIDList()
                 if not ids:

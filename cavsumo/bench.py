@@ -97,6 +97,15 @@ def overhead(*, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3
     return _emit(fig, out)
 
 
+def network_scenario(*, net: Path, strategy: str, rate: float, duration_s: float) -> Scenario:
+    """The network benchmark's run: every junction of `net` under `strategy`, `rate` veh/h per
+    fringe origin, seed 1 (also benchmarks/libsumo_from_cpp.py's demand)."""
+    from cavsumo.config import NetworkConfig, PluginConfig
+
+    sc = Scenario(run=RunConfig(duration_s=duration_s, seed=1), network=NetworkConfig(net=str(net), junctions=("all",)))
+    return sc.replace(strategy=PluginConfig(strategy), demand__rate=rate)
+
+
 def network(
     *,
     net: Path | None = None,
@@ -112,12 +121,10 @@ def network(
     The medians are over `repeat` runs in this process; the first run also loads the compiled
     kernels and builds the signal-free net (later runs copy it: cavsumo.network.osm.signal_free),
     so its total is reported on its own as `cavsumo_first_total_s`."""
-    from cavsumo.config import NetworkConfig, PluginConfig, sumo_net
+    from cavsumo.config import sumo_net
 
     net = Path(net) if net else sumo_net("grid6")
-    sc = Scenario(
-        run=RunConfig(duration_s=duration_s, seed=1), network=NetworkConfig(net=str(net), junctions=("all",))
-    ).replace(strategy=PluginConfig(strategy), demand__rate=rate)
+    sc = network_scenario(net=net, strategy=strategy, rate=rate, duration_s=duration_s)
     full, loop, bare, _, summary = _timed_runs(sc, repeat)
     fig = {
         "network": net.name,

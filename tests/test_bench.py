@@ -5,6 +5,10 @@ benchmarks, docs/measurements.md); their consistency is."""
 from __future__ import annotations
 
 import csv
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -117,11 +121,6 @@ def test_bench_sweep_times_forked_and_fresh_members(tmp_path, capsys):
 def test_libsumo_from_cpp_reads_what_the_python_module_reads():
     """benchmarks/libsumo_from_cpp.py: its C++ library, linked against the wheel's libsumo, reads the
     same speeds, odometers, fuel and leader gaps as libsumo's Python module in the same process."""
-    import shutil
-    import subprocess
-    import sys
-    from pathlib import Path
-
     if shutil.which("g++") is None:
         pytest.skip("g++ is not installed")
     script = Path(__file__).resolve().parent.parent / "benchmarks" / "libsumo_from_cpp.py"

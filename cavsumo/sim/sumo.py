@@ -12,12 +12,49 @@ from pathlib import Path
 import libsumo
 import sumo  # noqa: F401  (sets SUMO_HOME for the wheel's binaries)
 import sumolib
+from libsumo import _libsumo
 
 from cavsumo.checkpoints import checkpoint
 
-vehicle = libsumo.vehicle
-simulation = libsumo.simulation
-lane = libsumo.lane
+# The calls the step loop makes for every CAV and step. libsumo's Python wrappers for them only
+# pass their arguments on to libsumo's compiled functions (tests/test_sumo_layer.py checks that),
+# and that extra Python call cost 6 % of a network run's loop (docs/measurements.md "Network runs").
+HOT_CALLS = {
+    "vehicle": (
+        "getSpeed",
+        "getDistance",
+        "getFuelConsumption",
+        "setSpeed",
+        "getLaneID",
+        "getRoadID",
+        "getLanePosition",
+        "getRouteID",
+        "getDrivingDistance",
+    ),
+    "lane": ("getLastStepVehicleIDs",),
+    "simulation": ("getDepartedIDList", "getArrivedIDList", "getStartingTeleportIDList"),
+}
+
+
+class _Domain:
+    """A libsumo domain (libsumo.vehicle, ...) with its HOT_CALLS bound to libsumo's compiled
+    functions (the same calls, the same exceptions); every other attribute is libsumo's own."""
+
+    def __init__(self, name: str) -> None:
+        self._domain = getattr(libsumo, name)
+        for call in HOT_CALLS.get(name, ()):
+            setattr(self, call, getattr(_libsumo, f"{name}_{call}"))
+        if name == "vehicle":
+            # compiled too: ("", -1.0) when there is no leader, where libsumo's wrapper gives None
+            self.getLeader = _libsumo.vehicle_getLeader
+
+    def __getattr__(self, attr: str):
+        return getattr(self._domain, attr)
+
+
+vehicle = _Domain("vehicle")
+simulation = _Domain("simulation")
+lane = _Domain("lane")
 edge = libsumo.edge
 TraCIException = libsumo.TraCIException
 FatalTraCIError = libsumo.FatalTraCIError

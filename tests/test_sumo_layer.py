@@ -1,0 +1,61 @@
+"""The simulation layer's libsumo handles: the hot calls bound to libsumo's compiled functions
+behave as libsumo's own wrappers (cavsumo.sim.sumo.HOT_CALLS)."""
+
+from __future__ import annotations
+
+import inspect
+import re
+
+import libsumo
+import pytest
+
+from cavsumo.network.build import build_cross
+from cavsumo.sim import sumo
+
+
+@pytest.mark.parametrize("domain", sorted(sumo.HOT_CALLS))
+def test_libsumos_wrappers_of_the_hot_calls_only_pass_their_arguments_on(domain):
+    # if a libsumo release makes a wrapper do more, binding the compiled function would skip it
+    for call in sumo.HOT_CALLS[domain]:
+        body = [line.strip() for line in inspect.getsource(getattr(getattr(libsumo, domain), call)).splitlines()]
+        body = [line for line in body if line and not line.startswith(("@", "def "))]
+        assert len(body) == 1 and re.fullmatch(rf"return _libsumo\.{domain}_{call}\(.*\)", body[0]), (call, body)
+
+
+def test_the_bound_calls_read_and_set_what_libsumos_wrappers_do(tmp_path):
+    net = build_cross(lengths=(200.0,) * 4, out_dir=tmp_path)
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text(
+        '<routes><route id="we" edges="W_in E_out"/>'
+        '<vehicle id="a" route="we" depart="0" departSpeed="10"/>'
+        '<vehicle id="b" route="we" depart="2" departSpeed="10"/></routes>',
+        encoding="utf-8",
+    )
+    sumo.start(net=net, routes=routes, out_dir=tmp_path, step_s=0.1, seed=1, duration_s=60)
+    try:
+        departed = []
+        for _ in range(40):
+            sumo.step()
+            departed += sumo.simulation.getDepartedIDList()
+        assert departed == ["a", "b"]
+        V, W = sumo.vehicle, libsumo.vehicle
+        assert V.getSpeed is not W.getSpeed  # the compiled function, not the wrapper
+        for vid in departed:
+            for call in sumo.HOT_CALLS["vehicle"]:
+                if call.startswith("get") and call != "getDrivingDistance":
+                    assert getattr(V, call)(vid) == getattr(W, call)(vid), call
+            assert V.getDrivingDistance(vid, "E_out", 10.0) == W.getDrivingDistance(vid, "E_out", 10.0)
+        lane = V.getLaneID("a")
+        assert sumo.lane.getLastStepVehicleIDs(lane) == libsumo.lane.getLastStepVehicleIDs(lane)
+        assert V.getLeader("b", 200.0) == W.getLeader("b", 200.0)
+        assert V.getLeader("b", 200.0)[0] == "a"
+        assert W.getLeader("a", 200.0) is None and V.getLeader("a", 200.0)[0] == ""  # documented difference
+        before = V.getSpeed("a")
+        V.setSpeed("a", 3.0)
+        sumo.step()
+        assert V.getSpeed("a") < before - 0.2  # braking towards the speed set
+        with pytest.raises(sumo.TraCIException):
+            V.getSpeed("nobody")
+        assert sumo.vehicle.getIDCount() == 2  # everything else: libsumo's own
+    finally:
+        sumo.close()

@@ -9,7 +9,9 @@ import re
 import libsumo
 import pytest
 
+from cavsumo.config import RunConfig, Scenario
 from cavsumo.network.build import build_cross
+from cavsumo.pipeline import run_scenario
 from cavsumo.sim import sumo
 
 
@@ -59,3 +61,52 @@ def test_the_bound_calls_read_and_set_what_libsumos_wrappers_do(tmp_path):
         assert sumo.vehicle.getIDCount() == 2  # everything else: libsumo's own
     finally:
         sumo.close()
+
+
+def test_sumo_keeps_a_set_speed_so_setting_it_again_changes_nothing(tmp_path):
+    # what Planner.control relies on when it does not send the same speed twice (Tracked.sent):
+    # one vehicle gets each speed once, its twin on the opposite approach gets it every step
+    net = build_cross(lengths=(200.0,) * 4, out_dir=tmp_path)
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text(
+        '<routes><route id="we" edges="W_in E_out"/><route id="ew" edges="E_in W_out"/>'
+        '<vehicle id="once" route="we" depart="0" departSpeed="10"/>'
+        '<vehicle id="every" route="ew" depart="0" departSpeed="10"/></routes>',
+        encoding="utf-8",
+    )
+    sumo.start(net=net, routes=routes, out_dir=tmp_path, step_s=0.1, seed=1, duration_s=60)
+    try:
+        sumo.step()
+        V = sumo.vehicle
+        for vid in ("once", "every"):
+            V.setSpeedMode(vid, sumo.SPEED_MODE_CONTROLLED)
+        plan = [12.0] * 60 + [7.5] * 60 + [0.0] * 30
+        for k, v in enumerate(plan):
+            if k == 0 or v != plan[k - 1]:
+                V.setSpeed("once", v)
+            V.setSpeed("every", v)
+            sumo.step()
+            assert V.getSpeed("once") == V.getSpeed("every") == v
+            assert V.getDistance("once") == V.getDistance("every")
+        assert V.getDistance("once") > 100.0
+    finally:
+        sumo.close()
+
+
+def test_a_run_sends_each_cav_a_speed_only_when_it_changes(tmp_path, monkeypatch):
+    sent: list[tuple[str, float]] = []
+    set_speed = sumo.vehicle.setSpeed
+
+    def counting(vid, v):
+        sent.append((vid, v))
+        set_speed(vid, v)
+
+    monkeypatch.setattr(sumo.vehicle, "setSpeed", counting)
+    result = run_scenario(Scenario(run=RunConfig(duration_s=90.0, seed=2)), out_dir=tmp_path / "run")
+    last: dict[str, float] = {}
+    repeats = 0
+    for vid, v in sent:
+        repeats += last.get(vid) == v
+        last[vid] = v
+    assert result.summary["collisions"] == 0 and result.summary["vehicles_crossed"] > 10
+    assert len(sent) > 1000 and repeats == 0  # (without Tracked.sent most calls repeat the last speed)

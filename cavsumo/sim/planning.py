@@ -467,7 +467,10 @@ class Planner:
         for vid, r in self.tracker.exiting.items():
             try:
                 v = get_speed(vid)
-                set_speed(vid, safe_speed(vid, v, min(r.vc, v + r.limits.a_max * dt), dt, t))
+                v = safe_speed(vid, v, min(r.vc, v + r.limits.a_max * dt), dt, t)
+                if v != r.sent:
+                    set_speed(vid, v)
+                    r.sent = v
             except sumo.TraCIException:  # removed by someone else: nothing left to control
                 gone.append(vid)
         for vid in gone:
@@ -488,7 +491,10 @@ class Planner:
                 speed = r.speed
                 if r.phase != APPROACH:
                     # back to the crossing speed no faster than a_max (SUMO's speed mode would let it jump)
-                    set_speed(vid, safe_speed(vid, speed, min(r.vc, speed + r.limits.a_max * dt), dt, t))
+                    v = safe_speed(vid, speed, min(r.vc, speed + r.limits.a_max * dt), dt, t)
+                    if v != r.sent:
+                        set_speed(vid, v)
+                        r.sent = v
                     prev = r
                     continue
                 dist = r.zone_length - r.travelled
@@ -559,22 +565,22 @@ class Planner:
                 floor = speed + r.limits.a_min * dt
                 if wanted < floor - 1e-9:
                     wanted = floor
-                set_speed(
+                v = safe_speed(
                     vid,
-                    safe_speed(
-                        vid,
-                        speed,
-                        wanted,
-                        dt,
-                        t,
-                        to_line=dist,
-                        path_length=r.path_length,
-                        crossing_speed=line_speed,
-                        hold=bool(hold),
-                        lane_leader=lane_leader,
-                        following=following,
-                    ),
+                    speed,
+                    wanted,
+                    dt,
+                    t,
+                    to_line=dist,
+                    path_length=r.path_length,
+                    crossing_speed=line_speed,
+                    hold=bool(hold),
+                    lane_leader=lane_leader,
+                    following=following,
                 )
+                if v != r.sent:  # SUMO keeps the speed set last (Tracked.sent)
+                    set_speed(vid, v)
+                    r.sent = v
                 prev = r
         for vid in self.safety.blocked:
             active[vid].blocked_at = t

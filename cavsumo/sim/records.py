@@ -68,6 +68,9 @@ class Tracked:
     # its last re-plan kept its plan (none to its slot keeps the distance behind its leader's plan):
     # (when, its distance and speed then, its leader's plan and that plan's start, its own plan); None: not so
     kept: tuple | None = None
+    # the speed the control loop last set in SUMO (NaN: none yet). SUMO keeps a set speed until the
+    # next setSpeed, so the same value again is not sent (cavsumo.sim.planning.Planner.control)
+    sent: float = math.nan
 
     @property
     def slowed(self) -> bool:

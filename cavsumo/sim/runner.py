@@ -127,7 +127,8 @@ class JunctionControl:
                 return False
         if gone:
             tracker.drop_vanished(gone)
-        new = tracker.arrivals(t, departed)
+        wake = tracker.wake
+        new = tracker.arrivals(t, departed) if departed or (wake and wake[0][0] <= t) else []  # (its own test, inlined)
         if queue is not None and new:
             queue.entered(new, t)
         crossed = tracker.measure(t, dt, new)

@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 
 from cavsumo import kinematics
+from cavsumo.control import following
 from cavsumo.control.base import CONTROLLERS, Controller
 from cavsumo.control.following import LeaderPath, follow_plan
 from cavsumo.control.trajectory import Limits, Piece, Trajectory, from_pieces
@@ -274,7 +275,7 @@ class AnalyticController(Controller):
     tracks_plan = True  # `command` below: the loop computes it inline
 
     def __init__(self) -> None:
-        pass
+        following.warm()  # the rear-end checks of its plans (cavsumo.control.following_kernels)
 
     def plan(
         self,

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cavsumo import kinematics
+from cavsumo.control import following_kernels as _kernels
 from cavsumo.control.trajectory import Limits, Piece, Trajectory, from_pieces
 from cavsumo.errors import InfeasibleError
 
@@ -66,6 +67,12 @@ class LeaderPath:
         return self.offset + positions(self.path, t)
 
 
+def warm() -> float:
+    """Load the compiled rear-end checks (cavsumo.control.following_kernels) now, not inside a
+    decision: the step loop and the controllers that plan behind a leader call this when built."""
+    return _kernels.warm()
+
+
 def constant_speed(*, t0: float, speed: float) -> Trajectory:
     """A plan that holds `speed` from t0 on (a leader inside the junction)."""
     return Trajectory(t0=t0, times=(t0, t0), x=(0.0,), v=(speed,), u=(0.0,), jerk=(0.0,))
@@ -94,22 +101,65 @@ def positions(traj: Trajectory, t: np.ndarray) -> np.ndarray:
     return _eval(traj, t)[0]
 
 
+def _grid_size(t0: float, t1: float) -> int:
+    """Points of the check grid from t0 to t1 (CHECK_STEP_S apart at most, both ends included)."""
+    return max(int(math.ceil((t1 - t0) / CHECK_STEP_S)), 1) + 1
+
+
 def _grid(t0: float, t1: float) -> np.ndarray:
-    n = max(int(math.ceil((t1 - t0) / CHECK_STEP_S)), 1)
-    return np.linspace(t0, t1, n + 1)
+    return np.linspace(t0, t1, _grid_size(t0, t1))
+
+
+def _caps_numpy(leader: LeaderPath, spacing: float, brake: float, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`_Bound`'s position and braking-point caps at the grid times `ts` (the numpy reference of
+    cavsumo.control.following_kernels.caps)."""
+    xl, _ = _eval(leader.path, ts)
+    pos_cap = xl + leader.offset - spacing
+    xl_lag, vl_lag = _eval(leader.path, np.maximum(ts - LAG_S, leader.path.t0))
+    return pos_cap, xl_lag + leader.offset + vl_lag * vl_lag / (2 * brake) - spacing
+
+
+def _first_violation_numpy(
+    plan: Trajectory, ts: np.ndarray, pos_cap: np.ndarray, stop_cap: np.ndarray, brake: float
+) -> int:
+    """-1 when `plan` keeps the caps at the grid times `ts` (`_Bound.holds`), else the grid point
+    where it breaks them most (the numpy reference of cavsumo.control.following_kernels.first_violation)."""
+    xf, vf = _eval(plan, ts)
+    viol = np.maximum(xf - pos_cap, xf + vf * vf / (2 * brake) - stop_cap)
+    v0 = max(float(viol[0]), 0.0)
+    kept = min(v0, JOIN_TOL_M)  # what a join of the shadow may leave stays allowed
+    allow = TOL_M + kept + (v0 - kept) * np.minimum(np.maximum(1.0 - (ts - ts[0]) / GRACE_S, 0.0), 1.0)
+    if (viol <= allow).all():
+        return -1
+    return int(np.argmax(viol - allow))
+
+
+def _kernel_args(traj: Trajectory) -> tuple:
+    """A plan as the compiled checks take it: its arrays, start, end position and end speed."""
+    return (*traj.arrays, traj.t0, traj.final_position, traj.final_speed)
 
 
 class _Bound:
     """The leader's limits on a follower's plan, on a time grid from `t0` to `t1`: the
-    furthest position (``x_p − l``) and the furthest braking point (module doc)."""
+    furthest position (``x_p − l``) and the furthest braking point (module doc).
 
-    def __init__(self, leader: LeaderPath, spacing: float, brake: float, t0: float, t1: float) -> None:
+    `compiled`: evaluated by cavsumo.control.following_kernels (the default), else by its numpy
+    reference here; both give the same floats."""
+
+    def __init__(
+        self, leader: LeaderPath, spacing: float, brake: float, t0: float, t1: float, *, compiled: bool = True
+    ) -> None:
         self.brake = brake
-        self.ts = _grid(t0, max(t1, t0))
-        xl, _ = _eval(leader.path, self.ts)
-        self.pos_cap = xl + leader.offset - spacing
-        xl_lag, vl_lag = _eval(leader.path, np.maximum(self.ts - LAG_S, leader.path.t0))
-        self.stop_cap = xl_lag + leader.offset + vl_lag * vl_lag / (2 * brake) - spacing
+        self.compiled = compiled
+        t1 = max(t1, t0)
+        if compiled:
+            self.ts = _kernels.grid(t0, t1, _grid_size(t0, t1))
+            self.pos_cap, self.stop_cap = _kernels.caps(
+                *_kernel_args(leader.path), leader.offset, spacing, brake, self.ts, LAG_S
+            )
+        else:
+            self.ts = _grid(t0, t1)
+            self.pos_cap, self.stop_cap = _caps_numpy(leader, spacing, brake, self.ts)
         self.hint = 0  # the grid point where the last plan checked failed most (0: none yet)
 
     def holds(self, plan: Trajectory, *, t_end: float | None = None) -> bool:
@@ -124,16 +174,15 @@ class _Bound:
         k = self.hint
         if 0 < k < n and self._fails_at(plan, k):
             return False
-        ts = self.ts[:n]
-        xf, vf = _eval(plan, ts)
-        viol = np.maximum(xf - self.pos_cap[:n], xf + vf * vf / (2 * self.brake) - self.stop_cap[:n])
-        v0 = max(float(viol[0]), 0.0)
-        kept = min(v0, JOIN_TOL_M)  # what a join of the shadow may leave stays allowed
-        allow = TOL_M + kept + (v0 - kept) * np.minimum(np.maximum(1.0 - (ts - ts[0]) / GRACE_S, 0.0), 1.0)
-        ok = viol <= allow
-        if ok.all():
+        if self.compiled:
+            worst = _kernels.first_violation(
+                *_kernel_args(plan), self.ts, n, self.pos_cap, self.stop_cap, self.brake, TOL_M, JOIN_TOL_M, GRACE_S
+            )
+        else:
+            worst = _first_violation_numpy(plan, self.ts[:n], self.pos_cap[:n], self.stop_cap[:n], self.brake)
+        if worst < 0:
             return True
-        self.hint = int(np.argmax(viol - allow))
+        self.hint = worst
         return False
 
     def dead_end(self, v0: float) -> float:

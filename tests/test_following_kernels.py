@@ -1,0 +1,131 @@
+"""The compiled rear-end checks (cavsumo.control.following_kernels) give the numpy reference's
+floats to the last bit: grids, caps, verdicts and the worst grid point, on random leaders and
+followers (stopping queues, joins, constant-speed leaders, NaN plans)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cavsumo.control import following_kernels as K
+from cavsumo.control.analytic import energy_optimal
+from cavsumo.control.following import (
+    LAG_S,
+    LeaderPath,
+    _Bound,
+    _caps_numpy,
+    _first_violation_numpy,
+    _grid,
+    _grid_size,
+    _kernel_args,
+    constant_speed,
+    follow_plan,
+)
+from cavsumo.control.trajectory import Limits, Trajectory
+from cavsumo.errors import InfeasibleError
+
+LIM = Limits(v_min=0.0, v_max=15.0, a_min=-3.0, a_max=3.0)
+SPACING = 8.0
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Bit-equal arrays (NaN where the other has NaN)."""
+    return a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
+
+
+def _plans(rng: np.random.Generator, n: int) -> list[Trajectory]:
+    plans = []
+    while len(plans) < n:
+        t0 = float(rng.uniform(0.0, 30.0))
+        try:
+            plans.append(
+                energy_optimal(
+                    t0=t0,
+                    distance=float(rng.uniform(5.0, 300.0)),
+                    speed=float(rng.uniform(0.0, 15.0)),
+                    arrival_time=t0 + float(rng.uniform(0.5, 60.0)),
+                    final_speed=float(rng.choice([15.0, 9.4, 3.0, 0.0])),
+                    limits=LIM,
+                )
+            )
+        except InfeasibleError:
+            continue
+    plans.append(constant_speed(t0=3.0, speed=12.7))
+    return plans
+
+
+@pytest.mark.parametrize("t0, t1", [(0.0, 0.0), (1.3, 1.3), (0.0, 0.2), (2.1, 7.35), (17.3, 61.9), (1e-3, 1e3)])
+def test_the_grid_is_numpys_linspace(t0, t1):
+    assert _same(K.grid(t0, t1, _grid_size(t0, t1)), _grid(t0, t1))
+
+
+def test_caps_and_verdicts_equal_the_numpy_reference_to_the_last_bit():
+    rng = np.random.default_rng(11)
+    plans = _plans(rng, 60)
+    verdicts = {True: 0, False: 0}
+    for _ in range(400):
+        lead, plan = plans[int(rng.integers(len(plans)))], plans[int(rng.integers(len(plans)))]
+        leader = LeaderPath(offset=float(rng.uniform(-20.0, 60.0)), path=lead)
+        t0 = float(rng.uniform(plan.t0 - 1.0, plan.t0 + 2.0))
+        t1 = max(t0, plan.end + float(rng.uniform(-3.0, 3.0)))
+        ts = _grid(t0, t1)
+        brake = float(rng.choice([3.0, 4.5]))
+        ref = _caps_numpy(leader, SPACING, brake, ts)
+        got = K.caps(*_kernel_args(lead), leader.offset, SPACING, brake, ts, LAG_S)
+        assert _same(got[0], ref[0]) and _same(got[1], ref[1])
+        for end in (plan.end, t1, t0 + 0.5 * (t1 - t0)):
+            n = max(int(np.searchsorted(ts, end + 1e-9, side="right")), 1)
+            want = _first_violation_numpy(plan, ts[:n], ref[0][:n], ref[1][:n], brake)
+            have = K.first_violation(*_kernel_args(plan), ts, n, ref[0], ref[1], brake, 0.01, 0.05, 2.0)
+            assert have == want
+            verdicts[want < 0] += 1
+    assert verdicts[True] > 50 and verdicts[False] > 50  # both answers and many worst points compared
+
+
+def test_a_nan_in_a_plan_gives_the_reference_verdict():
+    ts = _grid(0.0, 4.0)
+    lead = constant_speed(t0=0.0, speed=10.0)
+    caps = _caps_numpy(LeaderPath(offset=30.0, path=lead), SPACING, 3.0, ts)
+    for k in (0, 3, len(ts) - 1):
+        cap = caps[0].copy()
+        cap[k] = math.nan
+        for plan in (constant_speed(t0=0.0, speed=14.0), constant_speed(t0=0.0, speed=2.0)):
+            want = _first_violation_numpy(plan, ts, cap, caps[1], 3.0)
+            have = K.first_violation(*_kernel_args(plan), ts, len(ts), cap, caps[1], 3.0, 0.01, 0.05, 2.0)
+            assert have == want == k  # the first NaN is the worst point, as numpy's argmax has it
+
+
+def test_follow_plan_picks_the_same_plans_with_either_check(monkeypatch):
+    rng = np.random.default_rng(5)
+    lead = energy_optimal(t0=0.0, distance=250.0, speed=15.0, arrival_time=60.0, final_speed=15.0, limits=LIM)
+    cases = []
+    for _ in range(80):
+        t0 = float(rng.uniform(0.0, 20.0))
+        kw = dict(
+            t0=t0,
+            distance=float(250.0 + rng.uniform(-10.0, 40.0)),
+            speed=float(rng.uniform(3.0, 15.0)),
+            arrival_time=float(rng.uniform(58.0, 75.0)),
+            final_speed=15.0,
+            limits=LIM,
+            spacing=SPACING,
+        )
+        kw["leader"] = LeaderPath(offset=kw["distance"] - 250.0 - lead.position(t0), path=lead)
+        cases.append(kw)
+
+    def outcomes():
+        out = []
+        for kw in cases:
+            try:
+                p = follow_plan(energy_optimal, **kw)
+                out.append((p.times, p.x, p.v, p.u, p.jerk, p.following))
+            except InfeasibleError as exc:
+                out.append(type(exc).__name__)
+        return out
+
+    compiled = outcomes()
+    monkeypatch.setattr(_Bound.__init__, "__kwdefaults__", {"compiled": False})
+    assert outcomes() == compiled
+    assert sum(isinstance(o, tuple) and o[-1] for o in compiled) > 5  # joins were searched

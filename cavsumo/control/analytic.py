@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 
 from cavsumo import kinematics
-from cavsumo.control import following
+from cavsumo.control import kernels
 from cavsumo.control.base import CONTROLLERS, Controller
 from cavsumo.control.following import LeaderPath, follow_plan
 from cavsumo.control.trajectory import Limits, Piece, Trajectory, from_pieces
@@ -208,6 +208,17 @@ def _solve(T: float, L: float, v0: float, vc: float, vmin: float, vmax: float, a
     return [(h, -u, -j) for h, u, j in mirrored]
 
 
+def _solve_compiled(
+    T: float, L: float, v0: float, vc: float, vmin: float, vmax: float, a: float, d: float
+) -> list[Piece]:
+    """`_solve` compiled (cavsumo.control.kernels.solve): the same pieces to the last bit; `_solve`
+    stays as the reference it is tested against (tests/test_control_kernels.py)."""
+    out = kernels.solve(
+        float(T), float(L), float(v0), float(vc), float(vmin), float(vmax), float(a), float(d), 2.0, 3.0
+    )
+    return [(h, u, j) for h, u, j in out.tolist()]
+
+
 def energy_optimal(
     *, t0: float, distance: float, speed: float, arrival_time: float, final_speed: float, limits: Limits
 ) -> Trajectory:
@@ -258,7 +269,7 @@ def energy_optimal(
     else:
         v_start = min(v0, vmax)
     if T > 1e-12 * (1.0 + end - t0):
-        pieces += _solve(T, L, v_start, vc, min(vmin, v_start, vc), vmax, a, d)
+        pieces += _solve_compiled(T, L, v_start, vc, min(vmin, v_start, vc), vmax, a, d)
     return from_pieces(t0, v0, pieces, end)
 
 
@@ -275,7 +286,7 @@ class AnalyticController(Controller):
     tracks_plan = True  # `command` below: the loop computes it inline
 
     def __init__(self) -> None:
-        following.warm()  # the rear-end checks of its plans (cavsumo.control.following_kernels)
+        kernels.warm()  # its solve and the rear-end checks of its plans, compiled (cavsumo.control.kernels)
 
     def plan(
         self,

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 
 from cavsumo.config import VehicleConfig
-from cavsumo.control import following
+from cavsumo.control import kernels
 from cavsumo.control.analytic import energy_optimal
 from cavsumo.control.base import CONTROLLERS, Controller
 from cavsumo.control.following import LeaderPath, follow_plan
@@ -68,7 +68,7 @@ class CbfQpController(Controller):
         vehicle = vehicle or VehicleConfig()
         self.min_gap = vehicle.min_gap_m
         self.infeasible = 0
-        following.warm()  # the rear-end checks of its plans (cavsumo.control.following_kernels)
+        kernels.warm()  # the solve and rear-end checks of its plans, compiled (cavsumo.control.kernels)
 
     @property
     def time_gap_s(self) -> float:

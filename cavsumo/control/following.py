@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cavsumo import kinematics
-from cavsumo.control import following_kernels as _kernels
+from cavsumo.control import kernels as _kernels
 from cavsumo.control.trajectory import Limits, Piece, Trajectory, from_pieces
 from cavsumo.errors import InfeasibleError
 
@@ -65,12 +65,6 @@ class LeaderPath:
 
     def position(self, t: np.ndarray) -> np.ndarray:
         return self.offset + positions(self.path, t)
-
-
-def warm() -> float:
-    """Load the compiled rear-end checks (cavsumo.control.following_kernels) now, not inside a
-    decision: the step loop and the controllers that plan behind a leader call this when built."""
-    return _kernels.warm()
 
 
 def constant_speed(*, t0: float, speed: float) -> Trajectory:
@@ -112,7 +106,7 @@ def _grid(t0: float, t1: float) -> np.ndarray:
 
 def _caps_numpy(leader: LeaderPath, spacing: float, brake: float, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`_Bound`'s position and braking-point caps at the grid times `ts` (the numpy reference of
-    cavsumo.control.following_kernels.caps)."""
+    cavsumo.control.kernels.caps)."""
     xl, _ = _eval(leader.path, ts)
     pos_cap = xl + leader.offset - spacing
     xl_lag, vl_lag = _eval(leader.path, np.maximum(ts - LAG_S, leader.path.t0))
@@ -123,7 +117,7 @@ def _first_violation_numpy(
     plan: Trajectory, ts: np.ndarray, pos_cap: np.ndarray, stop_cap: np.ndarray, brake: float
 ) -> int:
     """-1 when `plan` keeps the caps at the grid times `ts` (`_Bound.holds`), else the grid point
-    where it breaks them most (the numpy reference of cavsumo.control.following_kernels.first_violation)."""
+    where it breaks them most (the numpy reference of cavsumo.control.kernels.first_violation)."""
     xf, vf = _eval(plan, ts)
     viol = np.maximum(xf - pos_cap, xf + vf * vf / (2 * brake) - stop_cap)
     v0 = max(float(viol[0]), 0.0)
@@ -143,7 +137,7 @@ class _Bound:
     """The leader's limits on a follower's plan, on a time grid from `t0` to `t1`: the
     furthest position (``x_p − l``) and the furthest braking point (module doc).
 
-    `compiled`: evaluated by cavsumo.control.following_kernels (the default), else by its numpy
+    `compiled`: evaluated by cavsumo.control.kernels (the default), else by its numpy
     reference here; both give the same floats."""
 
     def __init__(

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 
-from cavsumo.control import following
+from cavsumo.control import kernels
 from cavsumo.control.base import Controller, inline_command
 from cavsumo.control.following import LeaderPath, RearEndInfeasible, constant_speed, keeps_distance
 from cavsumo.control.trajectory import Trajectory
@@ -55,7 +55,7 @@ class Planner:
         controller: Controller,
         background: BackgroundWatch | None = None,
     ) -> None:
-        following.warm()  # its rear-end checks are compiled: loaded here, never inside a decision
+        kernels.warm()  # the controllers' compiled solves and rear-end checks: loaded here, never inside a decision
         self.setup = setup
         self.background = background  # uncontrolled vehicles near the junction (None: there are none)
         self.bg_held: dict[str, float] = {}  # CAVs kept back (until then) so the traffic behind them waits

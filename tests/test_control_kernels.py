@@ -1,6 +1,7 @@
-"""The compiled rear-end checks (cavsumo.control.following_kernels) give the numpy reference's
-floats to the last bit: grids, caps, verdicts and the worst grid point, on random leaders and
-followers (stopping queues, joins, constant-speed leaders, NaN plans)."""
+"""The compiled kernels of the controllers (cavsumo.control.kernels) give their reference's floats
+to the last bit: the energy-optimal solve's pieces (every family of it), and the rear-end checks'
+grids, caps, verdicts and worst grid points, on random leaders and followers (stopping queues,
+joins, constant-speed leaders, NaN plans); follow_plan picks the same plans either way."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from cavsumo.control import following_kernels as K
+from cavsumo.control import analytic
+from cavsumo.control import kernels as K
 from cavsumo.control.analytic import energy_optimal
 from cavsumo.control.following import (
     LAG_S,
@@ -129,3 +131,82 @@ def test_follow_plan_picks_the_same_plans_with_either_check(monkeypatch):
     monkeypatch.setattr(_Bound.__init__, "__kwdefaults__", {"compiled": False})
     assert outcomes() == compiled
     assert sum(isinstance(o, tuple) and o[-1] for o in compiled) > 5  # joins were searched
+
+
+def _bits(pieces) -> list[tuple[int, ...]]:
+    """Pieces as the bits of their floats (-0.0 and 0.0 apart)."""
+    return [tuple(np.array(p, dtype=float).view(np.int64).tolist()) for p in pieces]
+
+
+def test_the_compiled_solve_gives_the_reference_pieces_to_the_last_bit():
+    # random durations across the window of each case: every family of the solve (unconstrained,
+    # the fast family with and without v_max, and its mirror for slow arrivals down to v_min)
+    rng = np.random.default_rng(17)
+    branches = {"unconstrained": 0, "fast": 0, "mirrored": 0}
+    from cavsumo.scheduling.bounds import earliest_trackable_arrival, latest_arrival
+
+    checked = 0
+    while checked < 3000:
+        a, d = float(rng.choice([1.5, 3.0, 4.0])), float(rng.choice([3.0, 4.5, 6.0]))
+        vmin, vmax = float(rng.choice([0.0, 0.0, 2.0])), float(rng.choice([12.7, 15.0, 20.0]))
+        v0 = float(rng.uniform(vmin, vmax))
+        vc = float(rng.choice([vmax, rng.uniform(vmin, vmax), vmin]))
+        L = float(rng.uniform(1.0, 400.0))
+        lo = earliest_trackable_arrival(distance=L, speed=v0, crossing_speed=vc, v_max=vmax, a_max=a, a_min=-d)
+        hi = latest_arrival(distance=L, speed=v0, crossing_speed=vc, v_min=vmin, a_max=a, a_min=-d)
+        if not (math.isfinite(lo) and hi >= lo and lo > 0):
+            continue
+        T = float(lo + (min(hi, lo + 120.0) - lo) * rng.choice([0.0, 1e-9, rng.uniform(), 1.0]))
+        args = (T, L, v0, vc, min(vmin, v0, vc), vmax, a, d)
+        ref = analytic._solve(*args)
+        assert _bits(analytic._solve_compiled(*args)) == _bits(ref), args
+        branches["unconstrained" if len(ref) == 1 else "fast" if L >= 0.5 * (v0 + vc) * T else "mirrored"] += 1
+        checked += 1
+    assert min(branches.values()) > 200, branches
+
+
+@pytest.mark.parametrize(
+    "args",
+    [  # T**2 by libm's pow is not T * T here: found by the fingerprints (benchmarks/fingerprint.py)
+        (9.649644736269352, 109.53385007685995, 11.65432595072886, 15.0, 0.0, 15.0, 3.0, 3.0),
+        (23.72321834175787, 248.50611739166135, 14.877652166773217, 15.0, 0.0, 15.0, 3.0, 3.0),
+    ],
+)
+def test_the_compiled_solve_squares_as_python_does(args):
+    assert _bits(analytic._solve_compiled(*args)) == _bits(analytic._solve(*args))
+
+
+def test_follow_plan_gives_the_same_plans_with_the_reference_solve(monkeypatch):
+    rng = np.random.default_rng(23)
+    lead = energy_optimal(t0=0.0, distance=250.0, speed=15.0, arrival_time=60.0, final_speed=15.0, limits=LIM)
+    cases = []
+    for _ in range(60):
+        t0 = float(rng.uniform(0.0, 20.0))
+        dist = float(250.0 + rng.uniform(-10.0, 40.0))
+        cases.append(
+            dict(
+                t0=t0,
+                distance=dist,
+                speed=float(rng.uniform(0.0, 15.0)),
+                arrival_time=float(rng.uniform(58.0, 75.0)),
+                final_speed=15.0,
+                limits=LIM,
+                spacing=SPACING,
+                leader=LeaderPath(offset=dist - 250.0 - lead.position(t0), path=lead),
+            )
+        )
+
+    def outcomes():
+        out = []
+        for kw in cases:
+            try:
+                p = follow_plan(energy_optimal, **kw)
+                out.append(_bits([p.times, p.x, p.v, p.u, p.jerk]) + [p.following])
+            except InfeasibleError as exc:
+                out.append(type(exc).__name__)
+        return out
+
+    compiled = outcomes()
+    monkeypatch.setattr(analytic, "_solve_compiled", analytic._solve)
+    assert outcomes() == compiled
+    assert sum(isinstance(o, list) and o[-1] for o in compiled) > 5  # joins were searched

@@ -99,40 +99,6 @@ def test_a_nan_in_a_plan_gives_the_reference_verdict():
             assert have == want == k  # the first NaN is the worst point, as numpy's argmax has it
 
 
-def test_follow_plan_picks_the_same_plans_with_either_check(monkeypatch):
-    rng = np.random.default_rng(5)
-    lead = energy_optimal(t0=0.0, distance=250.0, speed=15.0, arrival_time=60.0, final_speed=15.0, limits=LIM)
-    cases = []
-    for _ in range(80):
-        t0 = float(rng.uniform(0.0, 20.0))
-        kw = dict(
-            t0=t0,
-            distance=float(250.0 + rng.uniform(-10.0, 40.0)),
-            speed=float(rng.uniform(3.0, 15.0)),
-            arrival_time=float(rng.uniform(58.0, 75.0)),
-            final_speed=15.0,
-            limits=LIM,
-            spacing=SPACING,
-        )
-        kw["leader"] = LeaderPath(offset=kw["distance"] - 250.0 - lead.position(t0), path=lead)
-        cases.append(kw)
-
-    def outcomes():
-        out = []
-        for kw in cases:
-            try:
-                p = follow_plan(energy_optimal, **kw)
-                out.append((p.times, p.x, p.v, p.u, p.jerk, p.following))
-            except InfeasibleError as exc:
-                out.append(type(exc).__name__)
-        return out
-
-    compiled = outcomes()
-    monkeypatch.setattr(_Bound.__init__, "__kwdefaults__", {"compiled": False})
-    assert outcomes() == compiled
-    assert sum(isinstance(o, tuple) and o[-1] for o in compiled) > 5  # joins were searched
-
-
 def _bits(pieces) -> list[tuple[int, ...]]:
     """Pieces as the bits of their floats (-0.0 and 0.0 apart)."""
     return [tuple(np.array(p, dtype=float).view(np.int64).tolist()) for p in pieces]
@@ -176,37 +142,37 @@ def test_the_compiled_solve_squares_as_python_does(args):
     assert _bits(analytic._solve_compiled(*args)) == _bits(analytic._solve(*args))
 
 
-def test_follow_plan_gives_the_same_plans_with_the_reference_solve(monkeypatch):
-    rng = np.random.default_rng(23)
+def _follow_outcomes(rng: np.random.Generator, n: int) -> list:
+    """follow_plan's plans (as bits) or errors for n random followers behind a leader that stops."""
     lead = energy_optimal(t0=0.0, distance=250.0, speed=15.0, arrival_time=60.0, final_speed=15.0, limits=LIM)
-    cases = []
-    for _ in range(60):
+    out = []
+    for _ in range(n):
         t0 = float(rng.uniform(0.0, 20.0))
         dist = float(250.0 + rng.uniform(-10.0, 40.0))
-        cases.append(
-            dict(
-                t0=t0,
-                distance=dist,
-                speed=float(rng.uniform(0.0, 15.0)),
-                arrival_time=float(rng.uniform(58.0, 75.0)),
-                final_speed=15.0,
-                limits=LIM,
-                spacing=SPACING,
-                leader=LeaderPath(offset=dist - 250.0 - lead.position(t0), path=lead),
-            )
+        kw = dict(
+            t0=t0,
+            distance=dist,
+            speed=float(rng.uniform(0.0, 15.0)),
+            arrival_time=float(rng.uniform(58.0, 75.0)),
+            final_speed=15.0,
+            limits=LIM,
+            spacing=SPACING,
+            leader=LeaderPath(offset=dist - 250.0 - lead.position(t0), path=lead),
         )
+        try:
+            p = follow_plan(energy_optimal, **kw)
+            out.append(_bits([p.times, p.x, p.v, p.u, p.jerk]) + [p.following])
+        except InfeasibleError as exc:
+            out.append(type(exc).__name__)
+    return out
 
-    def outcomes():
-        out = []
-        for kw in cases:
-            try:
-                p = follow_plan(energy_optimal, **kw)
-                out.append(_bits([p.times, p.x, p.v, p.u, p.jerk]) + [p.following])
-            except InfeasibleError as exc:
-                out.append(type(exc).__name__)
-        return out
 
-    compiled = outcomes()
-    monkeypatch.setattr(analytic, "_solve_compiled", analytic._solve)
-    assert outcomes() == compiled
+@pytest.mark.parametrize("reference", ["numpy checks", "python solve"])
+def test_follow_plan_gives_the_same_plans_with_the_references(reference, monkeypatch):
+    compiled = _follow_outcomes(np.random.default_rng(5), 80)
+    if reference == "numpy checks":
+        monkeypatch.setattr(_Bound.__init__, "__kwdefaults__", {"compiled": False})
+    else:
+        monkeypatch.setattr(analytic, "_solve_compiled", analytic._solve)
+    assert _follow_outcomes(np.random.default_rng(5), 80) == compiled
     assert sum(isinstance(o, list) and o[-1] for o in compiled) > 5  # joins were searched

@@ -24,16 +24,23 @@ def test_libsumos_wrappers_of_the_hot_calls_only_pass_their_arguments_on(domain)
         assert len(body) == 1 and re.fullmatch(rf"return _libsumo\.{domain}_{call}\(.*\)", body[0]), (call, body)
 
 
-def test_the_bound_calls_read_and_set_what_libsumos_wrappers_do(tmp_path):
+def _start(tmp_path, vehicles: str) -> None:
+    """SUMO on the 200 m cross with routes we (west to east) and ew and these vehicles."""
     net = build_cross(lengths=(200.0,) * 4, out_dir=tmp_path)
     routes = tmp_path / "r.rou.xml"
     routes.write_text(
-        '<routes><route id="we" edges="W_in E_out"/>'
-        '<vehicle id="a" route="we" depart="0" departSpeed="10"/>'
-        '<vehicle id="b" route="we" depart="2" departSpeed="10"/></routes>',
+        f'<routes><route id="we" edges="W_in E_out"/><route id="ew" edges="E_in W_out"/>{vehicles}</routes>',
         encoding="utf-8",
     )
     sumo.start(net=net, routes=routes, out_dir=tmp_path, step_s=0.1, seed=1, duration_s=60)
+
+
+def test_the_bound_calls_read_and_set_what_libsumos_wrappers_do(tmp_path):
+    _start(
+        tmp_path,
+        '<vehicle id="a" route="we" depart="0" departSpeed="10"/>'
+        '<vehicle id="b" route="we" depart="2" departSpeed="10"/>',
+    )
     try:
         departed = []
         for _ in range(40):
@@ -66,15 +73,11 @@ def test_the_bound_calls_read_and_set_what_libsumos_wrappers_do(tmp_path):
 def test_sumo_keeps_a_set_speed_so_setting_it_again_changes_nothing(tmp_path):
     # what Planner.control relies on when it does not send the same speed twice (Tracked.sent):
     # one vehicle gets each speed once, its twin on the opposite approach gets it every step
-    net = build_cross(lengths=(200.0,) * 4, out_dir=tmp_path)
-    routes = tmp_path / "r.rou.xml"
-    routes.write_text(
-        '<routes><route id="we" edges="W_in E_out"/><route id="ew" edges="E_in W_out"/>'
+    _start(
+        tmp_path,
         '<vehicle id="once" route="we" depart="0" departSpeed="10"/>'
-        '<vehicle id="every" route="ew" depart="0" departSpeed="10"/></routes>',
-        encoding="utf-8",
+        '<vehicle id="every" route="ew" depart="0" departSpeed="10"/>',
     )
-    sumo.start(net=net, routes=routes, out_dir=tmp_path, step_s=0.1, seed=1, duration_s=60)
     try:
         sumo.step()
         V = sumo.vehicle

@@ -8,6 +8,7 @@ import re
 
 import libsumo
 import pytest
+from libsumo import _libsumo
 
 from cavsumo.config import RunConfig, Scenario
 from cavsumo.network.build import build_cross
@@ -16,12 +17,27 @@ from cavsumo.sim import sumo
 
 
 @pytest.mark.parametrize("domain", sorted(sumo.HOT_CALLS))
-def test_libsumos_wrappers_of_the_hot_calls_only_pass_their_arguments_on(domain):
-    # if a libsumo release makes a wrapper do more, binding the compiled function would skip it
+def test_libsumos_wrappers_of_the_hot_calls_only_pass_their_arguments_on_and_are_skipped(domain):
+    # a libsumo release whose wrapper does more keeps its wrapper (sumo._passes_on), and fails here
     for call in sumo.HOT_CALLS[domain]:
         body = [line.strip() for line in inspect.getsource(getattr(getattr(libsumo, domain), call)).splitlines()]
         body = [line for line in body if line and not line.startswith(("@", "def "))]
         assert len(body) == 1 and re.fullmatch(rf"return _libsumo\.{domain}_{call}\(.*\)", body[0]), (call, body)
+        assert getattr(getattr(sumo, domain), call) is getattr(libsumo._libsumo, f"{domain}_{call}")
+
+
+def test_a_wrapper_that_does_more_is_kept():
+    def wrapper(vehID):  # as libsumo's getLeader: more than the compiled call
+        val = _libsumo.vehicle_getLeader(vehID, 100.0)
+        return None if val[0] == "" and legacy else val
+
+    def passing(vehID):
+        return _libsumo.vehicle_getSpeed(vehID)
+
+    legacy = True
+    assert not sumo._passes_on(wrapper, "vehicle_getLeader")
+    assert sumo._passes_on(passing, "vehicle_getSpeed")
+    assert not sumo._passes_on(passing, "vehicle_getAccel")  # another function than it calls
 
 
 def _start(tmp_path, vehicles: str) -> None:

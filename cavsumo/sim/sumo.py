@@ -6,6 +6,7 @@ per-vehicle getters and setSpeed cheap enough for batch runs.
 
 from __future__ import annotations
 
+import dis
 import os
 from pathlib import Path
 
@@ -17,8 +18,9 @@ from libsumo import _libsumo
 from cavsumo.checkpoints import checkpoint
 
 # The calls the step loop makes for every CAV and step. libsumo's Python wrappers for them only
-# pass their arguments on to libsumo's compiled functions (tests/test_sumo_layer.py checks that),
-# and that extra Python call cost 6 % of a network run's loop (docs/measurements.md "Network runs").
+# pass their arguments on to libsumo's compiled functions, and that extra Python call cost 6 % of
+# a network run's loop (docs/networks.md "Wall time"): they are called directly, as long as the
+# wrapper does nothing else (`_passes_on`; tests/test_sumo_layer.py checks that all are).
 HOT_CALLS = {
     "vehicle": (
         "getSpeed",
@@ -36,6 +38,24 @@ HOT_CALLS = {
 }
 
 
+def _passes_on(wrapper, compiled: str) -> bool:
+    """Whether libsumo's Python `wrapper` is just `return _libsumo.<compiled>(<its arguments>)`: it
+    loads nothing but `_libsumo`, that function and its own arguments in order, and only calls and
+    returns. Else a libsumo release made it do more, and it is kept."""
+    code = getattr(wrapper, "__code__", None)
+    if code is None or not hasattr(_libsumo, compiled) or code.co_flags & 0x0C:  # no *args, **kwargs
+        return False
+    if code.co_names != ("_libsumo", compiled) or code.co_nlocals != code.co_argcount or code.co_freevars:
+        return False
+    ops = [(i.opname, i.argval) for i in dis.get_instructions(code) if i.opname not in _PLUMBING]
+    args = [("LOAD_FAST", a) for a in code.co_varnames[: code.co_argcount]]
+    return ops == [("LOAD_GLOBAL", "_libsumo"), (ops[1][0], compiled), *args] and ops[1][0] in _ATTR
+
+
+_PLUMBING = {"RESUME", "CACHE", "PUSH_NULL", "PRECALL", "CALL", "RETURN_VALUE", "NOP"}
+_ATTR = {"LOAD_ATTR", "LOAD_METHOD"}
+
+
 class _Domain:
     """A libsumo domain (libsumo.vehicle, ...) with its HOT_CALLS bound to libsumo's compiled
     functions (the same calls, the same exceptions); every other attribute is libsumo's own."""
@@ -43,9 +63,11 @@ class _Domain:
     def __init__(self, name: str) -> None:
         self._domain = getattr(libsumo, name)
         for call in HOT_CALLS.get(name, ()):
-            setattr(self, call, getattr(_libsumo, f"{name}_{call}"))
-        if name == "vehicle":
-            # compiled too: ("", -1.0) when there is no leader, where libsumo's wrapper gives None
+            if _passes_on(getattr(self._domain, call), f"{name}_{call}"):
+                setattr(self, call, getattr(_libsumo, f"{name}_{call}"))
+        if name == "vehicle" and hasattr(_libsumo, "vehicle_getLeader"):
+            # ("", -1.0) when there is no leader, where libsumo's wrapper may give None: the callers
+            # take either
             self.getLeader = _libsumo.vehicle_getLeader
 
     def __getattr__(self, attr: str):

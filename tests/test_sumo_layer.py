@@ -38,6 +38,7 @@ def test_a_wrapper_that_does_more_is_kept():
     assert not sumo._passes_on(wrapper, "vehicle_getLeader")
     assert sumo._passes_on(passing, "vehicle_getSpeed")
     assert not sumo._passes_on(passing, "vehicle_getAccel")  # another function than it calls
+    assert not sumo._passes_on(libsumo.vehicle.getLeader, "vehicle_getLeader")  # libsumo's own such wrapper
 
 
 def _start(tmp_path, vehicles: str) -> None:

@@ -49,7 +49,7 @@ def _passes_on(wrapper, compiled: str) -> bool:
         return False
     ops = [(i.opname, i.argval) for i in dis.get_instructions(code) if i.opname not in _PLUMBING]
     args = [("LOAD_FAST", a) for a in code.co_varnames[: code.co_argcount]]
-    return ops == [("LOAD_GLOBAL", "_libsumo"), (ops[1][0], compiled), *args] and ops[1][0] in _ATTR
+    return len(ops) >= 2 and ops[1][0] in _ATTR and ops == [("LOAD_GLOBAL", "_libsumo"), (ops[1][0], compiled), *args]
 
 
 _PLUMBING = {"RESUME", "CACHE", "PUSH_NULL", "PRECALL", "CALL", "RETURN_VALUE", "NOP"}

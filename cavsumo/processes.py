@@ -1,7 +1,7 @@
 """Child processes for the many short runs of sweeps and scans: `python -m cavsumo ...` command
 lines, each run in its own process, forked from a server process that has already imported
 cavsumo's run pipeline (pandas, numpy, libsumo, numba: 1.5-2.5 s that a fresh interpreter pays
-per run).
+per run) and loaded the controllers' compiled kernels (cavsumo.control.kernels: 0.2-0.4 s).
 
 A forked run is still one process per run (libsumo holds one simulation per process; a crash, a
 collision or a Ctrl-C stays in it) and gives what the command line gives: its exit code (minus
@@ -273,6 +273,8 @@ def serve() -> None:
     before = dict(os.environ)
     for name in PRELOAD:
         importlib.import_module(name)
+    # every run plans with the controllers' compiled kernels: loaded once here, not in each run
+    importlib.import_module("cavsumo.control.kernels").warm()
     # what the imports set (libsumo's: SUMO_HOME, PROJ_LIB, PROJ_DATA where unset); the caller's
     # values of these before its imports are the server's (they are import-time variables)
     imported_env = {

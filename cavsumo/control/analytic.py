@@ -46,8 +46,8 @@ from cavsumo.scheduling.bounds import DIST_TOL, SPEED_TOL, earliest_trackable_ar
 # arrival times this close outside [sigma-hat, latest] are clamped onto the bound
 _TIME_ATOL = 1e-6
 _TIME_RTOL = 1e-9
-# relative slack when checking which saturation case applies
-_EPS = 1e-12
+# relative slack when checking which saturation case applies (the compiled solve's own)
+_EPS = kernels._EPS
 
 
 def energy_unconstrained(*, distance: float, speed: float, duration: float, final_speed: float) -> float:

@@ -19,11 +19,16 @@ import math
 import numba
 import numpy as np
 
+from cavsumo.scheduling import bounds
 from cavsumo.scheduling.compiled import warm_up
 
-# the constants of cavsumo.control.analytic and cavsumo.scheduling.bounds the solve uses
+# relative slack when checking which saturation case of the solve applies (also analytic's, which
+# takes it from here). numba bakes globals into its cached code and checks only this file for
+# changes, so bounds.SPEED_TOL is copied, and the copy checked, instead of read from there
 _EPS = 1e-12
 SPEED_TOL = 1e-9
+if SPEED_TOL != bounds.SPEED_TOL:  # pragma: no cover - a change to bounds.py must be made here too
+    raise ImportError(f"cavsumo.control.kernels.SPEED_TOL ({SPEED_TOL}) differs from bounds' ({bounds.SPEED_TOL})")
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

@@ -34,3 +34,26 @@ def test_merges_need_a_car_length_and_the_gap(cross):
     right = next(m for m in cross.movements if m.label == "N.right")
     need = needed_clearance(cross, speeds={m.index: 10.0 for m in cross.movements}, length=5.0, min_gap=3.0)
     assert need[right.index] >= (5.0 + 3.0) / 10.0
+
+
+def test_stretches_are_the_runs_of_true():
+    """The vectorised runs equal a walk over the flags, at both ends and in between."""
+    import numpy as np
+
+    from cavsumo.network.clearance import _stretches
+
+    def walk(flags):
+        runs, start = [], None
+        for k, c in enumerate(flags):
+            if c and start is None:
+                start = k
+            elif not c and start is not None:
+                runs.append((start, k - 1))
+                start = None
+        return runs + ([(start, len(flags) - 1)] if start is not None else [])
+
+    rng = np.random.default_rng(5)
+    cases = [np.zeros(0, bool), np.ones(1, bool), np.zeros(3, bool), np.ones(4, bool)]
+    cases += [rng.random(n) < p for n in (1, 2, 7, 50, 300) for p in (0.1, 0.5, 0.9)]
+    for flags in cases:
+        assert _stretches(flags) == walk(flags)

@@ -68,27 +68,36 @@ def _distance_to(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
     return np.linalg.norm(points[:, None, :] - near, axis=2).min(axis=1)
 
 
+def _distance_within(points: np.ndarray, poly: np.ndarray, width: float) -> np.ndarray:
+    """`_distance_to` for the points within `width` of the polyline's bounding box, inf for the
+    rest (farther than `width` from it: they cannot be close, and most of a path is not)."""
+    lo, hi = poly.min(axis=0) - width, poly.max(axis=0) + width
+    inside = np.all((points >= lo) & (points <= hi), axis=1)
+    out = np.full(len(points), np.inf)
+    if inside.any():
+        out[inside] = _distance_to(points[inside], poly)
+    return out
+
+
 def _stretches(close: np.ndarray) -> list[tuple[int, int]]:
     """Index ranges [start, end] of the runs of True in `close`."""
-    runs, start = [], None
-    for k, c in enumerate(close):
-        if c and start is None:
-            start = k
-        elif not c and start is not None:
-            runs.append((start, k - 1))
-            start = None
-    if start is not None:
-        runs.append((start, len(close) - 1))
-    return runs
+    edges = np.flatnonzero(np.diff(np.concatenate([[False], close, [False]]).astype(np.int8)))
+    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2])]
 
 
-def _conflicts(mi: Movement, mj: Movement, *, length: float, width: float) -> list[tuple[float, float, float, float]]:
-    """(a_i, b_i, a_j, b_j) of every conflict stretch of the pair."""
-    pi, pj = _extended(mi, length), _extended(mj, length)
-    si, _ = _resample(pi)
-    sj, _ = _resample(pj)
-    di = _distance_to(si, pj)
-    dj = _distance_to(sj, pi)
+def _sampled(movement: Movement, length: float) -> tuple[np.ndarray, np.ndarray]:
+    """A movement's centre line extended by `length` at both ends, and its points every SAMPLE_M."""
+    poly = _extended(movement, length)
+    return poly, _resample(poly)[0]
+
+
+def _conflicts(
+    i: tuple[np.ndarray, np.ndarray], j: tuple[np.ndarray, np.ndarray], *, width: float
+) -> list[tuple[float, float, float, float]]:
+    """(a_i, b_i, a_j, b_j) of every conflict stretch of two movements, each given as `_sampled`."""
+    (pi, si), (pj, sj) = i, j
+    di = _distance_within(si, pj, width)
+    dj = _distance_within(sj, pi, width)
     out = []
     runs_j = _stretches(dj < width)
     for i0, i1 in _stretches(di < width):
@@ -120,6 +129,7 @@ def needed_clearance(
     (module doc); 0 for a movement without foes. `speeds` is each movement's crossing speed."""
     need = {m.index: 0.0 for m in model.movements}
     moves = model.movements
+    sampled = {m.index: _sampled(m, length) for m in moves}  # once per movement, not per pair
     for x, mi in enumerate(moves):
         for mj in moves[x + 1 :]:
             if mi.from_lane == mj.from_lane:
@@ -129,7 +139,7 @@ def needed_clearance(
                 need[mi.index] = max(need[mi.index], (length + min_gap) / vi)
                 need[mj.index] = max(need[mj.index], (length + min_gap) / vj)
                 continue
-            for ai, bi, aj, bj in _conflicts(mi, mj, length=length, width=width):
+            for ai, bi, aj, bj in _conflicts(sampled[mi.index], sampled[mj.index], width=width):
                 need[mi.index] = max(need[mi.index], (bi + length + min_gap) / vi + aj / vj)
                 need[mj.index] = max(need[mj.index], (bj + length + min_gap) / vj + ai / vi)
     return {k: (v if math.isfinite(v) else 0.0) for k, v in need.items()}

@@ -30,7 +30,9 @@ def _free_flow_routes(routes: Path, out: Path) -> Path:
     return out
 
 
-def _bare_sumo(net: Path, routes: Path, out_dir: Path, scenario: Scenario) -> float:
+def _bare_sumo(net: Path, routes: Path, out_dir: Path, scenario: Scenario) -> tuple[float, float]:
+    """Bare SUMO on `net` and `routes`: the wall time of the whole run (start, steps, close) and
+    of its steps alone."""
     from cavsumo.sim import sumo
 
     n_steps = int(round(scenario.run.duration_s / scenario.run.step_s))
@@ -45,31 +47,37 @@ def _bare_sumo(net: Path, routes: Path, out_dir: Path, scenario: Scenario) -> fl
         extra=("--no-warnings", "true"),
     )
     try:
+        s0 = time.perf_counter()
         for _ in range(n_steps):
             sumo.step()
+        steps = time.perf_counter() - s0
     finally:
         sumo.close()
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, steps
 
 
 def _timed_runs(sc: Scenario, repeat: int, *, also=None):
     """`repeat` runs of `sc`, each followed by bare SUMO on its net and routes (and `also`, a
-    further timing from the run): the wall times (total, loop, bare, also) and the last summary."""
+    further timing from the run): the wall times (total, loop, bare, also), the time SUMO's steps
+    took (in the run and in bare SUMO), and the last summary."""
     from cavsumo.pipeline import run_scenario
 
-    full, loop, bare, extra = [], [], [], []
+    full, loop, bare, extra, steps, bare_steps = [], [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for k in range(repeat):
             res = run_scenario(sc, out_dir=tmp / f"cav{k}")
             full.append(res.summary["wall_s"])
             loop.append(res.summary["loop_wall_s"])
+            steps.append(res.summary["sumo_wall_s"])
             bare_dir = tmp / f"bare{k}"
             bare_dir.mkdir()
-            bare.append(_bare_sumo(res.out_dir / "net.xml", res.out_dir / "routes.rou.xml", bare_dir, sc))
+            wall, step_s = _bare_sumo(res.out_dir / "net.xml", res.out_dir / "routes.rou.xml", bare_dir, sc)
+            bare.append(wall)
+            bare_steps.append(step_s)
             if also is not None:
                 extra.append(also(res, bare_dir))
-    return full, loop, bare, extra, res.summary
+    return full, loop, bare, extra, (steps, bare_steps), res.summary
 
 
 def overhead(*, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3, out: Path | None = None) -> dict:
@@ -79,9 +87,9 @@ def overhead(*, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3
 
     def free_flow(res, bare_dir: Path) -> float:
         free_routes = _free_flow_routes(res.out_dir / "routes.rou.xml", bare_dir / "free.rou.xml")
-        return _bare_sumo(res.out_dir / "net.xml", free_routes, bare_dir, sc)
+        return _bare_sumo(res.out_dir / "net.xml", free_routes, bare_dir, sc)[0]
 
-    full, loop, bare, free, _ = _timed_runs(sc, repeat, also=free_flow)
+    full, loop, bare, free, _, _ = _timed_runs(sc, repeat, also=free_flow)
     fig = {
         "rate_veh_h": float(rate),
         "duration_s": float(duration_s),
@@ -125,7 +133,7 @@ def network(
 
     net = Path(net) if net else sumo_net("grid6")
     sc = network_scenario(net=net, strategy=strategy, rate=rate, duration_s=duration_s)
-    full, loop, bare, _, summary = _timed_runs(sc, repeat)
+    full, loop, bare, _, (steps, bare_steps), summary = _timed_runs(sc, repeat)
     fig = {
         "network": net.name,
         "strategy": strategy,
@@ -137,10 +145,15 @@ def network(
         "cavsumo_loop_s": statistics.median(loop),
         "cavsumo_total_s": statistics.median(full),
         "cavsumo_first_total_s": full[0],
+        # where the loop's time goes: SUMO's own steps, and everything between them
+        "bare_sumo_steps_s": statistics.median(bare_steps),
+        "cavsumo_sumo_steps_s": statistics.median(steps),
+        "cavsumo_between_steps_s": statistics.median(lp - st for lp, st in zip(loop, steps)),
     }
     fig["ratio_loop"] = fig["cavsumo_loop_s"] / fig["bare_sumo_s"]
     fig["ratio_total"] = fig["cavsumo_total_s"] / fig["bare_sumo_s"]
     fig["ratio_first_total"] = fig["cavsumo_first_total_s"] / fig["bare_sumo_s"]
+    fig["ratio_sumo_steps"] = fig["cavsumo_sumo_steps_s"] / fig["bare_sumo_steps_s"]
     return _emit(fig, out)
 
 

@@ -427,7 +427,9 @@ def _measure(scenario, sites, controls, end, staging: Path) -> tuple[dict, dict[
     crashes = collision_records(staging / "collisions.xml")
     per_junction, vehicles, decisions, gaps = [], [], [], []
     for site, control in zip(sites, controls):
-        record = control.record(status=end.status, error=end.error, not_inserted=0, steps=end.steps, wall_s=end.wall_s)
+        record = control.record(
+            status=end.status, error=end.error, not_inserted=0, steps=end.steps, wall_s=end.wall_s, sumo_s=end.sumo_s
+        )
         v = vehicles_table(record, site.model)
         d = decisions_table(record)
         g = headways(record)
@@ -490,6 +492,7 @@ def _measure(scenario, sites, controls, end, staging: Path) -> tuple[dict, dict[
         "emergency_brakes": count_emergency_brakes(staging / "sumo.log"),
         "steps": end.steps,
         "loop_wall_s": end.wall_s,
+        "sumo_wall_s": end.sumo_s,
         "sumo_version": sumo.version(),
         "sumo_tools_version": sumo.tools_version(),
         "cavsumo_version": cavsumo.__version__,

@@ -100,6 +100,11 @@ def test_bench_network_reports_medians_and_the_first_run_apart(tmp_path, capsys)
     assert float(row["ratio_loop"]) == pytest.approx(loop / bare, rel=1e-3)
     assert float(row["ratio_total"]) == pytest.approx(total / bare, rel=1e-3)
     assert float(row["ratio_first_total"]) == pytest.approx(float(row["cavsumo_first_total_s"]) / bare, rel=1e-3)
+    # the loop split into SUMO's own steps and the work between them; bare SUMO's steps within its run
+    steps, between = float(row["cavsumo_sumo_steps_s"]), float(row["cavsumo_between_steps_s"])
+    assert 0 < steps < loop and 0 < between < loop
+    assert 0 < float(row["bare_sumo_steps_s"]) < bare
+    assert float(row["ratio_sumo_steps"]) == pytest.approx(steps / float(row["bare_sumo_steps_s"]), rel=1e-3)
 
 
 @pytest.mark.sumo

@@ -83,6 +83,7 @@ def test_a_real_run_defines_every_number(tmp_path):
     assert not undefined, f"summary.json fields without a definition in cavsumo/metrics/definitions.py: {undefined}"
     for k in numeric:
         assert math.isfinite(summary[k]), k
+    assert 0 < summary["sumo_wall_s"] < summary["loop_wall_s"]  # SUMO's steps: a part of the loop
     # the run directory explains itself: measures.json is the code's table
     written = json.loads((res.out_dir / "measures.json").read_text(encoding="utf-8"))
     assert written == measures_json()

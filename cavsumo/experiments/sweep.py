@@ -47,7 +47,7 @@ from cavsumo.errors import EXIT_UNSAFE, ConfigError
 from cavsumo.processes import run_cavsumo
 
 # summary fields that measure the machine, not the simulation (differ between reruns)
-TIMING_COLUMNS = ("wall_s", "loop_wall_s", "decision_ms_mean", "decision_ms_max", "kernel_warmup_s")
+TIMING_COLUMNS = ("wall_s", "loop_wall_s", "sumo_wall_s", "decision_ms_mean", "decision_ms_max", "kernel_warmup_s")
 
 
 @dataclass(frozen=True)

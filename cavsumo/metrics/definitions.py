@@ -282,6 +282,12 @@ SUMMARY = (
         "s",
         "Wall-clock time of the step loop (SUMO, strategy, controller); depends on the machine.",
     ),
+    _m(
+        "sumo_wall_s",
+        "s",
+        "Of `loop_wall_s`, the time inside SUMO's own simulation steps; the rest is cavsumo's work and its "
+        "calls into SUMO between steps. Depends on the machine.",
+    ),
     _m("emergency_brakes", "count", 'SUMO\'s "performs emergency braking" warnings in sumo.log.'),
     _m(
         "wall_s",

@@ -196,6 +196,7 @@ def summarise(
         "restarts": int(record.restarts),
         "steps": int(record.steps),
         "loop_wall_s": _f(record.wall_s),
+        "sumo_wall_s": _f(record.sumo_wall_s),
     }
 
 

@@ -159,6 +159,7 @@ class RunRecord:
     steps: int
     wall_s: float
     infeasible_plans: int
+    sumo_wall_s: float = math.nan  # of wall_s, inside SUMO's simulation steps
     min_rear_gap_m: float = math.inf
     min_rear_barrier_m: float = math.inf
     barrier_violations: int = 0

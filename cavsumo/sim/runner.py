@@ -148,7 +148,9 @@ class JunctionControl:
         """CAVs in the point queue that had arrived by `t` (0 when SUMO inserts the flows)."""
         return self.point_queue.waiting(t) if self.point_queue is not None else 0
 
-    def record(self, *, status: str, error: str, not_inserted: int, steps: int, wall_s: float) -> RunRecord:
+    def record(
+        self, *, status: str, error: str, not_inserted: int, steps: int, wall_s: float, sumo_s: float
+    ) -> RunRecord:
         """Everything measured so far."""
         tracker, planner, safety, queue = self.tracker, self.planner, self.safety, self.point_queue
         return RunRecord(
@@ -158,6 +160,7 @@ class JunctionControl:
             not_inserted=not_inserted,
             steps=steps,
             wall_s=wall_s,
+            sumo_wall_s=sumo_s,
             infeasible_plans=planner.infeasible_plans,
             min_rear_gap_m=safety.min_rear_gap,
             min_rear_barrier_m=safety.min_barrier,
@@ -189,6 +192,7 @@ class LoopOutcome:
     error: str
     steps: int
     wall_s: float
+    sumo_s: float  # of wall_s, inside SUMO's simulation steps
     pending: int  # vehicles still in SUMO's insertion backlog at the end
     finished: bool  # the loop ran to the end (`pending` counted)
 
@@ -221,6 +225,7 @@ def simulate(
     simulation = sumo.simulation
     wall0 = time.perf_counter()
     steps = 0
+    sumo_s = 0.0
     pending = 0
     finished = crossed = False
     try:
@@ -228,8 +233,11 @@ def simulate(
             interrupts.immediate = True  # from here a Ctrl-C stops the loop at once
             if interrupts.hit:
                 raise KeyboardInterrupt
+            clock = time.perf_counter
             for k in range(n_steps):
+                s0 = clock()
                 sumo.step()
+                sumo_s += clock() - s0
                 steps += 1
                 t = k * dt  # the state just read is the FCD state of time k*dt (docs/design.md "Step timing")
                 departed = simulation.getDepartedIDList()
@@ -257,7 +265,7 @@ def simulate(
         raise KeyboardInterrupt  # interrupted before the first step: nothing to keep
     if interrupts.hit and status == "complete":  # Ctrl-C after the last step
         status, error = "partial", INTERRUPTED
-    return LoopOutcome(status, error, steps, wall, pending, finished)
+    return LoopOutcome(status, error, steps, wall, sumo_s, pending, finished)
 
 
 class Runner:
@@ -297,5 +305,10 @@ class Runner:
         )
         not_inserted = end.pending + self.control.waiting(self.sc.run.duration_s) if end.finished else 0
         return self.control.record(
-            status=end.status, error=end.error, not_inserted=not_inserted, steps=end.steps, wall_s=end.wall_s
+            status=end.status,
+            error=end.error,
+            not_inserted=not_inserted,
+            steps=end.steps,
+            wall_s=end.wall_s,
+            sumo_s=end.sumo_s,
         )

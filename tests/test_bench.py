@@ -140,3 +140,22 @@ def test_libsumo_from_cpp_reads_what_the_python_module_reads():
     assert count > 0 and differ == 0
     costs = [line for line in lines if "µs a vehicle" in line]
     assert len(costs) == 4 and all(float(line.split(":")[1].split()[0]) > 0 for line in costs)
+
+
+@pytest.mark.sumo
+def test_sumo_step_costs_reads_the_same_values_both_ways():
+    """benchmarks/sumo_step_costs.py: every mode simulates the same vehicles (no mode changes how
+    they drive), and the calls and the subscriptions read the same values."""
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "sumo_step_costs.py"
+    done = subprocess.run(
+        [sys.executable, str(script), "--duration", "120", "--repeat", "1"], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("machine: ")
+    rows = {line.split(":")[0].split()[-1]: line.split(":", 1)[1] for line in lines[1:]}
+    assert set(rows) == {"bare", "influenced", "calls", "subscriptions", "busy"}
+    counts = {int(row.split(",")[2].split()[0]) for row in rows.values()}
+    assert len(counts) == 1 and counts.pop() > 0
+    sums = {row.split("sum read")[1].strip() for mode, row in rows.items() if mode in ("calls", "subscriptions")}
+    assert len(sums) == 1

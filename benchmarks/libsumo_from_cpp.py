@@ -75,30 +75,19 @@ def build(tmp: Path) -> ctypes.CDLL:
     return lib
 
 
-def demand(tmp: Path, duration_s: float) -> tuple[Path, Path, float]:
-    """The network benchmark's signal-free grid6, its routes (a cavsumo run writes both) and step."""
-    from cavsumo.bench import network_scenario
-    from cavsumo.config import sumo_net
-    from cavsumo.pipeline import run_scenario
-
-    sc = network_scenario(net=sumo_net("grid6"), strategy="dr", rate=300.0, duration_s=duration_s)
-    res = run_scenario(sc, out_dir=tmp / "run")
-    return res.out_dir / "net.xml", res.out_dir / "routes.rou.xml", sc.run.step_s
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=600.0, help="simulated time (s)")
     ap.add_argument("--every", type=int, default=20, help="read every vehicle every this many steps")
     args = ap.parse_args()
-    from cavsumo.bench import machine_info
+    from cavsumo.bench import machine_info, network_demand
     from cavsumo.sim import sumo
 
     print(machine_info())
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         lib = build(tmp)
-        net, routes, step_s = demand(tmp, args.duration)
+        net, routes, step_s = network_demand(tmp, args.duration)
         (tmp / "bare").mkdir()
         sumo.start(net=net, routes=routes, out_dir=tmp / "bare", step_s=step_s, seed=1, duration_s=args.duration)
         warmup = int(round(100.0 / step_s))

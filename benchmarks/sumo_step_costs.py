@@ -42,17 +42,6 @@ class _Item:
         self.a, self.b = float(k), 2.0 * k
 
 
-def demand(tmp: Path, duration_s: float) -> tuple[Path, Path, float]:
-    """The network benchmark's signal-free grid6 and its routes (a cavsumo run writes both)."""
-    from cavsumo.bench import network_scenario
-    from cavsumo.config import sumo_net
-    from cavsumo.pipeline import run_scenario
-
-    sc = network_scenario(net=sumo_net("grid6"), strategy="dr", rate=300.0, duration_s=duration_s)
-    res = run_scenario(sc, out_dir=tmp / "run")
-    return res.out_dir / "net.xml", res.out_dir / "routes.rou.xml", sc.run.step_s
-
-
 def simulate(mode: str, *, net: Path, routes: Path, out_dir: Path, step_s: float, duration_s: float) -> dict:
     """One bare SUMO run in `mode`: seconds in the steps and reading, vehicle steps, sum read."""
     import libsumo
@@ -106,12 +95,12 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=1200.0, help="simulated time (s)")
     ap.add_argument("--repeat", type=int, default=2, help="rounds of all modes, alternating")
     args = ap.parse_args()
-    from cavsumo.bench import machine_info
+    from cavsumo.bench import machine_info, network_demand
 
     print(machine_info())
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        net, routes, step_s = demand(tmp, args.duration)
+        net, routes, step_s = network_demand(tmp, args.duration)
         for k in range(args.repeat):
             for mode in MODES:
                 got = simulate(

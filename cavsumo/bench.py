@@ -114,6 +114,17 @@ def network_scenario(*, net: Path, strategy: str, rate: float, duration_s: float
     return sc.replace(strategy=PluginConfig(strategy), demand__rate=rate)
 
 
+def network_demand(out_dir: Path, duration_s: float) -> tuple[Path, Path, float]:
+    """The network benchmark's signal-free grid6 and its routes, written by a cavsumo run of it in
+    `out_dir/run`, and the step length (benchmarks/ that simulate the same demand in bare SUMO)."""
+    from cavsumo.config import sumo_net
+    from cavsumo.pipeline import run_scenario
+
+    sc = network_scenario(net=sumo_net("grid6"), strategy="dr", rate=300.0, duration_s=duration_s)
+    res = run_scenario(sc, out_dir=out_dir / "run")
+    return res.out_dir / "net.xml", res.out_dir / "routes.rou.xml", sc.run.step_s
+
+
 def network(
     *,
     net: Path | None = None,

@@ -17,7 +17,7 @@ from cavsumo.demand.poisson import emergency_brake
 from cavsumo.network.zones import LaneSplit
 from cavsumo.sim import sumo
 from cavsumo.sim.context import LoopSetup
-from cavsumo.sim.records import SLOWED_MPS, SafetyCut, hold_distance
+from cavsumo.sim.records import APPROACH, SLOWED_MPS, SafetyCut, Tracked, hold_distance
 from cavsumo.sim.tracker import ZoneTracker
 
 BARRIER_TOL_M = 0.05
@@ -56,6 +56,11 @@ class SafetyMonitor:
                 for lane, ahead, sure in split.lead_in:
                     self.split_lanes.setdefault(lane, []).append((split, ahead, sure))
         self._length: dict[str, float] = {}
+        # movements whose paths end on the same outgoing lane: they merge inside the junction
+        exit_lane = {m.index: m.to_lane for m in setup.model.movements}
+        self._merges_with = {
+            i: frozenset(j for j, lane in exit_lane.items() if lane == exit_lane[i] and j != i) for i in exit_lane
+        }
 
     def new_step(self) -> None:
         """Start a step's bookkeeping of holds and cuts."""
@@ -78,6 +83,27 @@ class SafetyMonitor:
         if barrier < -BARRIER_TOL_M:
             self.barrier_violations += 1
 
+    def merging(self, r: Tracked) -> list[tuple[float, float, str]]:
+        """(bumper gap, speed, id) of each CAV slowed down in the junction (`Tracked.slowed`) ahead
+        of r on a path that ends on r's outgoing lane, projected onto r's path by the distance each
+        has left to that lane: SUMO shows no leader across the two paths before they have merged,
+        and one stopped on its path (traffic past the junction backs up into it) stands in r's way
+        where they merge. One at its crossing speed keeps its slot there, which the schedule
+        separates from r's. (Of two exactly as far from it, the one with the smaller id is ahead.)"""
+        partners = self._merges_with.get(r.movement)
+        if not partners:
+            return []
+        vlen = self.setup.sc.vehicle.length_m
+        left = r.zone_length + r.path_length - r.travelled
+        found = []
+        for f in self.tracker.active.values():
+            if f.phase != APPROACH and f.movement in partners and f.slowed:
+                f_left = f.zone_length + f.path_length - f.travelled
+                # ahead where they merge, its body not yet out of the junction
+                if -vlen < f_left and (f_left < left or (f_left == left and f.vid < r.vid)):
+                    found.append((left - f_left - vlen, f.speed, f.vid))
+        return found
+
     def safe_speed(
         self,
         vid: str,
@@ -92,6 +118,7 @@ class SafetyMonitor:
         hold: bool = False,
         lane_leader: tuple[float, float] | None = None,
         following: bool = False,
+        merging: list[tuple[float, float, str]] | tuple = (),
     ) -> float:
         """`wanted`, or less so that the CAV can still stop behind whatever vehicle is ahead on its
         route (controlled or not) if that one brakes fully; before the junction that includes one
@@ -106,11 +133,12 @@ class SafetyMonitor:
         sequenced again). It
         stops at its hold point, where it can still reach the crossing speed by the line, or else
         at the line; the planner then sequences it again. A CAV `following` (no plan to keep: it
-        waits behind one that lost its slot) just drives up to what is ahead: not an intervention."""
+        waits behind one that lost its slot) just drives up to what is ahead: not an intervention.
+        In the junction, `merging` (`merging()`) are the CAVs ahead on paths that merge into its own."""
         found = sumo.vehicle.getLeader(vid, SAFETY_LOOKAHEAD_M)
         leader, gap = found if found and found[0] else ("", math.inf)
         beside = self._beside(vid) if to_line is not None and self.split_lanes else ()
-        alone = not hold and lane_leader is None and not beside
+        alone = not hold and lane_leader is None and not beside and not merging
         if alone and not leader:
             return wanted
         gap -= SAFETY_MARGIN_M  # getLeader's gap is net of the min gap, below which SUMO counts a collision
@@ -137,6 +165,12 @@ class SafetyMonitor:
             limits.append((lane_gap, lane_v, "lane leader", True))  # on its path whatever SUMO says
             if lane_gap < gap:
                 gap, v_lead = lane_gap, lane_v
+        for g, v_ahead, other in merging:
+            m_gap = g - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
+            m_v = self._as_braking(v_ahead)
+            limits.append((m_gap, m_v, f"merging ({other})", True))
+            if m_gap < gap:
+                gap, v_lead = m_gap, m_v
         if to_line is not None:
             stop = self._hold(vid, speed, gap, v_lead, b, to_line, path_length, crossing_speed, hold)
             if stop is not None:

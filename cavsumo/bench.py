@@ -107,7 +107,7 @@ def overhead(*, rate: float = 450.0, duration_s: float = 1200.0, repeat: int = 3
 
 def network_scenario(*, net: Path, strategy: str, rate: float, duration_s: float) -> Scenario:
     """The network benchmark's run: every junction of `net` under `strategy`, `rate` veh/h per
-    fringe origin, seed 1 (also benchmarks/libsumo_from_cpp.py's demand)."""
+    fringe origin, seed 1 (also `network_demand`'s, for benchmarks/)."""
     from cavsumo.config import NetworkConfig, PluginConfig
 
     sc = Scenario(run=RunConfig(duration_s=duration_s, seed=1), network=NetworkConfig(net=str(net), junctions=("all",)))

@@ -3,7 +3,7 @@
 import random
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from cavsumo.control.analytic import energy_optimal
@@ -14,7 +14,9 @@ from cavsumo.strategies import STRATEGIES
 from cavsumo.strategies.base import reference_order
 from tests.helpers import contract_snapshot
 
-SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomized: the same examples every run, so CI's verdict does not depend on the draw (a new
+# draw found the DR case below in CI); `cavsumo.testing.check_strategy(name, cases=1500)` searches wider
+SETTINGS = settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 
 
 def lane_order(rng, p):
@@ -49,6 +51,9 @@ def test_scheduler_invariants(seed, n):
     name=st.sampled_from(STRATEGIES.names()),
     reason=st.sampled_from(["arrival", "period"]),
 )
+# DR inserting several new CAVs one at a time left none feasible for a later one, where the
+# reference sequence was feasible (found by this test in a clean-clone CI, 2026-12-25)
+@example(seed=8460, n=13, name="dr", reason="arrival")
 def test_every_strategy_contract(seed, n, name, reason):
     rng = random.Random(seed)
     snap = contract_snapshot(rng, n, reason=reason, tight=seed % 2 == 0)

@@ -19,7 +19,15 @@ from __future__ import annotations
 
 from cavsumo.scheduling.compiled import check_kernel
 from cavsumo.scheduling.schedule import ScheduleState, feasible, objective, place
-from cavsumo.strategies.base import STRATEGIES, CrossingPlan, Strategy, ZoneSnapshot, fixed_prefix
+from cavsumo.strategies.base import (
+    STRATEGIES,
+    CrossingPlan,
+    Strategy,
+    ZoneSnapshot,
+    evaluate,
+    fixed_prefix,
+    reference_order,
+)
 
 PYTHON_BELOW = 10  # CAVs in the zone under which the reference is faster than packing for the kernel
 
@@ -48,7 +56,26 @@ class DynamicResequencing(Strategy):
     def plan(self, snapshot: ZoneSnapshot) -> CrossingPlan:
         problem = snapshot.problem
         if self.kernel == "compiled" and problem.size >= PYTHON_BELOW:
-            return self._plan_compiled(snapshot)
+            return self._or_reference(snapshot, self._plan_compiled(snapshot))
+        return self._or_reference(snapshot, self._plan_python(snapshot))
+
+    @staticmethod
+    def _or_reference(snapshot: ZoneSnapshot, plan: CrossingPlan) -> CrossingPlan:
+        """`plan`, or the reference sequence (the current plan with the new CAVs appended) where the
+        plan misses a latest arrival and the reference does not: inserting several new CAVs one at
+        a time can leave no feasible position for a later one (the contract of docs/strategies.md)."""
+        problem = snapshot.problem
+        if evaluate(problem, plan.order)[2]:
+            return plan
+        ref = reference_order(snapshot)
+        arrivals, cost, ok = evaluate(problem, ref)
+        if not ok:
+            return plan
+        return CrossingPlan(ref, tuple(arrivals), cost, plan.sequences_evaluated + 1)
+
+    def _plan_python(self, snapshot: ZoneSnapshot) -> CrossingPlan:
+        """`plan` with the reference implementation of the insertions."""
+        problem = snapshot.problem
         # the kept order, committed CAVs first (their times are fixed, everyone else is
         # scheduled after them), re-timed from the current state
         prefix = fixed_prefix(snapshot)

@@ -65,7 +65,7 @@ class DynamicResequencing(Strategy):
         plan misses a latest arrival and the reference does not: inserting several new CAVs one at
         a time can leave no feasible position for a later one (the contract of docs/strategies.md)."""
         problem = snapshot.problem
-        if evaluate(problem, plan.order)[2]:
+        if feasible(problem, plan.order, plan.arrivals):
             return plan
         ref = reference_order(snapshot)
         arrivals, cost, ok = evaluate(problem, ref)

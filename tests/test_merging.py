@@ -119,3 +119,72 @@ def test_no_cav_runs_into_one_stopped_where_their_paths_merge(tmp_path, monkeypa
     assert s["status"] == "complete" and s["collisions"] == 0
     assert s["junctions_controlled"] == 21
     assert sum(seen) > 100  # CAVs in the junctions did have merging CAVs ahead
+
+
+@pytest.fixture(scope="module")
+def planner(tmp_path_factory):
+    from cavsumo.control.analytic import AnalyticController
+    from cavsumo.network.build import build_cross
+    from cavsumo.network.reader import load_intersection
+    from cavsumo.network.zones import control_zones
+    from cavsumo.sim.runner import Runner
+    from cavsumo.strategies.fifo import Fifo
+
+    net = build_cross(lengths=(250.0,) * 4, out_dir=tmp_path_factory.mktemp("cross2"))
+    model = load_intersection(net)
+    zones = control_zones(net, model, {a.name: 250.0 for a in model.approaches})
+    return Runner(
+        scenario=Scenario(), model=model, zones=zones, routes={}, strategy=Fifo(), controller=AnalyticController()
+    ).planner
+
+
+def test_a_cav_stops_before_a_conflict_point_a_slowed_one_due_there_first_has_not_cleared(planner):
+    """DRT town, modified FIFO at 900 veh/h, seed 8: a CAV slowed down in the junction by traffic
+    past it was late at a crossing point; a foe past the point where it could stop at its line
+    ran into it (t = 107.3 s). That foe now stops CLEAR_POINT_M before the point instead."""
+    from cavsumo.sim.planning import CLEAR_POINT_M
+
+    setup = planner.setup
+    ms = setup.model.movements
+    # two movements from different approaches sharing a resource that is not at the end of both
+    pairs = [
+        (a, b, z, sa, dict(b_uses)[z])
+        for a in ms
+        for b in ms
+        if a.approach != b.approach and a.to_lane != b.to_lane
+        for b_uses in [setup.conflicts.uses[b.index]]
+        for z, sa in setup.conflicts.uses[a.index]
+        if z in dict(b_uses) and sa > CLEAR_POINT_M + 1.0
+    ]
+    a, b, z, s_a, s_b = pairs[0]
+    r = _cav(setup, "r", a, into_path=-1.0, speed=8.0, phase=APPROACH)  # 1 m before its line
+    r.planned = 20.0
+    f = _cav(setup, "f", b, into_path=s_b - 2.0, speed=1.0)  # slowed, 2 m before the point
+    f.t_arrive = 15.0
+    stop = planner._crossing_stop(r, [f])
+    assert stop is not None and stop[1] == "f"
+    assert stop[0] <= s_a - CLEAR_POINT_M + 1.0 + 1e-9  # no farther than CLEAR_POINT_M before r's first such point
+    # r due at every shared point before f: it goes on (the schedule has f after it there)
+    r.planned = f.t_arrive - 100.0
+    assert planner._crossing_stop(r, [f]) is None
+    r.planned = 20.0
+    # a CAV before its stop line is not one that blocks (the entry rules hold it)
+    f.phase = APPROACH
+    assert planner._crossing_stop(r, [f]) is None
+    f.phase = JUNCTION
+    # f's rear CLEAR_POINT_M past every point it shares with r: nothing to wait for
+    f.travelled = 250.0 + max(dict(f.uses).values()) + setup.sc.vehicle.length_m + CLEAR_POINT_M + 0.1
+    assert planner._crossing_stop(r, [f]) is None
+
+
+@pytest.mark.sumo
+def test_no_committed_cav_runs_into_one_late_at_a_crossing_point(tmp_path):
+    """The DRT town at 900 veh/h per origin, modified FIFO, seed 8: a CAV slowed down by traffic
+    past junction 1568241285 was late at a crossing point, and a foe already past the point where
+    it could stop at its line hit it (t = 107.3 s); it now stops before the point."""
+    from cavsumo.pipeline import run_scenario
+
+    sc = Scenario(run=RunConfig(duration_s=110.0, seed=8), network=NetworkConfig(net=str(DRT), junctions=("all",)))
+    sc = sc.replace(strategy=PluginConfig("modified-fifo"), demand__rate=900.0)
+    s = run_scenario(sc, out_dir=tmp_path / "run").summary
+    assert s["status"] == "complete" and s["collisions"] == 0

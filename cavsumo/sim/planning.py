@@ -40,7 +40,6 @@ EXIT_CLEAR_S = 1.0  # and its exit has been clear this long
 BEHIND_RETRY_S = 1.0  # a CAV's earliest arrival behind its leader is searched again no sooner than this
 KEPT_RETRY_S = 0.5  # a plan kept behind an unchanged leader plan is re-solved again no sooner than this
 KEPT_TOL_M, KEPT_TOL_MPS = 0.05, 0.05  # unless the CAV moved or changed speed by more than this since
-CLEAR_POINT_M = 5.0  # a CAV stops this far before a conflict point a slowed one blocks (its body there, any angle)
 
 
 class Planner:
@@ -496,10 +495,7 @@ class Planner:
                     # back to the crossing speed no faster than a_max (SUMO's speed mode would let it jump),
                     # behind the CAVs ahead on paths that merge into its own
                     merging = safety.merging(r) if self.tracker.in_junction > 1 else ()
-                    blocked = self._crossing_stop(r, slowed) if slowed else None
-                    v = safe_speed(
-                        vid, speed, min(r.vc, speed + r.limits.a_max * dt), dt, t, merging=merging, stop_before=blocked
-                    )
+                    v = safe_speed(vid, speed, min(r.vc, speed + r.limits.a_max * dt), dt, t, merging=merging)
                     if v != r.sent:
                         set_speed(vid, v)
                         r.sent = v
@@ -585,7 +581,6 @@ class Planner:
                     hold=bool(hold),
                     lane_leader=lane_leader,
                     following=following,
-                    stop_before=self._crossing_stop(r, slowed) if slowed else None,
                 )
                 if v != r.sent:  # SUMO keeps the speed set last (Tracked.sent)
                     set_speed(vid, v)
@@ -733,32 +728,6 @@ class Planner:
             ):
                 out.append(r)
         return out
-
-    def _crossing_stop(self, r: Tracked, slowed: list[Tracked]) -> tuple[float, str] | None:
-        """Where r must be able to stop (metres ahead of its front) and the CAV it waits for:
-        before a conflict point of its path that a CAV slowed down in the junction, due there
-        before r, has not cleared yet (its rear CLEAR_POINT_M past it). That one is late there; a
-        CAV already in the junction, or past the point where it can stop at its line, would run
-        into it (SUMO's DRT town). None: no such point ahead of r."""
-        x_r = r.travelled - r.zone_length  # past the stop line (negative: before it)
-        line_r = r.t_arrive if r.phase != APPROACH else r.planned
-        vlen = self.setup.sc.vehicle.length_m
-        best: tuple[float, str] | None = None
-        for f in slowed:
-            if f is r or f.phase == APPROACH:
-                continue
-            x_f = f.travelled - f.zone_length
-            offsets = dict(f.uses)
-            for z, s_r in r.uses:
-                s_f = offsets.get(z)
-                if s_f is None or s_r - CLEAR_POINT_M <= x_r or x_f >= s_f + vlen + CLEAR_POINT_M:
-                    continue  # not shared, r too close to stop before it, or f has cleared it
-                if line_r is not None and f.t_arrive + s_f / f.vc > line_r + s_r / r.vc:
-                    continue  # r is due there first
-                stop = s_r - CLEAR_POINT_M - x_r
-                if best is None or stop < best[0]:
-                    best = (stop, f.vid)
-        return best
 
     def _foe_slowed(self, r: Tracked, slowed: list[Tracked]) -> bool:
         """Whether a CAV slowed down in the junction shares a conflict resource with r's path, or

@@ -119,7 +119,6 @@ class SafetyMonitor:
         lane_leader: tuple[float, float] | None = None,
         following: bool = False,
         merging: list[tuple[float, float, str]] | tuple = (),
-        stop_before: tuple[float, str] | None = None,
     ) -> float:
         """`wanted`, or less so that the CAV can still stop behind whatever vehicle is ahead on its
         route (controlled or not) if that one brakes fully; before the junction that includes one
@@ -135,12 +134,11 @@ class SafetyMonitor:
         stops at its hold point, where it can still reach the crossing speed by the line, or else
         at the line; the planner then sequences it again. A CAV `following` (no plan to keep: it
         waits behind one that lost its slot) just drives up to what is ahead: not an intervention.
-        In the junction, `merging` (`merging()`) are the CAVs ahead on paths that merge into its own;
-        `stop_before` (distance, id) is a conflict point ahead that a CAV slowed down there blocks."""
+        In the junction, `merging` (`merging()`) are the CAVs ahead on paths that merge into its own."""
         found = sumo.vehicle.getLeader(vid, SAFETY_LOOKAHEAD_M)
         leader, gap = found if found and found[0] else ("", math.inf)
         beside = self._beside(vid) if to_line is not None and self.split_lanes else ()
-        alone = not hold and lane_leader is None and not beside and not merging and stop_before is None
+        alone = not hold and lane_leader is None and not beside and not merging
         if alone and not leader:
             return wanted
         gap -= SAFETY_MARGIN_M  # getLeader's gap is net of the min gap, below which SUMO counts a collision
@@ -173,8 +171,6 @@ class SafetyMonitor:
             limits.append((m_gap, m_v, f"merging ({other})", True))
             if m_gap < gap:
                 gap, v_lead = m_gap, m_v
-        if stop_before is not None:
-            limits.append((stop_before[0] - SAFETY_MARGIN_M, 0.0, f"crossing ({stop_before[1]})", True))
         if to_line is not None:
             stop = self._hold(vid, speed, gap, v_lead, b, to_line, path_length, crossing_speed, hold)
             if stop is not None:

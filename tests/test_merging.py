@@ -64,23 +64,24 @@ def test_a_cav_in_the_junction_sees_the_one_ahead_on_a_merging_path(cross):
     r = _cav(cross, "r", long_path, into_path=2.0, speed=8.0)
     f = _cav(cross, "f", short_path, into_path=short_path.path_length - 1.0, speed=0.0)  # 1 m from the merge
     monitor = _monitor(cross, r, f)
+    near = monitor.tracker.active.values()  # every CAV of the junction (the planner passes the slowed ones)
     left_r, left_f = long_path.path_length - 2.0, 1.0
-    assert monitor.merging(r) == [(pytest.approx(left_r - left_f - vlen), 0.0, "f")]
-    assert monitor.merging(f) == []  # r is behind it where they merge
+    assert monitor.merging(r, near) == [(pytest.approx(left_r - left_f - vlen), 0.0, "f")]
+    assert monitor.merging(f, near) == []  # r is behind it where they merge
     # exactly as far from the merge: one of the two (the smaller id) is ahead, never neither
     f.path_length, f.travelled = r.path_length, r.travelled
-    assert [m[2] for m in monitor.merging(r)] == ["f"] and monitor.merging(f) == []
+    assert [m[2] for m in monitor.merging(r, near)] == ["f"] and monitor.merging(f, near) == []
     f.path_length, f.travelled = short_path.path_length, 250.0 + short_path.path_length - 1.0
     # one at its crossing speed keeps its slot at the merge: the schedule separates the two there
     f.speed = f.vc
-    assert monitor.merging(r) == []
+    assert monitor.merging(r, near) == []
     f.speed = 0.0
     # one before its stop line is not in r's way yet (the entry gate holds it while r blocks it)
     f.phase = APPROACH
-    assert monitor.merging(r) == []
+    assert monitor.merging(r, near) == []
     # nor one whose body has left the junction (SUMO shows it as r's leader on the outgoing lane)
     f.phase, f.travelled = JUNCTION, 250.0 + short_path.path_length + vlen + 0.1
-    assert monitor.merging(r) == []
+    assert monitor.merging(r, near) == []
 
 
 def test_paths_that_do_not_merge_are_not_watched(cross):
@@ -89,7 +90,7 @@ def test_paths_that_do_not_merge_are_not_watched(cross):
     b = next(m for m in ms if m.to_lane != a.to_lane and m.from_lane != a.from_lane)
     r = _cav(cross, "r", a, into_path=1.0, speed=8.0)
     f = _cav(cross, "f", b, into_path=b.path_length - 1.0, speed=0.0)
-    assert _monitor(cross, r, f).merging(r) == []
+    assert _monitor(cross, r, f).merging(r, [r, f]) == []
 
 
 DRT = Path(__import__("sumo").__file__).parent / "tools" / "game" / "DRT" / "osm.net.xml"
@@ -107,8 +108,8 @@ def test_no_cav_runs_into_one_stopped_where_their_paths_merge(tmp_path, monkeypa
     seen = []
     merging = SafetyMonitor.merging
 
-    def counted(self, r):
-        found = merging(self, r)
+    def counted(self, r, candidates):
+        found = merging(self, r, candidates)
         seen.append(bool(found))
         return found
 

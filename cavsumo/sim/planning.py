@@ -494,7 +494,7 @@ class Planner:
                 if r.phase != APPROACH:
                     # back to the crossing speed no faster than a_max (SUMO's speed mode would let it jump),
                     # behind the CAVs ahead on paths that merge into its own
-                    merging = safety.merging(r) if self.tracker.in_junction > 1 else ()
+                    merging = safety.merging(r, slowed) if slowed else ()
                     v = safe_speed(vid, speed, min(r.vc, speed + r.limits.a_max * dt), dt, t, merging=merging)
                     if v != r.sent:
                         set_speed(vid, v)

@@ -12,6 +12,7 @@ a time-gap barrier (the CBF-QP's, or 1.8 s for other controllers) and their mini
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 
 from cavsumo.demand.poisson import emergency_brake
 from cavsumo.network.zones import LaneSplit
@@ -83,20 +84,21 @@ class SafetyMonitor:
         if barrier < -BARRIER_TOL_M:
             self.barrier_violations += 1
 
-    def merging(self, r: Tracked) -> list[tuple[float, float, str]]:
+    def merging(self, r: Tracked, candidates: Iterable[Tracked]) -> list[tuple[float, float, str]]:
         """(bumper gap, speed, id) of each CAV slowed down in the junction (`Tracked.slowed`) ahead
         of r on a path that ends on r's outgoing lane, projected onto r's path by the distance each
         has left to that lane: SUMO shows no leader across the two paths before they have merged,
         and one stopped on its path (traffic past the junction backs up into it) stands in r's way
         where they merge. One at its crossing speed keeps its slot there, which the schedule
-        separates from r's. (Of two exactly as far from it, the one with the smaller id is ahead.)"""
+        separates from r's. (Of two exactly as far from it, the one with the smaller id is ahead.)
+        `candidates`: the CAVs to look at (the planner's list of those slowed down this step)."""
         partners = self._merges_with.get(r.movement)
         if not partners:
             return []
         vlen = self.setup.sc.vehicle.length_m
         left = r.zone_length + r.path_length - r.travelled
         found = []
-        for f in self.tracker.active.values():
+        for f in candidates:
             if f.phase != APPROACH and f.movement in partners and f.slowed:
                 f_left = f.zone_length + f.path_length - f.travelled
                 # ahead where they merge, its body not yet out of the junction

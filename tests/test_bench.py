@@ -122,19 +122,23 @@ def test_bench_sweep_times_forked_and_fresh_members(tmp_path, capsys):
     assert fig["fork_speedup"] == pytest.approx(fig["workers_1_fresh_s"] / fig["workers_1_s"])
 
 
+def _benchmark_script(name: str, *args: str) -> list[str]:
+    """Run benchmarks/NAME with `args`; its output lines, the first naming the machine."""
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / name
+    done = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("machine: ")
+    return lines
+
+
 @pytest.mark.sumo
 def test_libsumo_from_cpp_reads_what_the_python_module_reads():
     """benchmarks/libsumo_from_cpp.py: its C++ library, linked against the wheel's libsumo, reads the
     same speeds, odometers, fuel and leader gaps as libsumo's Python module in the same process."""
     if shutil.which("g++") is None:
         pytest.skip("g++ is not installed")
-    script = Path(__file__).resolve().parent.parent / "benchmarks" / "libsumo_from_cpp.py"
-    done = subprocess.run(
-        [sys.executable, str(script), "--duration", "160", "--every", "10"], capture_output=True, text=True, timeout=300
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    lines = done.stdout.splitlines()
-    assert lines[0].startswith("machine: ")
+    lines = _benchmark_script("libsumo_from_cpp.py", "--duration", "160", "--every", "10")
     seen = next(line for line in lines if line.startswith("vehicles read:"))
     count, differ = (int(part.split(":")[1]) for part in seen.split(";"))
     assert count > 0 and differ == 0
@@ -146,13 +150,7 @@ def test_libsumo_from_cpp_reads_what_the_python_module_reads():
 def test_sumo_step_costs_reads_the_same_values_both_ways():
     """benchmarks/sumo_step_costs.py: every mode simulates the same vehicles (no mode changes how
     they drive), and the calls and the subscriptions read the same values."""
-    script = Path(__file__).resolve().parent.parent / "benchmarks" / "sumo_step_costs.py"
-    done = subprocess.run(
-        [sys.executable, str(script), "--duration", "120", "--repeat", "1"], capture_output=True, text=True, timeout=300
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    lines = done.stdout.splitlines()
-    assert lines[0].startswith("machine: ")
+    lines = _benchmark_script("sumo_step_costs.py", "--duration", "120", "--repeat", "1")
     rows = {line.split(":")[0].split()[-1]: line.split(":", 1)[1] for line in lines[1:]}
     assert set(rows) == {"bare", "influenced", "calls", "subscriptions", "busy"}
     counts = {int(row.split(",")[2].split()[0]) for row in rows.values()}

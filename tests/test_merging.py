@@ -119,4 +119,6 @@ def test_no_cav_runs_into_one_stopped_where_their_paths_merge(tmp_path, monkeypa
     s = run_scenario(sc, out_dir=tmp_path / "run").summary
     assert s["status"] == "complete" and s["collisions"] == 0
     assert s["junctions_controlled"] == 21
-    assert sum(seen) > 100  # CAVs in the junctions did have merging CAVs ahead
+    # CAVs in the junctions did have merging CAVs ahead (fewer since a CAV waits for room on its
+    # outgoing lane before it enters: tests/test_exit_room.py)
+    assert sum(seen) > 0

@@ -581,6 +581,7 @@ class Planner:
                     hold=bool(hold),
                     lane_leader=lane_leader,
                     following=following,
+                    movement=r.movement,
                 )
                 if v != r.sent:  # SUMO keeps the speed set last (Tracked.sent)
                     set_speed(vid, v)

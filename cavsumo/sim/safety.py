@@ -62,10 +62,17 @@ class SafetyMonitor:
         self._merges_with = {
             i: frozenset(j for j, lane in exit_lane.items() if lane == exit_lane[i] and j != i) for i in exit_lane
         }
+        # each movement's outgoing lane, and the internal lanes of every path into that lane
+        self._exit_lane = exit_lane
+        self._into: dict[str, tuple[str, ...]] = {}
+        for m in setup.model.movements:
+            self._into[m.to_lane] = tuple(dict.fromkeys(self._into.get(m.to_lane, ()) + m.via))
+        self._exits: dict[str, tuple[float, float, int] | None] = {}  # this step's `_exit_tail`s
 
     def new_step(self) -> None:
         """Start a step's bookkeeping of holds and cuts."""
         self.blocked.clear()
+        self._exits.clear()
         if self.cut or self.cut_before:  # (most steps neither: no new set)
             self.cut_before, self.cut = self.cut, set()
 
@@ -121,6 +128,7 @@ class SafetyMonitor:
         lane_leader: tuple[float, float] | None = None,
         following: bool = False,
         merging: list[tuple[float, float, str]] | tuple = (),
+        movement: int | None = None,
     ) -> float:
         """`wanted`, or less so that the CAV can still stop behind whatever vehicle is ahead on its
         route (controlled or not) if that one brakes fully; before the junction that includes one
@@ -136,9 +144,14 @@ class SafetyMonitor:
         stops at its hold point, where it can still reach the crossing speed by the line, or else
         at the line; the planner then sequences it again. A CAV `following` (no plan to keep: it
         waits behind one that lost its slot) just drives up to what is ahead: not an intervention.
-        In the junction, `merging` (`merging()`) are the CAVs ahead on paths that merge into its own."""
+        In the junction, `merging` (`merging()`) are the CAVs ahead on paths that merge into its own.
+        `movement`: its path through the junction, whose outgoing lane it also watches past the CAV
+        SUMO shows as its leader (`_exit_full`)."""
         found = sumo.vehicle.getLeader(vid, SAFETY_LOOKAHEAD_M)
         leader, gap = found if found and found[0] else ("", math.inf)
+        if to_line is not None and movement is not None and self._exit_full(movement, crossing_speed):
+            self.blocked.add(vid)  # the planner waits for the exit to clear before it plans it again
+            hold = True
         beside = self._beside(vid) if to_line is not None and self.split_lanes else ()
         alone = not hold and lane_leader is None and not beside and not merging
         if alone and not leader:
@@ -197,6 +210,39 @@ class SafetyMonitor:
         if len(self.log) < SAFETY_LOG_MAX:
             self.log.append(SafetyCut(t, vid, cause, g, wanted - v_safe))
         return max(v_safe, speed + a_min * dt * 3)  # never brake harder than SUMO's emergency rate
+
+    def _exit_full(self, movement: int, crossing_speed: float) -> bool:
+        """Whether the outgoing lane of `movement` has no room for one more body: its last vehicle
+        stands, or is slowed below the crossing speed and braking fully would stop, too close to
+        the junction for the bodies already in it on paths into that lane and one more. SUMO's
+        leader of a CAV before the junction is only the nearest vehicle ahead: one ahead on its
+        lane that turns elsewhere hides the queue on its own way out until it is too close to stop."""
+        tail = self._exit_tail(self._exit_lane[movement])
+        if tail is None:
+            return False
+        rear_gap, v_tail, n_in = tail
+        if v_tail >= max(crossing_speed - SLOWED_MPS, STANDING_MPS):
+            return False
+        return rear_gap + v_tail * v_tail / (2 * self._brake) - n_in * self._room < self._room
+
+    def _exit_tail(self, lane: str) -> tuple[float, float, int] | None:
+        """(gap past the junction net of the min gap, speed, vehicles in the junction on paths into
+        `lane`) of the last vehicle on `lane`, or None when it is empty; once per lane and step."""
+        if lane in self._exits:
+            return self._exits[lane]
+        V = sumo.vehicle
+        tail = None
+        ids = sumo.lane.getLastStepVehicleIDs(lane)  # (upstream first)
+        if ids:
+            last = ids[0]
+            length = self._length.get(last)
+            if length is None:
+                length = self._length[last] = V.getLength(last)
+            rear_gap = V.getLanePosition(last) - length - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
+            n_in = sum(sumo.lane.getLastStepVehicleNumber(via) for via in self._into[lane])
+            tail = (rear_gap, self._as_braking(V.getSpeed(last)), n_in)
+        self._exits[lane] = tail
+        return tail
 
     def _as_braking(self, v: float) -> float:
         """The speed a leader at `v` counts with: with uncontrolled vehicles any leader may brake at the

@@ -33,7 +33,7 @@ HOT_CALLS = {
         "getRouteID",
         "getDrivingDistance",
     ),
-    "lane": ("getLastStepVehicleIDs",),
+    "lane": ("getLastStepVehicleIDs", "getLastStepVehicleNumber"),
     "simulation": ("getDepartedIDList", "getArrivedIDList", "getStartingTeleportIDList"),
 }
 

@@ -1,0 +1,127 @@
+"""A CAV before the junction does not enter while its outgoing lane has no room for it, even when
+SUMO shows another vehicle as its leader: the nearest one ahead on its lane, turning elsewhere,
+hides the queue on the CAV's own way out until the CAV is too close to stop (the safety monitor's
+`_exit_full`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from cavsumo.config import NetworkConfig, PluginConfig, RunConfig, Scenario
+
+pytestmark = pytest.mark.sumo
+
+
+@pytest.fixture(scope="module")
+def cross(tmp_path_factory):
+    from cavsumo.control.analytic import AnalyticController
+    from cavsumo.network.build import build_cross
+    from cavsumo.network.reader import load_intersection
+    from cavsumo.network.zones import control_zones
+    from cavsumo.sim.runner import Runner
+    from cavsumo.strategies.fifo import Fifo
+
+    out = tmp_path_factory.mktemp("cross")
+    net = build_cross(lengths=(250.0,) * 4, out_dir=out)
+    model = load_intersection(net)
+    zones = control_zones(net, model, {a.name: 250.0 for a in model.approaches})
+    runner = Runner(
+        scenario=Scenario(), model=model, zones=zones, routes={}, strategy=Fifo(), controller=AnalyticController()
+    )
+    return net, runner.setup
+
+
+def _drive(net, setup, tmp_path, *, watch_exit: bool) -> tuple[list[str], bool]:
+    """Drive CAV "c" (N straight on, at 8 m/s) through the safety monitor for 12 s with vehicle "q"
+    standing on its way out and "lead", turning elsewhere, just ahead of it on its lane: the lanes
+    c was on, and whether the monitor found its exit full when c was first held."""
+    from cavsumo.sim import sumo
+    from cavsumo.sim.safety import SafetyMonitor
+    from cavsumo.sim.tracker import ZoneTracker
+
+    straight = setup.model.movement_for("N", "straight")
+    turn = next(m for m in setup.model.movements if m.approach == "N" and m.to_lane != straight.to_lane)
+    out_edge, turn_edge = straight.to_lane.rsplit("_", 1)[0], turn.to_lane.rsplit("_", 1)[0]
+    tmp_path.mkdir()
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text(
+        '<routes><vType id="t" sigma="0"/>'
+        # standing on c's way out, its rear 3 m past the junction: no room for a 5 m body and its gap
+        f'<vehicle id="q" type="t" depart="0" departPos="8" departSpeed="0"><route edges="{out_edge}"/></vehicle>'
+        f'<vehicle id="lead" type="t" depart="0" departPos="190" departSpeed="8"><route edges="N_in {turn_edge}"/>'
+        "</vehicle>"
+        f'<vehicle id="c" type="t" depart="0" departPos="180" departSpeed="8"><route edges="N_in {out_edge}"/>'
+        "</vehicle></routes>"
+    )
+    sumo.start(net=net, routes=routes, out_dir=tmp_path, step_s=0.1, seed=3, duration_s=60)
+    V = sumo.vehicle
+    _, vc = setup.speeds["N"]
+    monitor = SafetyMonitor(setup, ZoneTracker(setup))
+    lanes, full = [], False
+    try:
+        sumo.step()
+        V.setSpeed("q", 0.0)
+        for vid in ("c", "lead"):  # as CAVs: SUMO's right of way off; lead keeps 8 m/s, c's speed goes
+            V.setSpeedMode(vid, 32)  # through the monitor
+        V.setSpeed("lead", 8.0)
+        for k in range(120):
+            sumo.step()
+            lane = V.getLaneID("c")
+            if not lane:  # (SUMO inserts it once there is room behind lead)
+                continue
+            lanes.append(lane)
+            monitor.new_step()
+            if lane != "N_in_0":
+                V.setSpeed("c", 8.0)
+                continue
+            if len(lanes) == 1:
+                assert V.getLeader("c", 200.0)[0] == "lead"  # SUMO shows the one turning elsewhere
+            to_line = sumo.lane.getLength(lane) - V.getLanePosition("c")
+            speed = V.getSpeed("c")
+            kw = dict(to_line=to_line, path_length=straight.path_length, crossing_speed=vc)
+            if watch_exit:
+                kw["movement"] = straight.index
+            v = monitor.safe_speed("c", speed, min(8.0, speed + 0.3), 0.1, 0.1 * k, **kw)
+            if v < speed and not full and watch_exit:
+                full = monitor._exit_full(straight.index, vc) and "c" in monitor.blocked
+            V.setSpeed("c", v)
+    finally:
+        sumo.close()
+    return lanes, full
+
+
+def test_a_queue_on_the_way_out_holds_a_cav_whose_leader_turns_elsewhere(cross, tmp_path):
+    net, setup = cross
+    lanes, full = _drive(net, setup, tmp_path / "watch", watch_exit=True)
+    assert len(lanes) > 60 and set(lanes) == {"N_in_0"} and full  # held at its line: it never entered
+    # watching only SUMO's leader, it entered the junction with no room past it
+    lanes, _ = _drive(net, setup, tmp_path / "leader", watch_exit=False)
+    assert any(lane.startswith(":") for lane in lanes)
+
+
+DRT = Path(__import__("sumo").__file__).parent / "tools" / "game" / "DRT" / "osm.net.xml"
+
+
+def test_drt_town_no_cav_enters_a_junction_whose_exit_is_full(tmp_path, monkeypatch):
+    """SUMO's DRT town, every junction, modified FIFO at 900 veh/h per origin, seed 8: a CAV behind
+    one turning right entered junction 1568241285 while a queue stood on its own way out, stopped
+    in the junction and was hit by a foe already too close to stop (t = 107.3 s)."""
+    from cavsumo.pipeline import run_scenario
+    from cavsumo.sim.safety import SafetyMonitor
+
+    full = []
+    exit_full = SafetyMonitor._exit_full
+
+    def counted(self, movement, crossing_speed):
+        found = exit_full(self, movement, crossing_speed)
+        full.append(found)
+        return found
+
+    monkeypatch.setattr(SafetyMonitor, "_exit_full", counted)
+    sc = Scenario(run=RunConfig(duration_s=110.0, seed=8), network=NetworkConfig(net=str(DRT), junctions=("all",)))
+    sc = sc.replace(strategy=PluginConfig("modified-fifo"), demand__rate=900.0)
+    s = run_scenario(sc, out_dir=tmp_path / "run").summary
+    assert s["status"] == "complete" and s["collisions"] == 0
+    assert sum(full) > 100  # CAVs were held for full exits

@@ -159,6 +159,43 @@ def build_sites(scenario: Scenario, out_dir: Path) -> tuple[Path, list[Site]]:
     return net, sites
 
 
+def restore_left(scenario: Scenario, net: Path, sites: list[Site]) -> Path:
+    """The run's network with every junction left to SUMO's right of way back to its own type
+    (priority, traffic light, ...): `build_sites` made every picked junction signal-free
+    (right_before_left) before it knew which ones can be controlled. It rebuilds the network with
+    only the controlled ones signal-free and takes it when every road and every controlled
+    junction is as before (netconvert places them from the same plain XML), so that the routes,
+    zones and models built on the first network hold on it. Else the first network stays, with
+    a warning: the junctions left to SUMO then keep right-before-left."""
+    picked = pick_junctions(Path(scenario.network.net), scenario)
+    kept = [site.junction for site in sites]
+    if set(picked) == set(kept):
+        return net
+    work = net.parent / "restore"
+    try:
+        again = osm.signal_free(Path(scenario.network.net), kept, work)
+        same = _roads(again) == _roads(net) and all(load_intersection(again, s.junction) == s.model for s in sites)
+        if same:
+            again.replace(net)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    if not same:
+        _warn(
+            "the junctions left to SUMO's right of way keep the right_before_left type: rebuilt with "
+            "their own types, the network's roads or controlled junctions came out different"
+        )
+    return net
+
+
+def _roads(net: Path) -> dict[str, tuple]:
+    """Each road lane's length and shape (what routes and control zones rest on)."""
+    return {
+        lane.getID(): (lane.getLength(), tuple(lane.getShape()))
+        for edge in read_net(net, internal=False).getEdges()
+        for lane in edge.getLanes()
+    }
+
+
 def _origin_rates(scenario: Scenario, origins: list[str]) -> dict[str, float]:
     demand = scenario.demand
     if demand.origins:
@@ -262,6 +299,7 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
         watches = {}
         if scenario.demand.background_share > 0:
             sites, watches = _take_the_mix(scenario, sites, crossed_by, setups, read_net(net, internal=False))
+        net = restore_left(scenario, net, sites)
         claimed: set[str] = set()
         controls = []
         for k, site in enumerate(sites):

@@ -50,6 +50,8 @@ def _drive(net, setup, tmp_path, *, watch_exit: bool) -> tuple[list[str], bool]:
         '<routes><vType id="t" sigma="0"/>'
         # standing on c's way out, its rear 3 m past the junction: no room for a 5 m body and its gap
         f'<vehicle id="q" type="t" depart="0" departPos="8" departSpeed="0"><route edges="{out_edge}"/></vehicle>'
+        # and one further on: the last vehicle on the lane is the one that counts
+        f'<vehicle id="q2" type="t" depart="0" departPos="100" departSpeed="0"><route edges="{out_edge}"/></vehicle>'
         f'<vehicle id="lead" type="t" depart="0" departPos="190" departSpeed="8"><route edges="N_in {turn_edge}"/>'
         "</vehicle>"
         f'<vehicle id="c" type="t" depart="0" departPos="180" departSpeed="8"><route edges="N_in {out_edge}"/>'
@@ -63,6 +65,7 @@ def _drive(net, setup, tmp_path, *, watch_exit: bool) -> tuple[list[str], bool]:
     try:
         sumo.step()
         V.setSpeed("q", 0.0)
+        V.setSpeed("q2", 0.0)
         for vid in ("c", "lead"):  # as CAVs: SUMO's right of way off; lead keeps 8 m/s, c's speed goes
             V.setSpeedMode(vid, 32)  # through the monitor
         V.setSpeed("lead", 8.0)
@@ -78,6 +81,7 @@ def _drive(net, setup, tmp_path, *, watch_exit: bool) -> tuple[list[str], bool]:
                 continue
             if len(lanes) == 1:
                 assert V.getLeader("c", 200.0)[0] == "lead"  # SUMO shows the one turning elsewhere
+                assert set(sumo.lane.getLastStepVehicleIDs(straight.to_lane)) == {"q", "q2"}
             to_line = sumo.lane.getLength(lane) - V.getLanePosition("c")
             speed = V.getSpeed("c")
             kw = dict(to_line=to_line, path_length=straight.path_length, crossing_speed=vc)

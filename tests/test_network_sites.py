@@ -12,6 +12,7 @@ import tomllib
 
 import pandas as pd
 import pytest
+import sumolib
 
 from cavsumo.config import (
     NetworkConfig,
@@ -186,6 +187,10 @@ def test_a_named_site_left_to_sumo_is_a_warning(tmp_path, capsys):
     assert "junction 2/1 is left to SUMO's right of way" in err and "[network.site.2/1]" in err
     assert [j["junction"] for j in res.summary["junctions"]] == ["0/0"]
     assert res.summary["per_junction"] is False and res.summary["strategies"] == ["fifo"]
+    # left to SUMO, 2/1 keeps its own type in the run's network (grid6's junctions have traffic lights)
+    types = {n.getID(): n.getType() for n in sumolib.net.readNet(str(tmp_path / "run" / "net.xml")).getNodes()}
+    assert types["0/0"] == "right_before_left" and types["2/1"] == "traffic_light"
+    assert not (tmp_path / "run" / "restore").exists()
 
 
 @pytest.mark.sumo

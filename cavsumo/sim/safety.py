@@ -67,7 +67,7 @@ class SafetyMonitor:
         self._into: dict[str, tuple[str, ...]] = {}
         for m in setup.model.movements:
             self._into[m.to_lane] = tuple(dict.fromkeys(self._into.get(m.to_lane, ()) + m.via))
-        self._exits: dict[str, tuple[float, float, int] | None] = {}  # this step's `_exit_tail`s
+        self._exits: dict[str, tuple[float, float, int] | None] = {}  # this step's `_exit_tail`s, by lane
 
     def new_step(self) -> None:
         """Start a step's bookkeeping of holds and cuts."""
@@ -217,32 +217,33 @@ class SafetyMonitor:
         the junction for the bodies already in it on paths into that lane and one more. SUMO's
         leader of a CAV before the junction is only the nearest vehicle ahead: one ahead on its
         lane that turns elsewhere hides the queue on its own way out until it is too close to stop."""
-        tail = self._exit_tail(self._exit_lane[movement])
+        lane = self._exit_lane[movement]
+        tail = self._exits.get(lane, False)
+        if tail is False:
+            tail = self._exits[lane] = self._exit_tail(lane)
         if tail is None:
             return False
         rear_gap, v_tail, n_in = tail
         if v_tail >= max(crossing_speed - SLOWED_MPS, STANDING_MPS):
             return False
+        if n_in < 0:  # (counted only for a lane whose last vehicle is slow: rarely needed)
+            n_in = sum(sumo.lane.getLastStepVehicleNumber(via) for via in self._into[lane])
+            self._exits[lane] = (rear_gap, v_tail, n_in)
         return rear_gap + v_tail * v_tail / (2 * self._brake) - n_in * self._room < self._room
 
     def _exit_tail(self, lane: str) -> tuple[float, float, int] | None:
-        """(gap past the junction net of the min gap, speed, vehicles in the junction on paths into
-        `lane`) of the last vehicle on `lane`, or None when it is empty; once per lane and step."""
-        if lane in self._exits:
-            return self._exits[lane]
-        V = sumo.vehicle
-        tail = None
+        """(gap past the junction net of the min gap, speed, -1: the vehicles in the junction on
+        paths into `lane` not yet counted) of the last vehicle on `lane`, or None when it is empty."""
         ids = sumo.lane.getLastStepVehicleIDs(lane)  # (upstream first)
-        if ids:
-            last = ids[0]
-            length = self._length.get(last)
-            if length is None:
-                length = self._length[last] = V.getLength(last)
-            rear_gap = V.getLanePosition(last) - length - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
-            n_in = sum(sumo.lane.getLastStepVehicleNumber(via) for via in self._into[lane])
-            tail = (rear_gap, self._as_braking(V.getSpeed(last)), n_in)
-        self._exits[lane] = tail
-        return tail
+        if not ids:
+            return None
+        V = sumo.vehicle
+        last = ids[0]
+        length = self._length.get(last)
+        if length is None:
+            length = self._length[last] = V.getLength(last)
+        rear_gap = V.getLanePosition(last) - length - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
+        return rear_gap, self._as_braking(V.getSpeed(last)), -1
 
     def _as_braking(self, v: float) -> float:
         """The speed a leader at `v` counts with: with uncontrolled vehicles any leader may brake at the

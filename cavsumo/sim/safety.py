@@ -145,11 +145,18 @@ class SafetyMonitor:
         at the line; the planner then sequences it again. A CAV `following` (no plan to keep: it
         waits behind one that lost its slot) just drives up to what is ahead: not an intervention.
         In the junction, `merging` (`merging()`) are the CAVs ahead on paths that merge into its own.
-        `movement`: its path through the junction, whose outgoing lane it also watches past the CAV
-        SUMO shows as its leader (`_exit_full`)."""
+        `movement`: its path through the junction, whose outgoing lane it also watches while SUMO's
+        leader is not yet past the junction (`_exit_full`); with none within the lookahead the
+        lane has room."""
         found = sumo.vehicle.getLeader(vid, SAFETY_LOOKAHEAD_M)
         leader, gap = found if found and found[0] else ("", math.inf)
-        if to_line is not None and movement is not None and self._exit_full(movement, crossing_speed):
+        if (
+            movement is not None
+            and to_line is not None
+            and gap < to_line + path_length  # (else SUMO's leader is past the junction: it is the one that counts)
+            and not self._same_way(leader, movement)
+            and self._exit_full(movement, crossing_speed)
+        ):
             self.blocked.add(vid)  # the planner waits for the exit to clear before it plans it again
             hold = True
         beside = self._beside(vid) if to_line is not None and self.split_lanes else ()
@@ -210,6 +217,14 @@ class SafetyMonitor:
         if len(self.log) < SAFETY_LOG_MAX:
             self.log.append(SafetyCut(t, vid, cause, g, wanted - v_safe))
         return max(v_safe, speed + a_min * dt * 3)  # never brake harder than SUMO's emergency rate
+
+    def _same_way(self, leader: str, movement: int) -> bool:
+        """Whether SUMO's leader is a CAV before its stop line on a path into the same outgoing
+        lane: it faces the same exit and is held by it, and this one behind it then too."""
+        lead = self.tracker.active.get(leader)
+        if lead is None or lead.phase != APPROACH:
+            return False
+        return self._exit_lane[lead.movement] == self._exit_lane[movement]
 
     def _exit_full(self, movement: int, crossing_speed: float) -> bool:
         """Whether the outgoing lane of `movement` has no room for one more body: its last vehicle

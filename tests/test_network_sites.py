@@ -204,3 +204,30 @@ def test_the_command_line_rejects_a_site_not_among_the_junctions(tmp_path):
     line = proc.stderr.strip().splitlines()[-1]
     assert line.startswith("cavsumo: error: ") and "network.site.1/1" in line and "not among network.junctions" in line
     assert not out.exists() and not list(tmp_path.glob(".run.partial-*"))
+
+
+@pytest.mark.sumo
+def test_a_net_rebuilt_with_other_controlled_junctions_is_not_taken(tmp_path, capsys):
+    """`restore_left` takes the net rebuilt with only the controlled junctions signal-free only
+    when every controlled junction comes out as the routes, zones and models were built on."""
+    import dataclasses
+
+    from cavsumo.network_run import build_sites, restore_left
+
+    sc = _network(junctions=("0/0", "2/1"))
+    net, sites = build_sites(sc, tmp_path)
+    assert [s.junction for s in sites] == ["0/0", "2/1"]
+    assert restore_left(sc, net, sites) == net  # both controlled: nothing to restore
+
+    def types():
+        return {n.getID(): n.getType() for n in sumolib.net.readNet(str(net)).getNodes()}
+
+    first = net.read_bytes()
+    site = sites[0]
+    changed = dataclasses.replace(site, model=dataclasses.replace(site.model, movements=site.model.movements[1:]))
+    assert restore_left(sc, net, [changed]) == net
+    assert "keep the right_before_left type" in capsys.readouterr().err
+    assert net.read_bytes() == first and types()["2/1"] == "right_before_left"
+    assert restore_left(sc, net, [site]) == net  # the same junction as built on: taken
+    assert types()["0/0"] == "right_before_left" and types()["2/1"] == "traffic_light"
+    assert not (tmp_path / "restore").exists()

@@ -89,7 +89,7 @@ def _drive(net, setup, tmp_path, *, watch_exit: bool) -> tuple[list[str], bool]:
                 kw["movement"] = straight.index
             v = monitor.safe_speed("c", speed, min(8.0, speed + 0.3), 0.1, 0.1 * k, **kw)
             if v < speed and not full and watch_exit:
-                full = monitor._exit_full(straight.index, vc) and "c" in monitor.blocked
+                full = monitor._exit_full(straight.index) and "c" in monitor.blocked
             V.setSpeed("c", v)
     finally:
         sumo.close()
@@ -118,8 +118,8 @@ def test_drt_town_no_cav_enters_a_junction_whose_exit_is_full(tmp_path, monkeypa
     full = []
     exit_full = SafetyMonitor._exit_full
 
-    def counted(self, movement, crossing_speed):
-        found = exit_full(self, movement, crossing_speed)
+    def counted(self, movement):
+        found = exit_full(self, movement)
         full.append(found)
         return found
 

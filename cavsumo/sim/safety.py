@@ -68,6 +68,10 @@ class SafetyMonitor:
         for m in setup.model.movements:
             self._into[m.to_lane] = tuple(dict.fromkeys(self._into.get(m.to_lane, ()) + m.via))
         self._exits: dict[str, tuple[float, float, int] | None] = {}  # this step's `_exit_tail`s, by lane
+        # a last vehicle on the outgoing lane slower than this is slowed by traffic further on
+        self._slow_below = {
+            m.index: max(setup.speeds[m.approach][1] - SLOWED_MPS, STANDING_MPS) for m in setup.model.movements
+        }
 
     def new_step(self) -> None:
         """Start a step's bookkeeping of holds and cuts."""
@@ -146,16 +150,18 @@ class SafetyMonitor:
         waits behind one that lost its slot) just drives up to what is ahead: not an intervention.
         In the junction, `merging` (`merging()`) are the CAVs ahead on paths that merge into its own.
         `movement`: its path through the junction, whose outgoing lane it also watches while SUMO's
-        leader is not yet past the junction (`_exit_full`); with none within the lookahead the
-        lane has room."""
+        leader is not yet a body and its gap past the junction (`_exit_full`); with none within
+        the lookahead the lane has room."""
         found = sumo.vehicle.getLeader(vid, SAFETY_LOOKAHEAD_M)
         leader, gap = found if found and found[0] else ("", math.inf)
         if (
             movement is not None
             and to_line is not None
-            and gap < to_line + path_length  # (else SUMO's leader is past the junction: it is the one that counts)
+            # (else SUMO's leader is on its way out, a body and its gap past the junction or more:
+            # the last vehicle on that lane, and it leaves room)
+            and gap < to_line + path_length + self._room
             and not self._same_way(leader, movement)
-            and self._exit_full(movement, crossing_speed)
+            and self._exit_full(movement)
         ):
             self.blocked.add(vid)  # the planner waits for the exit to clear before it plans it again
             hold = True
@@ -226,12 +232,14 @@ class SafetyMonitor:
             return False
         return self._exit_lane[lead.movement] == self._exit_lane[movement]
 
-    def _exit_full(self, movement: int, crossing_speed: float) -> bool:
+    def _exit_full(self, movement: int) -> bool:
         """Whether the outgoing lane of `movement` has no room for one more body: its last vehicle
-        stands, or is slowed below the crossing speed and braking fully would stop, too close to
-        the junction for the bodies already in it on paths into that lane and one more. SUMO's
-        leader of a CAV before the junction is only the nearest vehicle ahead: one ahead on its
-        lane that turns elsewhere hides the queue on its own way out until it is too close to stop."""
+        stands, or is slowed below the movement's crossing speed (by traffic further on; the
+        approach's, also for a CAV restarted slower near its line) and braking fully would stop,
+        too close to the junction for the bodies already in it on paths into that lane and one
+        more. SUMO's leader of a CAV before the junction is only the nearest vehicle ahead: one
+        ahead on its lane that turns elsewhere hides the queue on its own way out until it is too
+        close to stop."""
         lane = self._exit_lane[movement]
         tail = self._exits.get(lane, False)
         if tail is False:
@@ -239,7 +247,7 @@ class SafetyMonitor:
         if tail is None:
             return False
         rear_gap, v_tail, n_in = tail
-        if v_tail >= max(crossing_speed - SLOWED_MPS, STANDING_MPS):
+        if v_tail >= self._slow_below[movement]:
             return False
         if n_in < 0:  # (counted only for a lane whose last vehicle is slow: rarely needed)
             n_in = sum(sumo.lane.getLastStepVehicleNumber(via) for via in self._into[lane])

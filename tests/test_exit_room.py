@@ -129,3 +129,61 @@ def test_drt_town_no_cav_enters_a_junction_whose_exit_is_full(tmp_path, monkeypa
     s = run_scenario(sc, out_dir=tmp_path / "run").summary
     assert s["status"] == "complete" and s["collisions"] == 0
     assert sum(full) > 100  # CAVs were held for full exits
+
+
+def test_the_cav_ahead_on_its_own_lane_bounds_a_cav_whose_sumo_leader_turns_off(cross, tmp_path):
+    """SUMO's leader of a CAV can be a nearer vehicle that takes another branch at a lane split in
+    the zone; the CAV ahead on its own stop-line lane then bounds it too (the DRT town, DR at 1800
+    veh/h per origin, seed 3: a CAV at 11.6 m/s 1 m behind one that turned off found the next CAV on
+    its way standing 7.4 m ahead)."""
+    from cavsumo.sim import sumo
+    from cavsumo.sim.safety import SafetyMonitor
+    from cavsumo.sim.tracker import ZoneTracker
+
+    net, setup = cross
+    straight = setup.model.movement_for("N", "straight")
+    out_edge = straight.to_lane.rsplit("_", 1)[0]
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text(
+        '<routes><vType id="t" sigma="0"/>'
+        + "".join(
+            f'<vehicle id="{vid}" type="t" depart="0" departPos="{x}" departSpeed="0">'
+            f'<route edges="N_in {out_edge}"/></vehicle>'
+            for vid, x in (("ahead", 222), ("mid", 201), ("c", 192))
+        )
+        + "</routes>"
+    )
+    sumo.start(net=net, routes=routes, out_dir=tmp_path, step_s=0.1, seed=3, duration_s=60)
+    V = sumo.vehicle
+    try:
+        sumo.step()
+        V.setSpeed("ahead", 0.0)
+        for vid in ("mid", "c"):  # both at 12 m/s at once, 1.8 m apart net of the min gap
+            V.setSpeedMode(vid, 0)
+            V.setSpeed(vid, 12.0)
+        sumo.step()
+        assert V.getLeader("c", 200.0)[0] == "mid" and V.getSpeed("c") == pytest.approx(12.0)
+        _, vc = setup.speeds["N"]
+        pos = V.getLanePosition("c")
+        to_line = sumo.lane.getLength(V.getLaneID("c")) - pos
+        speed = V.getSpeed("c")
+        ahead = (V.getLanePosition("ahead") - V.getLength("ahead") - pos, 0.0, "ahead")  # standing 22 m on
+        kw = dict(to_line=to_line, path_length=straight.path_length, crossing_speed=vc)
+
+        def monitor():
+            m = SafetyMonitor(setup, ZoneTracker(setup))
+            m.new_step()
+            return m
+
+        assert monitor().safe_speed("c", speed, speed, 0.1, 0.1, **kw) == speed  # behind mid alone: free
+        m = monitor()
+        v = m.safe_speed("c", speed, speed, 0.1, 0.1, lane_ahead=ahead, **kw)
+        assert v < speed and m.log[-1].leader == "lane ahead (ahead)"
+        # still able to stop behind it after this step
+        gap = ahead[0] - setup.sc.vehicle.min_gap_m - (speed + v) / 2 * 0.1
+        assert v * v / (2 * -setup.sc.vehicle.a_min) <= gap + 1e-6
+        # the CAV ahead that SUMO shows as its leader is bounded by that limit alone
+        mid = (V.getLanePosition("mid") - V.getLength("mid") - pos, V.getSpeed("mid"), "mid")
+        assert monitor().safe_speed("c", speed, speed, 0.1, 0.1, lane_ahead=mid, **kw) == speed
+    finally:
+        sumo.close()

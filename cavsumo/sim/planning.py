@@ -513,11 +513,15 @@ class Planner:
                     or (bool(slowed) and self._foe_slowed(r, slowed))
                     or (bg is not None and self._background_holds(r, t, dt))
                 )
-                lane_leader = None
+                lane_leader = lane_ahead = None
                 if prev is not None and prev.phase != APPROACH:
                     # its lane leader in the junction, perhaps on a path that diverges from r's: SUMO
                     # shows no leader there, but their bodies overlap where the paths start
                     lane_leader = (dist - (prev.zone_length - prev.travelled) - vlen, prev.speed)
+                elif prev is not None:
+                    # the CAV ahead on its way to the same stop line lane: SUMO may show a nearer one
+                    # that takes another branch at a lane split in the zone
+                    lane_ahead = (dist - (prev.zone_length - prev.travelled) - vlen, prev.speed, prev.vid)
                 traj = r.trajectory
                 if traj is None or late_ahead:
                     # no plan yet, or one it cannot keep behind a CAV that waits for a new slot (it is
@@ -580,6 +584,7 @@ class Planner:
                     crossing_speed=line_speed,
                     hold=bool(hold),
                     lane_leader=lane_leader,
+                    lane_ahead=lane_ahead,
                     following=following,
                     movement=r.movement,
                 )

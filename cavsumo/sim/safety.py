@@ -130,6 +130,7 @@ class SafetyMonitor:
         crossing_speed: float = 0.0,
         hold: bool = False,
         lane_leader: tuple[float, float] | None = None,
+        lane_ahead: tuple[float, float, str] | None = None,
         following: bool = False,
         merging: list[tuple[float, float, str]] | tuple = (),
         movement: int | None = None,
@@ -149,6 +150,9 @@ class SafetyMonitor:
         at the line; the planner then sequences it again. A CAV `following` (no plan to keep: it
         waits behind one that lost its slot) just drives up to what is ahead: not an intervention.
         In the junction, `merging` (`merging()`) are the CAVs ahead on paths that merge into its own.
+        `lane_ahead`: bumper gap, speed and id of the CAV ahead of it before the line on its own
+        stop-line lane, a limit too when SUMO shows another vehicle as its leader (a nearer one
+        that takes another branch at a lane split hides it until it turns off).
         `movement`: its path through the junction, whose outgoing lane it also watches while SUMO's
         leader is not yet a body and its gap past the junction (`_exit_full`); with none within
         the lookahead the lane has room."""
@@ -166,7 +170,9 @@ class SafetyMonitor:
             self.blocked.add(vid)  # the planner waits for the exit to clear before it plans it again
             hold = True
         beside = self._beside(vid) if to_line is not None and self.split_lanes else ()
-        alone = not hold and lane_leader is None and not beside and not merging
+        if lane_ahead is not None and lane_ahead[2] == leader:
+            lane_ahead = None  # SUMO's leader: the limit below
+        alone = not hold and lane_leader is None and lane_ahead is None and not beside and not merging
         if alone and not leader:
             return wanted
         gap -= SAFETY_MARGIN_M  # getLeader's gap is net of the min gap, below which SUMO counts a collision
@@ -193,6 +199,12 @@ class SafetyMonitor:
             limits.append((lane_gap, lane_v, "lane leader", True))  # on its path whatever SUMO says
             if lane_gap < gap:
                 gap, v_lead = lane_gap, lane_v
+        if lane_ahead is not None:
+            ahead_gap = lane_ahead[0] - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
+            ahead_v = self._as_braking(lane_ahead[1])
+            limits.append((ahead_gap, ahead_v, f"lane ahead ({lane_ahead[2]})", True))
+            if ahead_gap < gap:
+                gap, v_lead = ahead_gap, ahead_v
         for g, v_ahead, other in merging:
             m_gap = g - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
             m_v = self._as_braking(v_ahead)

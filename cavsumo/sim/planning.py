@@ -518,9 +518,10 @@ class Planner:
                     # its lane leader in the junction, perhaps on a path that diverges from r's: SUMO
                     # shows no leader there, but their bodies overlap where the paths start
                     lane_leader = (dist - (prev.zone_length - prev.travelled) - vlen, prev.speed)
-                elif prev is not None:
+                elif prev is not None and prev.zone_length - prev.travelled < dist:
                     # the CAV ahead on its way to the same stop line lane: SUMO may show a nearer one
-                    # that takes another branch at a lane split in the zone
+                    # that takes another branch at a lane split in the zone (one that entered the
+                    # zone before r but is behind it, after a lane change into r's gap, is not ahead)
                     lane_ahead = (dist - (prev.zone_length - prev.travelled) - vlen, prev.speed, prev.vid)
                 traj = r.trajectory
                 if traj is None or late_ahead:

@@ -193,24 +193,19 @@ class SafetyMonitor:
             limits.append((g, v_ahead, other, True))
             if g < gap:
                 gap, v_lead = g, v_ahead
+        # the CAVs the loop tracks ahead on its path (bumper gaps): on its path whatever SUMO says
+        tracked = []
         if lane_leader is not None:
-            lane_gap = lane_leader[0] - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
-            lane_v = self._as_braking(lane_leader[1])
-            limits.append((lane_gap, lane_v, "lane leader", True))  # on its path whatever SUMO says
-            if lane_gap < gap:
-                gap, v_lead = lane_gap, lane_v
+            tracked.append((*lane_leader, "lane leader"))
         if lane_ahead is not None:
-            ahead_gap = lane_ahead[0] - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
-            ahead_v = self._as_braking(lane_ahead[1])
-            limits.append((ahead_gap, ahead_v, f"lane ahead ({lane_ahead[2]})", True))
-            if ahead_gap < gap:
-                gap, v_lead = ahead_gap, ahead_v
-        for g, v_ahead, other in merging:
-            m_gap = g - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
-            m_v = self._as_braking(v_ahead)
-            limits.append((m_gap, m_v, f"merging ({other})", True))
-            if m_gap < gap:
-                gap, v_lead = m_gap, m_v
+            tracked.append((lane_ahead[0], lane_ahead[1], f"lane ahead ({lane_ahead[2]})"))
+        tracked += [(g, v_ahead, f"merging ({other})") for g, v_ahead, other in merging]
+        for g, v_ahead, cause in tracked:
+            t_gap = g - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
+            t_v = self._as_braking(v_ahead)
+            limits.append((t_gap, t_v, cause, True))
+            if t_gap < gap:
+                gap, v_lead = t_gap, t_v
         if to_line is not None:
             stop = self._hold(vid, speed, gap, v_lead, b, to_line, path_length, crossing_speed, hold)
             if stop is not None:
@@ -274,11 +269,15 @@ class SafetyMonitor:
             return None
         V = sumo.vehicle
         last = ids[0]
-        length = self._length.get(last)
-        if length is None:
-            length = self._length[last] = V.getLength(last)
-        rear_gap = V.getLanePosition(last) - length - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
+        rear_gap = V.getLanePosition(last) - self._body(last) - self.setup.sc.vehicle.min_gap_m - SAFETY_MARGIN_M
         return rear_gap, self._as_braking(V.getSpeed(last)), -1
+
+    def _body(self, vid: str) -> float:
+        """A vehicle's length (read from SUMO once)."""
+        length = self._length.get(vid)
+        if length is None:
+            length = self._length[vid] = sumo.vehicle.getLength(vid)
+        return length
 
     def _as_braking(self, v: float) -> float:
         """The speed a leader at `v` counts with: with uncontrolled vehicles any leader may brake at the
@@ -314,10 +313,7 @@ class SafetyMonitor:
                     if other == vid:
                         continue
                     front = start + V.getLanePosition(other)
-                    length = self._length.get(other)
-                    if length is None:
-                        length = self._length[other] = V.getLength(other)
-                    rear = front - length
+                    rear = front - self._body(other)
                     if front > s_own and rear < reach:
                         v = V.getSpeed(other)
                         found.append((rear - s_own - min_gap, self._as_braking(v), other))

@@ -8,6 +8,8 @@ arrival-time bounds (cavsumo.scheduling.bounds).
 
 from __future__ import annotations
 
+import math
+
 
 def position(x, v, u, j, s):
     """Position after `s` seconds on a piece starting at (x, v, u) with jerk j."""
@@ -40,3 +42,10 @@ def least_energy(distance: float, speed: float, final_speed: float, duration: fl
 def braking(v0: float, v1: float, decel: float) -> tuple[float, float]:
     """Time and distance to brake from v0 down to v1 at `decel` > 0 (a CAV above v_max)."""
     return (v0 - v1) / decel, (v0 * v0 - v1 * v1) / (2.0 * decel)
+
+
+def stopping_speed(gap: float, speed: float, decel: float, dt: float) -> float:
+    """The largest speed for the next ballistic step of `dt` from `speed` after which braking at
+    `decel` > 0 still stops within `gap` metres."""
+    c = max(gap - speed * dt / 2, 0.0)
+    return max(0.0, -decel * dt / 2 + math.sqrt((decel * dt / 2) ** 2 + 2 * decel * c))

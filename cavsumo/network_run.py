@@ -41,6 +41,7 @@ from cavsumo.metrics.measures import (
     vehicles_table,
 )
 from cavsumo.network import osm
+from cavsumo.network.junction_paths import junction_paths
 from cavsumo.network.model import IntersectionModel
 from cavsumo.network.reader import load_intersection
 from cavsumo.network.scan import scannable
@@ -50,6 +51,7 @@ from cavsumo.scheduling.compiled import warmup_seconds
 from cavsumo.sim import sumo
 from cavsumo.sim.background import BackgroundWatch
 from cavsumo.sim.context import LoopSetup
+from cavsumo.sim.junction_guard import JunctionGuard
 from cavsumo.sim.runner import INTERRUPTED, Interrupts, JunctionControl, simulate
 from cavsumo.strategies.base import STRATEGIES
 
@@ -185,6 +187,30 @@ def restore_left(scenario: Scenario, net: Path, sites: list[Site]) -> Path:
             "their own types, the network's roads or controlled junctions came out different"
         )
     return net
+
+
+def junction_guard(scenario: Scenario, net: Path, sites: list[Site], claimed: set[str]) -> JunctionGuard:
+    """The guard of the junctions SUMO decides (cavsumo/sim/junction_guard.py): every junction left
+    to SUMO's right of way, and with uncontrolled vehicles the controlled ones too (there SUMO
+    decides among those); without them no vehicle SUMO drives reaches a controlled junction's line."""
+    with_internal = read_net(net, internal=True)
+    paths = junction_paths(with_internal)
+    controlled = {site.junction for site in sites}
+    mixed = scenario.demand.background_share > 0
+    watched = [j for j, ps in paths.items() if len(ps) > 1 and (mixed or j not in controlled)]
+    lengths = {
+        lane.getID(): lane.getLength() for edge in read_net(net, internal=False).getEdges() for lane in edge.getLanes()
+    }
+    centres = {j: tuple(with_internal.getNode(j).getCoord()) for j in watched}
+    return JunctionGuard(
+        paths=paths,
+        watched=watched,
+        claimed=claimed,
+        centres=centres,
+        lane_lengths=lengths,
+        vehicle=scenario.vehicle,
+        step_s=scenario.run.step_s,
+    )
 
 
 def _roads(net: Path) -> dict[str, tuple]:
@@ -330,6 +356,7 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
             )
             for site, strategy, controller in controls
         ]
+        guard = junction_guard(scenario, net, sites, claimed)
         with Interrupts() as interrupts:
             end = simulate(
                 junction_controls,
@@ -338,8 +365,14 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
                 net=net,
                 route_file=route_file,
                 interrupts=interrupts,
+                guard=guard,
             )
             summary, tables = _measure(scenario, sites, junction_controls, end, staging)
+            summary["junction_guard"] = {
+                "junctions": guard.junctions,
+                "holds": guard.holds,
+                "vehicles_held": len(guard.vehicles),
+            }
             summary["wall_s"] = time.perf_counter() - wall0
             summary["kernel_warmup_s"] = sum(warmup_seconds().values()) - warm0
             for name, df in tables.items():

@@ -23,6 +23,7 @@ from cavsumo.network.zones import ControlZone
 from cavsumo.sim import sumo
 from cavsumo.sim.background import BackgroundWatch
 from cavsumo.sim.context import LoopSetup
+from cavsumo.sim.junction_guard import JunctionGuard
 from cavsumo.sim.planning import Planner
 from cavsumo.sim.point_queue import PointQueue
 from cavsumo.sim.records import RunRecord
@@ -205,8 +206,10 @@ def simulate(
     net: Path,
     route_file: Path,
     interrupts: Interrupts,
+    guard: JunctionGuard | None = None,
 ) -> LoopOutcome:
-    """Start SUMO and step every junction's control until the end (or a Ctrl-C / SUMO error)."""
+    """Start SUMO and step every junction's control until the end (or a Ctrl-C / SUMO error);
+    `guard` (network runs) then holds the vehicles SUMO drives out of blocked junction paths."""
     sc = scenario
     dt = sc.run.step_s
     n_steps = int(round(sc.run.duration_s / dt))
@@ -246,6 +249,8 @@ def simulate(
                     if control.step(t, dt, departed, gone) and not crossed:
                         crossed = True
                         checkpoint("loop")
+                if guard is not None:
+                    guard.step(t, dt, departed, gone)
         finally:  # the loop is over: a Ctrl-C from here only sets interrupts.hit
             interrupts.immediate = False
         pending = len(sumo.simulation.getPendingVehicles())

@@ -78,9 +78,12 @@ vehicle = _Domain("vehicle")
 simulation = _Domain("simulation")
 lane = _Domain("lane")
 edge = libsumo.edge
+junction = libsumo.junction
 TraCIException = libsumo.TraCIException
 FatalTraCIError = libsumo.FatalTraCIError
 step = libsumo.simulationStep
+VAR_SPEED = libsumo.VAR_SPEED
+CMD_GET_VEHICLE_VARIABLE = libsumo.CMD_GET_VEHICLE_VARIABLE
 
 # speed mode 32: follow setSpeed exactly (no safe-speed, accel or right-of-way checks)
 # while still letting SUMO detect every collision; 31 is SUMO's default.

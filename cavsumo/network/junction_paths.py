@@ -1,0 +1,152 @@
+"""The ways through every junction of a network, and where a body on one blocks another.
+
+The junction guard (cavsumo/sim/junction_guard.py) keeps vehicles that SUMO drives out of a
+junction while a vehicle standing in a queue inside it covers their way. It needs, for every
+junction it watches, SUMO's paths through it (the internal lanes of one connection, from an
+incoming lane to an outgoing one), the stretches of each path where a body on it touches
+another path, and the lanes from which vehicles reach each path (docs/networks.md, "Vehicles
+SUMO drives"). Built once per run from sumolib's reading of the network with its internal
+lanes; no SUMO running.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from cavsumo.network.clearance import SAMPLE_M, _distance_within, _resample, _stretches
+
+PASSENGER = "passenger"
+
+
+@dataclass(frozen=True)
+class Path:
+    """One connection through a junction: its internal lanes in order, each with its offset
+    along the path, from `from_lane` (normal) to `to_lane` (normal). `key` is its first
+    internal lane (what SUMO's getNextLinks names as a vehicle's next way through)."""
+
+    junction: str
+    from_lane: str
+    to_lane: str
+    lanes: tuple[str, ...]
+    offsets: tuple[float, ...]
+    length: float
+    shape: tuple[tuple[float, float], ...]
+
+    @property
+    def key(self) -> str:
+        return self.lanes[0]
+
+
+@dataclass(frozen=True)
+class Block:
+    """A vehicle whose body covers [lo, hi] along path `on` blocks path `way`, from `way_lo`
+    metres along it (the first point of `way` that close to `on`)."""
+
+    on: str
+    lo: float
+    hi: float
+    way: str
+    way_lo: float
+
+
+def _chain(net, lane) -> tuple[list, object | None]:
+    """The internal lanes a connection runs on from `lane` (its first internal lane) to the
+    normal lane it ends at."""
+    lanes = [lane]
+    while True:
+        outs = lane.getOutgoing()
+        if not outs:
+            return lanes, None
+        nxt = outs[0]
+        via = nxt.getViaLaneID()
+        if via:
+            lane = net.getLane(via)
+        elif nxt.getToLane().getEdge().getFunction() == "internal":
+            lane = nxt.getToLane()
+        else:
+            return lanes, nxt.getToLane()
+        lanes.append(lane)
+
+
+def junction_paths(net) -> dict[str, list[Path]]:
+    """Per junction id: the paths of its car connections (sumolib Net read with internal lanes)."""
+    out: dict[str, list[Path]] = {}
+    for node in net.getNodes():
+        paths = []
+        for edge in node.getIncoming():
+            if edge.getFunction() == "internal":
+                continue
+            for lane in edge.getLanes():
+                if not lane.allows(PASSENGER):
+                    continue
+                for conn in lane.getOutgoing():
+                    via = conn.getViaLaneID()
+                    if not via or not conn.getToLane().allows(PASSENGER):
+                        continue
+                    lanes, end = _chain(net, net.getLane(via))
+                    if end is None:
+                        continue
+                    offsets, shape, s = [], [], 0.0
+                    for internal in lanes:
+                        offsets.append(s)
+                        s += internal.getLength()
+                        pts = [tuple(p) for p in internal.getShape()]
+                        shape += pts if not shape or pts[0] != shape[-1] else pts[1:]
+                    paths.append(
+                        Path(
+                            junction=node.getID(),
+                            from_lane=lane.getID(),
+                            to_lane=end.getID(),
+                            lanes=tuple(internal.getID() for internal in lanes),
+                            offsets=tuple(offsets),
+                            length=s,
+                            shape=tuple(shape),
+                        )
+                    )
+        if paths:
+            out[node.getID()] = paths
+    return out
+
+
+def blocks(paths: list[Path], *, width: float) -> list[Block]:
+    """Every stretch of one path of a junction closer than `width` (centre line to centre
+    line) to another of its paths: a body there is in that path's way."""
+    sampled = {}
+    for p in paths:
+        pts = np.asarray(p.shape, dtype=float)
+        if len(pts) < 2:
+            continue
+        points, grid = _resample(pts)
+        scale = p.length / grid[-1] if grid[-1] > 0 else 1.0  # stations in SUMO's lane lengths
+        sampled[p.key] = (pts, points, grid * scale)
+    out = []
+    for q in paths:
+        if q.key not in sampled:
+            continue
+        q_poly, q_pts, q_s = sampled[q.key]
+        for p in paths:
+            if p.key == q.key or p.key not in sampled:
+                continue
+            p_poly, p_pts, p_s = sampled[p.key]
+            close = _distance_within(q_pts, p_poly, width) < width
+            if not close.any():
+                continue
+            way_close = _distance_within(p_pts, q_poly, width) < width
+            way_lo = float(p_s[np.argmax(way_close)]) if way_close.any() else 0.0
+            for i0, i1 in _stretches(close):
+                out.append(Block(on=q.key, lo=float(q_s[i0]), hi=float(q_s[i1]) + SAMPLE_M, way=p.key, way_lo=way_lo))
+    return out
+
+
+def predecessors(all_paths: Iterable[Path]) -> dict[str, list[str]]:
+    """Per lane (normal or internal): the lanes vehicles enter it from."""
+    before: dict[str, list[str]] = defaultdict(list)
+    for p in all_paths:
+        seq = (p.from_lane, *p.lanes, p.to_lane)
+        for a, b in zip(seq, seq[1:]):
+            before[b].append(a)
+    return before

@@ -1,0 +1,273 @@
+"""The last line of defence for the vehicles SUMO drives: no entering a junction over a body.
+
+In a network run the vehicles cavsumo does not drive at the moment (uncontrolled ones, and
+CAVs between zones) cross junctions under SUMO's own right of way. The queues that back up
+from the controlled junctions strand some of them inside a junction, and SUMO's junction model
+then lets another vehicle drive into one standing there (docs/networks.md, "Vehicles SUMO
+drives": 15 collisions in one DRT-town run). The guard watches every junction that SUMO
+decides: each step it finds the vehicles standing or creeping in a queue there whose body
+covers another path through the junction (cavsumo.network.junction_paths), and holds every
+vehicle SUMO drives towards that path before its stop line (or, if it can no longer stop
+there, before the covered stretch) until the body is gone. It only lowers SUMO's own speed
+(setSpeed within SUMO's checks; past SUMO's comfortable braking, up to the emergency rate) and
+hands the vehicle back to SUMO when the way is free; it never touches a CAV a junction controls.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from cavsumo.config import VehicleConfig
+from cavsumo.demand.poisson import emergency_brake
+from cavsumo.kinematics import stopping_speed
+from cavsumo.network.junction_paths import Block, Path, blocks, predecessors
+from cavsumo.network.model import VEHICLE_WIDTH
+from cavsumo.sim import sumo
+
+SLOW_MPS = 1.0  # a body in a junction slower than this stays in the way of what comes
+QUEUED_GAP_M = 3.0  # ... when it stands in a queue (its leader this close): not one yielding at its waiting point
+WIDTH_MARGIN_M = 0.5  # centre lines closer than a vehicle width and this are in each other's way
+STOP_MARGIN_M = 0.5  # a held vehicle stops this far before its line (or the covered stretch)
+LOG_MAX = 1000
+ROUTE_LOOKAHEAD = 4  # route edges looked at for a path's incoming edge (the lanes watched lie within two junctions)
+_DECEL_BOUND = 4  # speed-mode bit: SUMO bounds a set speed by the comfortable deceleration
+
+
+@dataclass(frozen=True)
+class GuardHold:
+    """One vehicle held for a body in a junction: when, which, for whom, where."""
+
+    t: float
+    vid: str
+    body: str
+    junction: str
+
+
+class JunctionGuard:
+    """Holds vehicles SUMO drives out of the paths that a vehicle queued in a junction blocks.
+
+    `paths`: every junction's paths (cavsumo.network.junction_paths.junction_paths); `watched`:
+    the junctions to guard; `claimed`: the CAVs the junctions control (shared with their
+    trackers: the guard leaves them alone); `lane_lengths`: every normal lane's length; `centres`:
+    each junction's position."""
+
+    def __init__(
+        self,
+        *,
+        paths: dict[str, list[Path]],
+        watched: Iterable[str],
+        claimed: set[str],
+        lane_lengths: dict[str, float],
+        centres: dict[str, tuple[float, float]],
+        vehicle: VehicleConfig,
+        step_s: float,
+    ) -> None:
+        self.claimed = claimed
+        self.length = vehicle.length_m
+        self.decel = -vehicle.a_min
+        self.emergency = emergency_brake(vehicle)
+        self.accel = vehicle.a_max
+        # how far before a path a vehicle is looked at: a stop at the comfortable rate from v_max
+        # after two more steps
+        self.horizon = vehicle.v_max**2 / (2 * self.decel) + 2 * vehicle.v_max * step_s + STOP_MARGIN_M
+        self.path: dict[str, Path] = {}
+        self.blocks_on: dict[str, list[Block]] = {}
+        self.on_path: dict[str, tuple[str, float]] = {}  # internal lane -> (path key, offset)
+        self.into: dict[str, list[str]] = {}  # normal lane -> the watched paths ending on it
+        width = VEHICLE_WIDTH + WIDTH_MARGIN_M
+        for j in watched:
+            for b in blocks(paths[j], width=width):
+                self.blocks_on.setdefault(b.on, []).append(b)
+            for p in paths[j]:
+                if p.key not in self.blocks_on:
+                    continue
+                self.path[p.key] = p
+                for lane, off in zip(p.lanes, p.offsets):
+                    self.on_path[lane] = (p.key, off)
+                self.into.setdefault(p.to_lane, []).append(p.key)
+        self.junctions = len({p.junction for p in self.path.values()})
+        # how far from its centre SUMO reports a watched junction's vehicles: its farthest path point
+        # and a body beyond (a rear still inside)
+        self._reach: dict[str, float] = {}
+        for p in self.path.values():
+            far = max(math.dist(centres[p.junction], pt) for pt in p.shape) + self.length + 1.0
+            self._reach[p.junction] = max(self._reach.get(p.junction, 0.0), far)
+        self._subscribed = False
+        self.lane_length = dict(lane_lengths)
+        for ps in paths.values():
+            for p in ps:
+                for lane, a, b in zip(p.lanes, p.offsets, (*p.offsets[1:], p.length)):
+                    self.lane_length[lane] = b - a
+        self._before = predecessors(p for ps in paths.values() for p in ps)
+        self._watch: dict[str, list[str]] = {}
+        self._edges = {k: (p.from_lane.rsplit("_", 1)[0], p.to_lane.rsplit("_", 1)[0]) for k, p in self.path.items()}
+        self._routes: dict[str, tuple[str, ...]] = {}
+        # per vehicle: (lane it is on, path) -> whether its route goes on through the path from there
+        self._takes: dict[str, dict[tuple[str, str], bool]] = {}
+        self.held: dict[str, int] = {}  # vehicle -> its speed mode before the guard held it
+        self.holds = 0  # vehicle-steps held
+        self.vehicles: set[str] = set()
+        self.log: list[GuardHold] = []
+
+    def _lanes_before(self, key: str) -> list[str]:
+        """The lanes a vehicle reaches path `key` from within the horizon: its incoming lane and
+        the lanes before it, as far as a stop from v_max needs."""
+        lanes = self._watch.get(key)
+        if lanes is None:
+            start = self.path[key].from_lane
+            lanes, frontier, seen = [start], [(start, self.lane_length.get(start, 0.0))], {start}
+            while frontier:
+                lane, behind = frontier.pop()
+                if behind >= self.horizon:
+                    continue
+                for prev in self._before.get(lane, ()):
+                    if prev not in seen:
+                        seen.add(prev)
+                        lanes.append(prev)
+                        frontier.append((prev, behind + self.lane_length.get(prev, 0.0)))
+            self._watch[key] = lanes
+        return lanes
+
+    def _blocked(self) -> dict[str, tuple[float, str]]:
+        """The paths a queued body covers now: path key -> (where along it, the body)."""
+        out: dict[str, tuple[float, str]] = {}
+        on_path, into, blocks_on, length = self.on_path, self.into, self.blocks_on, self.length
+        seen = set()
+        for near in sumo.junction.getAllContextSubscriptionResults().values():
+            for vid, vals in near.items():
+                if vals[sumo.VAR_SPEED] < SLOW_MPS and vid not in seen:
+                    seen.add(vid)
+        for vid in seen:
+            lane = sumo.vehicle.getLaneID(vid)
+            hit = on_path.get(lane)
+            if hit is not None:
+                front = hit[1] + sumo.vehicle.getLanePosition(vid)
+                spans = [(hit[0], front - length, front)]
+            elif lane in into:
+                pos = sumo.vehicle.getLanePosition(vid)
+                if pos >= length:
+                    continue
+                # its rear still in the junction
+                spans = [(k, self.path[k].length - (length - pos), self.path[k].length) for k in into[lane]]
+            else:
+                continue
+            queued = None
+            for key, lo, hi in spans:
+                for b in blocks_on[key]:
+                    if lo > b.hi or hi < b.lo:
+                        continue
+                    if queued is None:
+                        queued = hit is None or self._queued(vid)
+                    if not queued:
+                        break
+                    if b.way not in out or b.way_lo < out[b.way][0]:
+                        out[b.way] = (b.way_lo, vid)
+                if queued is False:
+                    break
+        return out
+
+    @staticmethod
+    def _queued(vid: str) -> bool:
+        found = sumo.vehicle.getLeader(vid, QUEUED_GAP_M)
+        return bool(found and found[0]) and found[1] <= QUEUED_GAP_M
+
+    def _subscribe(self) -> None:
+        """SUMO reports the speed of every vehicle near a watched junction each step."""
+        for j, reach in self._reach.items():
+            sumo.junction.subscribeContext(j, sumo.CMD_GET_VEHICLE_VARIABLE, reach, [sumo.VAR_SPEED])
+        self._subscribed = True
+
+    def step(self, t: float, dt: float, departed: Iterable[str], gone: set[str]) -> None:
+        """After the junctions' control: hold (or let go) the vehicles SUMO drives."""
+        V = sumo.vehicle
+        if not self._subscribed:
+            self._subscribe()
+        for vid in gone:
+            self.held.pop(vid, None)
+            self._routes.pop(vid, None)
+            self._takes.pop(vid, None)
+        holding: set[str] = set()
+        if self.path:
+            for key, (way_lo, body) in self._blocked().items():
+                self._hold_for(key, way_lo, body, dt, t, holding)
+        for vid in [v for v in self.held if v not in holding]:
+            mode = self.held.pop(vid)
+            if vid in self.claimed:
+                continue  # a junction drives it now
+            V.setSpeed(vid, -1)
+            V.setSpeedMode(vid, mode)
+
+    def _hold_for(self, key: str, way_lo: float, body: str, dt: float, t: float, holding: set[str]) -> None:
+        """Hold every vehicle SUMO drives towards path `key`, covered from `way_lo` on."""
+        V, L = sumo.vehicle, sumo.lane
+        p = self.path[key]
+        line = self.lane_length[p.from_lane]
+        for lane in self._lanes_before(key):
+            for vid in L.getLastStepVehicleIDs(lane):
+                if vid == body or vid in self.claimed or vid in holding:
+                    continue
+                known = self._takes.setdefault(vid, {})
+                takes = known.get((lane, key))
+                if takes is None:
+                    takes = known[(lane, key)] = self._route_takes(vid, p)
+                if not takes:
+                    continue
+                if lane == p.from_lane:
+                    to_line = line - V.getLanePosition(vid)
+                else:
+                    to_line = V.getDrivingDistance(vid, self._edges[key][0], line)
+                    if to_line < 0 or to_line > self.horizon:
+                        continue
+                self._hold(vid, V.getSpeed(vid), to_line, to_line + way_lo, dt, t, body, p, holding)
+        for lane, off in zip(p.lanes, p.offsets):  # already past the line, short of the covered stretch
+            if off >= way_lo:
+                break
+            for vid in L.getLastStepVehicleIDs(lane):
+                if vid == body or vid in self.claimed or vid in holding:
+                    continue
+                ahead = way_lo - off - V.getLanePosition(vid)
+                if ahead > 0:
+                    self._hold(vid, V.getSpeed(vid), -1.0, ahead, dt, t, body, p, holding)
+
+    def _route_takes(self, vid: str, p: Path) -> bool:
+        """Whether `vid`'s route goes on through path `p` (the next time it reaches p's incoming
+        edge, it turns onto p's outgoing edge; on the lane before p that is p itself, or another
+        connection between the same two lanes)."""
+        route = self._routes.get(vid)
+        if route is None:
+            route = self._routes[vid] = sumo.vehicle.getRoute(vid)
+        into, out = self._edges[p.key]
+        i = sumo.vehicle.getRouteIndex(vid)
+        for k in range(max(i, 0), min(i + ROUTE_LOOKAHEAD, len(route) - 1)):
+            if route[k] == into:
+                return route[k + 1] == out
+        return False
+
+    def _hold(
+        self, vid: str, v: float, to_line: float, to_block: float, dt: float, t: float, body: str, p: Path, holding
+    ) -> None:
+        """Stop `vid` before its line if it can (comfortably, else at the emergency rate), else
+        before the covered stretch; nothing while SUMO's own next speed keeps that possible."""
+        reach = v + self.accel * dt
+        target = to_line - STOP_MARGIN_M
+        cmd = stopping_speed(target, v, self.decel, dt) if target >= 0 else -math.inf
+        hard = cmd < v - self.decel * dt - 1e-9
+        if hard:
+            cmd = stopping_speed(target, v, self.emergency, dt) if target >= 0 else -math.inf
+            if cmd < v - self.emergency * dt - 1e-9:  # too late for the line: before the stretch
+                cmd = max(stopping_speed(to_block - STOP_MARGIN_M, v, self.emergency, dt), v - self.emergency * dt)
+        if cmd >= reach:
+            return  # SUMO cannot go faster than that this step anyway
+        V = sumo.vehicle
+        if vid not in self.held:
+            self.held[vid] = V.getSpeedMode(vid)
+            self.vehicles.add(vid)
+        mode = self.held[vid]
+        V.setSpeedMode(vid, mode & ~_DECEL_BOUND if hard else mode)
+        V.setSpeed(vid, max(cmd, 0.0))
+        holding.add(vid)
+        self.holds += 1
+        if len(self.log) < LOG_MAX:
+            self.log.append(GuardHold(t, vid, body, p.junction))

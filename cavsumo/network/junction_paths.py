@@ -20,6 +20,7 @@ import numpy as np
 from cavsumo.network.clearance import SAMPLE_M, _distance_within, _resample, _stretches
 
 PASSENGER = "passenger"
+PIECE_M = 1.0  # a blocked stretch is cut into pieces this long, each with where it blocks the other path
 
 
 @dataclass(frozen=True)
@@ -112,33 +113,48 @@ def junction_paths(net) -> dict[str, list[Path]]:
     return out
 
 
-def blocks(paths: list[Path], *, width: float) -> list[Block]:
-    """Every stretch of one path of a junction closer than `width` (centre line to centre
-    line) to another of its paths: a body there is in that path's way."""
+def _sides(points: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray]:
+    """The two sides of a body of half width `half` centred on the sampled line."""
+    d = np.gradient(points, axis=0)
+    n = np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    normal = np.column_stack([-d[:, 1], d[:, 0]]) / n
+    return points + half * normal, points - half * normal
+
+
+def blocks(paths: list[Path], *, half_width: float, margin: float) -> list[Block]:
+    """Every piece (PIECE_M long) of one path of a junction where a body on it (its centre line
+    and both sides) comes closer than `half_width + margin` to another path's centre line: there
+    it is in the way of a vehicle on that path, from the first point of that path whose centre
+    is within two half widths and the margin of the piece."""
     sampled = {}
     for p in paths:
         pts = np.asarray(p.shape, dtype=float)
         if len(pts) < 2:
             continue
         points, grid = _resample(pts)
+        if len(points) < 2:
+            continue
         scale = p.length / grid[-1] if grid[-1] > 0 else 1.0  # stations in SUMO's lane lengths
-        sampled[p.key] = (pts, points, grid * scale)
+        sampled[p.key] = (pts, points, grid * scale, *_sides(points, half_width))
+    reach, touch = half_width + margin, 2 * half_width + margin
+    per_piece = max(int(round(PIECE_M / SAMPLE_M)), 1)
     out = []
     for q in paths:
         if q.key not in sampled:
             continue
-        q_poly, q_pts, q_s = sampled[q.key]
+        _, q_pts, q_s, q_left, q_right = sampled[q.key]
         for p in paths:
             if p.key == q.key or p.key not in sampled:
                 continue
-            p_poly, p_pts, p_s = sampled[p.key]
-            close = _distance_within(q_pts, p_poly, width) < width
-            if not close.any():
-                continue
-            way_close = _distance_within(p_pts, q_poly, width) < width
-            way_lo = float(p_s[np.argmax(way_close)]) if way_close.any() else 0.0
-            for i0, i1 in _stretches(close):
-                out.append(Block(on=q.key, lo=float(q_s[i0]), hi=float(q_s[i1]) + SAMPLE_M, way=p.key, way_lo=way_lo))
+            p_poly, p_pts, p_s, _, _ = sampled[p.key]
+            near = np.minimum.reduce([_distance_within(x, p_poly, touch) for x in (q_pts, q_left, q_right)])
+            for i0, i1 in _stretches(near < reach):
+                for a in range(i0, i1 + 1, per_piece):
+                    b = min(a + per_piece, i1)
+                    piece = q_pts[a : b + 1] if b > a else q_pts[max(a - 1, 0) : a + 1]
+                    way_close = _distance_within(p_pts, piece, touch) < touch
+                    way_lo = float(p_s[np.argmax(way_close)]) if way_close.any() else 0.0
+                    out.append(Block(on=q.key, lo=float(q_s[a]), hi=float(q_s[b]) + SAMPLE_M, way=p.key, way_lo=way_lo))
     return out
 
 

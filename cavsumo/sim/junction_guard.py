@@ -5,8 +5,8 @@ CAVs between zones) cross junctions under SUMO's own right of way. The queues th
 from the controlled junctions strand some of them inside a junction, and SUMO's junction model
 then lets another vehicle drive into one standing there (docs/networks.md, "Vehicles SUMO
 drives": 15 collisions in one DRT-town run). The guard watches every junction that SUMO
-decides: each step it finds the vehicles standing or creeping in a queue there whose body
-covers another path through the junction (cavsumo.network.junction_paths), and holds every
+decides: each step it finds the vehicles standing or creeping there whose body covers
+another path through the junction (cavsumo.network.junction_paths), and holds every
 vehicle SUMO drives towards that path before its stop line (or, if it can no longer stop
 there, before the covered stretch) until the body is gone. It only lowers SUMO's own speed
 (setSpeed within SUMO's checks; past SUMO's comfortable braking, up to the emergency rate) and
@@ -27,8 +27,7 @@ from cavsumo.network.model import VEHICLE_WIDTH
 from cavsumo.sim import sumo
 
 SLOW_MPS = 1.0  # a body in a junction slower than this stays in the way of what comes
-QUEUED_GAP_M = 3.0  # ... when it stands in a queue (its leader this close): not one yielding at its waiting point
-WIDTH_MARGIN_M = 0.5  # centre lines closer than a vehicle width and this are in each other's way
+BODY_MARGIN_M = 0.3  # a body this close to the band another path's vehicles sweep is in their way
 STOP_MARGIN_M = 0.5  # a held vehicle stops this far before its line (or the covered stretch)
 LOG_MAX = 1000
 ROUTE_LOOKAHEAD = 4  # route edges looked at for a path's incoming edge (the lanes watched lie within two junctions)
@@ -46,7 +45,7 @@ class GuardHold:
 
 
 class JunctionGuard:
-    """Holds vehicles SUMO drives out of the paths that a vehicle queued in a junction blocks.
+    """Holds vehicles SUMO drives out of the paths that a slow body in a junction blocks.
 
     `paths`: every junction's paths (cavsumo.network.junction_paths.junction_paths); `watched`:
     the junctions to guard; `claimed`: the CAVs the junctions control (shared with their
@@ -76,9 +75,8 @@ class JunctionGuard:
         self.blocks_on: dict[str, list[Block]] = {}
         self.on_path: dict[str, tuple[str, float]] = {}  # internal lane -> (path key, offset)
         self.into: dict[str, list[str]] = {}  # normal lane -> the watched paths ending on it
-        width = VEHICLE_WIDTH + WIDTH_MARGIN_M
         for j in watched:
-            for b in blocks(paths[j], width=width):
+            for b in blocks(paths[j], half_width=VEHICLE_WIDTH / 2, margin=BODY_MARGIN_M):
                 self.blocks_on.setdefault(b.on, []).append(b)
             for p in paths[j]:
                 if p.key not in self.blocks_on:
@@ -131,15 +129,15 @@ class JunctionGuard:
         return lanes
 
     def _blocked(self) -> dict[str, tuple[float, str]]:
-        """The paths a queued body covers now: path key -> (where along it, the body)."""
+        """The paths a slow body covers now: path key -> (from where along it, the body)."""
         out: dict[str, tuple[float, str]] = {}
         on_path, into, blocks_on, length = self.on_path, self.into, self.blocks_on, self.length
-        seen = set()
+        slow: dict[str, None] = {}  # in SUMO's order (a set's would change with the hash seed)
         for near in sumo.junction.getAllContextSubscriptionResults().values():
             for vid, vals in near.items():
-                if vals[sumo.VAR_SPEED] < SLOW_MPS and vid not in seen:
-                    seen.add(vid)
-        for vid in seen:
+                if vals[sumo.VAR_SPEED] < SLOW_MPS:
+                    slow[vid] = None
+        for vid in slow:
             lane = sumo.vehicle.getLaneID(vid)
             hit = on_path.get(lane)
             if hit is not None:
@@ -153,25 +151,11 @@ class JunctionGuard:
                 spans = [(k, self.path[k].length - (length - pos), self.path[k].length) for k in into[lane]]
             else:
                 continue
-            queued = None
             for key, lo, hi in spans:
                 for b in blocks_on[key]:
-                    if lo > b.hi or hi < b.lo:
-                        continue
-                    if queued is None:
-                        queued = hit is None or self._queued(vid)
-                    if not queued:
-                        break
-                    if b.way not in out or b.way_lo < out[b.way][0]:
+                    if lo <= b.hi and hi >= b.lo and (b.way not in out or b.way_lo < out[b.way][0]):
                         out[b.way] = (b.way_lo, vid)
-                if queued is False:
-                    break
         return out
-
-    @staticmethod
-    def _queued(vid: str) -> bool:
-        found = sumo.vehicle.getLeader(vid, QUEUED_GAP_M)
-        return bool(found and found[0]) and found[1] <= QUEUED_GAP_M
 
     def _subscribe(self) -> None:
         """SUMO reports the speed of every vehicle near a watched junction each step."""
@@ -251,11 +235,13 @@ class JunctionGuard:
         """Stop `vid` before its line if it can (comfortably, else at the emergency rate), else
         before the covered stretch; nothing while SUMO's own next speed keeps that possible."""
         reach = v + self.accel * dt
-        target = to_line - STOP_MARGIN_M
-        cmd = stopping_speed(target, v, self.decel, dt) if target >= 0 else -math.inf
+        # before the line (to_line >= 0): its stop point, STOP_MARGIN_M short of the line (or where
+        # it stands, if closer); past it (to_line < 0) only the covered stretch is left
+        target = max(to_line - STOP_MARGIN_M, 0.0) if to_line >= 0 else -math.inf
+        cmd = stopping_speed(target, v, self.decel, dt) if to_line >= 0 else -math.inf
         hard = cmd < v - self.decel * dt - 1e-9
         if hard:
-            cmd = stopping_speed(target, v, self.emergency, dt) if target >= 0 else -math.inf
+            cmd = stopping_speed(target, v, self.emergency, dt) if to_line >= 0 else -math.inf
             if cmd < v - self.emergency * dt - 1e-9:  # too late for the line: before the stretch
                 cmd = max(stopping_speed(to_block - STOP_MARGIN_M, v, self.emergency, dt), v - self.emergency * dt)
         if cmd >= reach:

@@ -1,0 +1,158 @@
+"""The junction guard: a vehicle SUMO drives does not enter a junction while a body queued inside
+covers its path (cavsumo/sim/junction_guard.py; docs/networks.md "Vehicles SUMO drives")."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from cavsumo.config import NetworkConfig, PluginConfig, RunConfig, Scenario, VehicleConfig, sumo_net
+from cavsumo.network.junction_paths import blocks, junction_paths, predecessors
+from cavsumo.network.sumonet import read_net
+
+GRID6 = sumo_net("grid6")
+HALF, MARGIN = 0.9, 0.3
+
+
+@pytest.fixture(scope="module")
+def gne_j14():
+    """grid6's junction gneJ14 (unregulated: SUMO's vehicles there yield to nobody)."""
+    return {p.key: p for p in junction_paths(read_net(GRID6, internal=True))["gneJ14"]}
+
+
+# ---- without SUMO ------------------------------------------------------------------------------
+def test_paths_follow_sumo_connections_and_block_where_they_cross(gne_j14):
+    crossing, across = gne_j14[":gneJ14_4_0"], gne_j14[":gneJ14_0_0"]
+    assert (crossing.from_lane, crossing.to_lane) == ("bottom_in_2", "gneE27_0")
+    assert (across.from_lane, across.to_lane) == ("gneE29_0", "bottom_out_1")
+    assert crossing.length == pytest.approx(15.0, abs=0.1)
+    found = [
+        b
+        for b in blocks(list(gne_j14.values()), half_width=HALF, margin=MARGIN)
+        if (b.on, b.way) == (crossing.key, across.key)
+    ]
+    # the centre lines cross 8.0 m along the first path: pieces of a metre cover the stretch where a
+    # body is within a half width and the margin of the other path (at least that either side of
+    # the crossing, more at a slant), and a vehicle across is in the way of each from before it
+    lo, hi = min(b.lo for b in found), max(b.hi for b in found)
+    assert lo < 8.0 - (HALF + MARGIN) and 8.0 + HALF + MARGIN < hi and hi - lo < 4 * (HALF + MARGIN)
+    assert all(b.hi - b.lo <= 1.0 + 0.11 for b in found)
+    assert all(0 < b.way_lo < across.length for b in found)
+    # and the paths that never come that close do not block each other
+    far = {(b.on, b.way) for b in blocks(list(gne_j14.values()), half_width=HALF, margin=MARGIN)}
+    assert (":gneJ14_2_0", ":gneJ14_5_0") not in far
+
+
+def test_predecessors_lead_from_the_incoming_lane_through_the_internal_lanes(gne_j14):
+    before = predecessors(gne_j14.values())
+    assert before[":gneJ14_4_0"] == ["bottom_in_2"]
+    assert ":gneJ14_4_0" in before["gneE27_0"]
+
+
+# ---- with SUMO ---------------------------------------------------------------------------------
+def _drive(tmp_path: Path, *, guarded: bool, claimed: set[str] = frozenset()) -> dict:
+    """H stops 2 m into gneE27 and G, right behind it, stands in gneJ14 over the crossing with V's
+    path (gneE29 to bottom_out) until H moves on at 20 s; V comes at 13.9 m/s. What V did."""
+    from cavsumo.sim import sumo
+    from cavsumo.sim.junction_guard import JunctionGuard
+
+    tmp_path.mkdir()
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text(
+        '<routes><vType id="t" length="5" minGap="2.5" accel="3" decel="3" emergencyDecel="9" sigma="0"/>'
+        '<vehicle id="H" type="t" depart="0" departLane="2" departPos="25" departSpeed="8">'
+        '<route edges="bottom_in gneE27"/></vehicle>'
+        '<vehicle id="G" type="t" depart="0" departLane="2" departPos="12" departSpeed="8">'
+        '<route edges="bottom_in gneE27"/></vehicle>'
+        '<vehicle id="V" type="t" depart="2" departLane="0" departPos="0" departSpeed="13.9">'
+        '<route edges="gneE29 bottom_out"/></vehicle></routes>'
+    )
+    plain = read_net(GRID6, internal=False)
+    guard = JunctionGuard(
+        paths=junction_paths(read_net(GRID6, internal=True)),
+        watched=["gneJ14"],
+        claimed=set(claimed),
+        lane_lengths={lane.getID(): lane.getLength() for e in plain.getEdges() for lane in e.getLanes()},
+        centres={"gneJ14": plain.getNode("gneJ14").getCoord()},
+        vehicle=VehicleConfig(),
+        step_s=0.1,
+    )
+    seen = {"lanes_while_g_stands": set(), "entered_at": None, "modes": set()}
+    stopped = False
+    V = sumo.vehicle
+    sumo.start(net=GRID6, routes=routes, out_dir=tmp_path, step_s=0.1, seed=1, duration_s=40)
+    try:
+        for k in range(400):
+            sumo.step()
+            t = k * 0.1
+            departed, gone = sumo.simulation.getDepartedIDList(), set(sumo.simulation.getArrivedIDList())
+            ids = set(V.getIDList())
+            if "H" in ids and not stopped and V.getLaneID("H") == "gneE27_0" and V.getLanePosition("H") > 1.5:
+                V.setSpeedMode("H", 0)
+                V.setSpeed("H", 0)
+                stopped = True
+            if stopped and t >= 20 and "H" in ids:
+                V.setSpeed("H", -1)
+                V.setSpeedMode("H", 31)
+            if guarded:
+                guard.step(t, 0.1, departed, gone)
+            if "V" in ids:
+                lane = V.getLaneID("V")
+                if "G" in ids and V.getSpeed("G") < 0.1 and V.getLaneID("G") == ":gneJ14_4_0":
+                    seen["lanes_while_g_stands"].add(lane)
+                if lane.startswith(":gneJ14") and seen["entered_at"] is None:
+                    seen["entered_at"] = t
+                seen["modes"].add(V.getSpeedMode("V"))
+    finally:
+        sumo.close()
+    seen.update(holds=guard.holds, held=set(guard.vehicles), log=guard.log, left=not guard.held)
+    return seen
+
+
+@pytest.mark.sumo
+def test_a_vehicle_sumo_drives_waits_before_its_line_while_a_queued_body_covers_its_path(tmp_path):
+    without = _drive(tmp_path / "without", guarded=False)
+    # SUMO's own driver (at this unregulated junction) enters over G's body
+    assert ":gneJ14_0_0" in without["lanes_while_g_stands"]
+    guarded = _drive(tmp_path / "with", guarded=True)
+    assert guarded["lanes_while_g_stands"] == {"gneE29_0"}
+    assert guarded["held"] == {"V"} and guarded["holds"] > 50
+    assert {(h.vid, h.body, h.junction) for h in guarded["log"]} == {("V", "G", "gneJ14")}
+    # once G moves on, V is SUMO's again (its own speed mode back) and crosses
+    assert guarded["entered_at"] is not None and guarded["entered_at"] > 20.0
+    assert guarded["left"] and 31 in guarded["modes"]
+
+
+@pytest.mark.sumo
+def test_the_guard_leaves_a_cav_a_junction_controls_alone(tmp_path):
+    seen = _drive(tmp_path / "claimed", guarded=True, claimed={"V"})
+    assert seen["holds"] == 0 and ":gneJ14_0_0" in seen["lanes_while_g_stands"]
+
+
+@pytest.mark.sumo
+def test_two_uncontrolled_vehicles_no_longer_collide_in_ingolstadts_controlled_junction(tmp_path, monkeypatch):
+    """The repro of docs/networks.md (DR with the mix, 300 veh/h per origin, share 0.3, seed 4): at
+    91.5 s one uncontrolled vehicle stood in gneJ21 behind a queue and another drove into it from its
+    line. With the guard: no collision, and the guard held vehicles there."""
+    from cavsumo.pipeline import run_scenario
+    from cavsumo.sim.junction_guard import JunctionGuard
+
+    sc = Scenario(
+        run=RunConfig(duration_s=100.0, seed=4),
+        network=NetworkConfig(net=str(sumo_net("ingolstadt")), junctions=("all",)),
+    ).replace(strategy=PluginConfig("dr"), demand__rate=300.0, demand__background_share=0.3)
+    summary = json.loads((run_scenario(sc, out_dir=tmp_path / "guarded").out_dir / "summary.json").read_text())
+    assert summary["collisions"] == 0
+    assert summary["junction_guard"]["holds"] > 0 and summary["junction_guard"]["vehicles_held"] > 0
+    # the same run with the guard only watching: the collision is back
+    monkeypatch.setattr(JunctionGuard, "_hold_for", lambda self, *a, **k: None)
+    from cavsumo.errors import SimulationError
+
+    try:
+        out = run_scenario(sc, out_dir=tmp_path / "watching").out_dir
+    except SimulationError:
+        out = tmp_path / "watching"
+    unguarded = json.loads((out / "summary.json").read_text())
+    assert unguarded["collisions"] >= 1 and "gneJ21" in unguarded["collisions_where"]

@@ -368,11 +368,10 @@ def run_network(scenario: Scenario, *, out_dir: Path, overwrite: bool = False):
                 guard=guard,
             )
             summary, tables = _measure(scenario, sites, junction_controls, end, staging)
-            summary["junction_guard"] = {
-                "junctions": guard.junctions,
-                "holds": guard.holds,
-                "vehicles_held": len(guard.vehicles),
-            }
+            # the junction guard's work (docs/networks.md "Vehicles SUMO drives")
+            summary["guard_junctions"] = guard.junctions
+            summary["guard_holds"] = guard.holds
+            summary["guard_vehicles"] = len(guard.vehicles)
             summary["wall_s"] = time.perf_counter() - wall0
             summary["kernel_warmup_s"] = sum(warmup_seconds().values()) - warm0
             for name, df in tables.items():

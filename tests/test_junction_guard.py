@@ -145,7 +145,7 @@ def test_two_uncontrolled_vehicles_no_longer_collide_in_ingolstadts_controlled_j
     ).replace(strategy=PluginConfig("dr"), demand__rate=300.0, demand__background_share=0.3)
     summary = json.loads((run_scenario(sc, out_dir=tmp_path / "guarded").out_dir / "summary.json").read_text())
     assert summary["collisions"] == 0
-    assert summary["junction_guard"]["holds"] > 0 and summary["junction_guard"]["vehicles_held"] > 0
+    assert summary["guard_holds"] > 0 and summary["guard_vehicles"] > 0 and summary["guard_junctions"] > 1
     # the same run with the guard only watching: the collision is back
     monkeypatch.setattr(JunctionGuard, "_hold_for", lambda self, *a, **k: None)
     from cavsumo.errors import SimulationError

@@ -17,9 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cavsumo.network.clearance import SAMPLE_M, _distance_within, _resample, _stretches
+from cavsumo.network.clearance import _stretches
 
 PASSENGER = "passenger"
+SAMPLE_M = 0.25  # spacing of the points paths are compared at
 PIECE_M = 1.0  # a blocked stretch is cut into pieces this long, each with where it blocks the other path
 
 
@@ -113,6 +114,15 @@ def junction_paths(net) -> dict[str, list[Path]]:
     return out
 
 
+def _resampled(pts: np.ndarray, length: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points every SAMPLE_M along a polyline, and their stations in SUMO's lane length."""
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    grid = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / SAMPLE_M)) + 1, 2))
+    points = np.column_stack([np.interp(grid, s, pts[:, 0]), np.interp(grid, s, pts[:, 1])])
+    return points, grid * (length / s[-1] if s[-1] > 0 else 1.0)
+
+
 def _sides(points: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray]:
     """The two sides of a body of half width `half` centred on the sampled line."""
     d = np.gradient(points, axis=0)
@@ -121,40 +131,63 @@ def _sides(points: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray]:
     return points + half * normal, points - half * normal
 
 
+def _nearest(points: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """Each point's distance to the nearest of `other`."""
+    return np.sqrt(((points[:, None, :] - other[None, :, :]) ** 2).sum(axis=2)).min(axis=1)
+
+
 def blocks(paths: list[Path], *, half_width: float, margin: float) -> list[Block]:
     """Every piece (PIECE_M long) of one path of a junction where a body on it (its centre line
     and both sides) comes closer than `half_width + margin` to another path's centre line: there
     it is in the way of a vehicle on that path, from the first point of that path whose centre
-    is within two half widths and the margin of the piece."""
+    is within two half widths and the margin of the piece. Points are SAMPLE_M apart, and half
+    of that is added to both distances."""
     sampled = {}
     for p in paths:
         pts = np.asarray(p.shape, dtype=float)
         if len(pts) < 2:
             continue
-        points, grid = _resample(pts)
-        if len(points) < 2:
-            continue
-        scale = p.length / grid[-1] if grid[-1] > 0 else 1.0  # stations in SUMO's lane lengths
-        sampled[p.key] = (pts, points, grid * scale, *_sides(points, half_width))
-    reach, touch = half_width + margin, 2 * half_width + margin
+        points, stations = _resampled(pts, p.length)
+        sampled[p.key] = (points, stations, *_sides(points, half_width))
+    reach, touch = half_width + margin + SAMPLE_M / 2, 2 * half_width + margin + SAMPLE_M / 2
     per_piece = max(int(round(PIECE_M / SAMPLE_M)), 1)
+    box = {k: (v[0].min(axis=0) - touch, v[0].max(axis=0) + touch) for k, v in sampled.items()}
     out = []
     for q in paths:
         if q.key not in sampled:
             continue
-        _, q_pts, q_s, q_left, q_right = sampled[q.key]
+        q_pts, q_s, q_left, q_right = sampled[q.key]
         for p in paths:
             if p.key == q.key or p.key not in sampled:
                 continue
-            p_poly, p_pts, p_s, _, _ = sampled[p.key]
-            near = np.minimum.reduce([_distance_within(x, p_poly, touch) for x in (q_pts, q_left, q_right)])
-            for i0, i1 in _stretches(near < reach):
+            lo, hi = box[p.key]
+            inside = np.flatnonzero(np.all((q_pts >= lo) & (q_pts <= hi), axis=1))
+            if not len(inside):
+                continue  # farther apart than two bodies
+            p_pts, p_s = sampled[p.key][:2]
+            near = np.full(len(q_pts), np.inf)
+            near[inside] = _nearest(q_pts[inside], p_pts)
+            sides = np.flatnonzero(near < reach + half_width)  # a side is at most a half width nearer
+            if not len(sides):
+                continue
+            near[sides] = np.minimum.reduce(
+                [near[sides], _nearest(q_left[sides], p_pts), _nearest(q_right[sides], p_pts)]
+            )
+            close = near < reach
+            if not close.any():
+                continue
+            # for every close point of q, the first point of p whose centre is within `touch` of it
+            cols = np.flatnonzero(close)
+            hit = np.sqrt(((p_pts[:, None, :] - q_pts[cols][None, :, :]) ** 2).sum(axis=2)) < touch
+            first = np.where(hit.any(axis=0), hit.argmax(axis=0), 0)
+            first_at = dict(zip(cols.tolist(), first.tolist()))
+            for i0, i1 in _stretches(close):
                 for a in range(i0, i1 + 1, per_piece):
-                    b = min(a + per_piece, i1)
-                    piece = q_pts[a : b + 1] if b > a else q_pts[max(a - 1, 0) : a + 1]
-                    way_close = _distance_within(p_pts, piece, touch) < touch
-                    way_lo = float(p_s[np.argmax(way_close)]) if way_close.any() else 0.0
-                    out.append(Block(on=q.key, lo=float(q_s[a]), hi=float(q_s[b]) + SAMPLE_M, way=p.key, way_lo=way_lo))
+                    b = min(a + per_piece - 1, i1)
+                    k = min(first_at[i] for i in range(a, b + 1))
+                    out.append(
+                        Block(on=q.key, lo=float(q_s[a]), hi=float(q_s[b]) + SAMPLE_M, way=p.key, way_lo=float(p_s[k]))
+                    )
     return out
 
 

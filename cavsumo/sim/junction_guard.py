@@ -9,8 +9,9 @@ decides: each step it finds the vehicles standing or creeping there whose body c
 another path through the junction (cavsumo.network.junction_paths), and holds every
 vehicle SUMO drives towards that path before its stop line (or, if it can no longer stop
 there, before the covered stretch) until the body is gone. It only lowers SUMO's own speed
-(setSpeed within SUMO's checks; past SUMO's comfortable braking, up to the emergency rate) and
-hands the vehicle back to SUMO when the way is free; it never touches a CAV a junction controls.
+(setSpeed with SUMO's safe speed still in force; past SUMO's comfortable braking, up to the
+emergency rate) and hands the vehicle back to SUMO when the way is free; it never touches a CAV
+a junction controls.
 """
 
 from __future__ import annotations
@@ -31,7 +32,10 @@ BODY_MARGIN_M = 0.3  # a body this close to the band another path's vehicles swe
 STOP_MARGIN_M = 0.5  # a held vehicle stops this far before its line (or the covered stretch)
 LOG_MAX = 1000
 ROUTE_LOOKAHEAD = 4  # route edges looked at for a path's incoming edge (the lanes watched lie within two junctions)
-_DECEL_BOUND = 4  # speed-mode bit: SUMO bounds a set speed by the comfortable deceleration
+# speed-mode bit: SUMO keeps a set speed above what its comfortable deceleration reaches, even where
+# its own car following needs an emergency stop (a follower held that way ran into a vehicle the
+# guard stopped at the emergency rate): cleared while the guard holds a vehicle
+_DECEL_BOUND = 4
 
 
 @dataclass(frozen=True)
@@ -251,7 +255,7 @@ class JunctionGuard:
             self.held[vid] = V.getSpeedMode(vid)
             self.vehicles.add(vid)
         mode = self.held[vid]
-        V.setSpeedMode(vid, mode & ~_DECEL_BOUND if hard else mode)
+        V.setSpeedMode(vid, mode & ~_DECEL_BOUND)
         V.setSpeed(vid, max(cmd, 0.0))
         holding.add(vid)
         self.holds += 1

@@ -120,9 +120,12 @@ def test_a_vehicle_sumo_drives_waits_before_its_line_while_a_queued_body_covers_
     assert guarded["lanes_while_g_stands"] == {"gneE29_0"}
     assert guarded["held"] == {"V"} and guarded["holds"] > 50
     assert {(h.vid, h.body, h.junction) for h in guarded["log"]} == {("V", "G", "gneJ14")}
-    # once G moves on, V is SUMO's again (its own speed mode back) and crosses
+    # held, SUMO's deceleration bound is off (with it a set speed also cut off SUMO's own emergency
+    # stop behind a vehicle ahead); once G moves on, V is SUMO's again (its own speed mode back) and
+    # crosses
+    assert guarded["modes"] == {31, 27}
     assert guarded["entered_at"] is not None and guarded["entered_at"] > 20.0
-    assert guarded["left"] and 31 in guarded["modes"]
+    assert guarded["left"]
 
 
 @pytest.mark.sumo

@@ -104,6 +104,7 @@ class JunctionGuard:
                     self.lane_length[lane] = b - a
         self._before = predecessors(p for ps in paths.values() for p in ps)
         self._watch: dict[str, list[str]] = {}
+        self._backs: dict[str, float] = {}
         self._edges = {k: (p.from_lane.rsplit("_", 1)[0], p.to_lane.rsplit("_", 1)[0]) for k, p in self.path.items()}
         self._routes: dict[str, tuple[str, ...]] = {}
         # per vehicle: (lane it is on, path) -> whether its route goes on through the path from there
@@ -112,6 +113,39 @@ class JunctionGuard:
         self.holds = 0  # vehicle-steps held
         self.vehicles: set[str] = set()
         self.log: list[GuardHold] = []
+
+    def _back(self, key: str) -> float:
+        """How far before path `key`'s line a held vehicle stops so that its body is out of every
+        junction: 0, or, where the incoming lane is too short for a body, before the junction
+        upstream (behind that lane and the longest path into it), and so on for up to three
+        short lanes. A vehicle stopped on a short lane between two junctions blocks the one behind
+        it, and two of them, each held for the other's rear, would wait for ever."""
+        back = self._backs.get(key)
+        if back is None:
+            back, lane = 0.0, self.path[key].from_lane
+            for _ in range(3):
+                short = self.lane_length.get(lane, math.inf)
+                if short >= self.length + 2 * STOP_MARGIN_M:
+                    break
+                ways = [self._way_in(internal) for internal in self._before.get(lane, ()) if internal.startswith(":")]
+                if not ways:
+                    break
+                longest, lane = max(ways)
+                back += short + longest  # to the line of the lane before the junction upstream
+            self._backs[key] = back
+        return back
+
+    def _way_in(self, internal: str) -> tuple[float, str]:
+        """From the internal lane that ends on a lane: the length back to the normal lane it
+        starts from (its connection's internal lanes and this lane) and that lane."""
+        length, lane = 0.0, internal
+        while lane.startswith(":"):
+            length += self.lane_length.get(lane, 0.0)
+            before = self._before.get(lane, ())
+            if not before:
+                break
+            lane = before[0]
+        return length, lane
 
     def _lanes_before(self, key: str) -> list[str]:
         """The lanes a vehicle reaches path `key` from within the horizon: its incoming lane and
@@ -122,7 +156,7 @@ class JunctionGuard:
             lanes, frontier, seen = [start], [(start, self.lane_length.get(start, 0.0))], {start}
             while frontier:
                 lane, behind = frontier.pop()
-                if behind >= self.horizon:
+                if behind >= self.horizon + self._back(key):
                     continue
                 for prev in self._before.get(lane, ()):
                     if prev not in seen:
@@ -151,8 +185,9 @@ class JunctionGuard:
                 pos = sumo.vehicle.getLanePosition(vid)
                 if pos >= length:
                     continue
-                # its rear still in the junction
-                spans = [(k, self.path[k].length - (length - pos), self.path[k].length) for k in into[lane]]
+                # its rear still in the junction, on the path it came by
+                came = self._came_by(vid, into[lane])
+                spans = [(k, self.path[k].length - (length - pos), self.path[k].length) for k in came]
             else:
                 continue
             for key, lo, hi in spans:
@@ -206,9 +241,11 @@ class JunctionGuard:
                     to_line = line - V.getLanePosition(vid)
                 else:
                     to_line = V.getDrivingDistance(vid, self._edges[key][0], line)
-                    if to_line < 0 or to_line > self.horizon:
+                    if to_line < 0 or to_line > self.horizon + self._back(key):
                         continue
-                self._hold(vid, V.getSpeed(vid), to_line, to_line + way_lo, dt, t, body, p, holding)
+                self._hold(
+                    vid, V.getSpeed(vid), to_line, to_line + way_lo, dt, t, body, p, holding, back=self._back(key)
+                )
         for lane, off in zip(p.lanes, p.offsets):  # already past the line, short of the covered stretch
             if off >= way_lo:
                 break
@@ -218,6 +255,18 @@ class JunctionGuard:
                 ahead = way_lo - off - V.getLanePosition(vid)
                 if ahead > 0:
                     self._hold(vid, V.getSpeed(vid), -1.0, ahead, dt, t, body, p, holding)
+
+    def _came_by(self, vid: str, ways: list[str]) -> list[str]:
+        """Of the paths `ways` into the lane a vehicle is on, those from the edge its route came
+        from (all of them if that is not known)."""
+        route = self._routes.get(vid)
+        if route is None:
+            route = self._routes[vid] = sumo.vehicle.getRoute(vid)
+        i = sumo.vehicle.getRouteIndex(vid)
+        if i <= 0:
+            return ways
+        came = [k for k in ways if self._edges[k][0] == route[i - 1]]
+        return came or ways
 
     def _route_takes(self, vid: str, p: Path) -> bool:
         """Whether `vid`'s route goes on through path `p` (the next time it reaches p's incoming
@@ -234,20 +283,37 @@ class JunctionGuard:
         return False
 
     def _hold(
-        self, vid: str, v: float, to_line: float, to_block: float, dt: float, t: float, body: str, p: Path, holding
+        self,
+        vid: str,
+        v: float,
+        to_line: float,
+        to_block: float,
+        dt: float,
+        t: float,
+        body: str,
+        p: Path,
+        holding: set[str],
+        *,
+        back: float = 0.0,
     ) -> None:
-        """Stop `vid` before its line if it can (comfortably, else at the emergency rate), else
-        before the covered stretch; nothing while SUMO's own next speed keeps that possible."""
+        """Stop `vid` before its line (`back` metres before it, where its body would still be in a
+        junction there, if it can do that comfortably), comfortably, else at the emergency rate,
+        else before the covered stretch; nothing while SUMO's own next speed keeps that possible."""
         reach = v + self.accel * dt
         # before the line (to_line >= 0): its stop point, STOP_MARGIN_M short of the line (or where
         # it stands, if closer); past it (to_line < 0) only the covered stretch is left
-        target = max(to_line - STOP_MARGIN_M, 0.0) if to_line >= 0 else -math.inf
-        cmd = stopping_speed(target, v, self.decel, dt) if to_line >= 0 else -math.inf
-        hard = cmd < v - self.decel * dt - 1e-9
-        if hard:
-            cmd = stopping_speed(target, v, self.emergency, dt) if to_line >= 0 else -math.inf
-            if cmd < v - self.emergency * dt - 1e-9:  # too late for the line: before the stretch
-                cmd = max(stopping_speed(to_block - STOP_MARGIN_M, v, self.emergency, dt), v - self.emergency * dt)
+        options = []
+        if to_line >= 0:
+            at_line = max(to_line - STOP_MARGIN_M, 0.0)
+            if back > 0 and to_line - back >= STOP_MARGIN_M:
+                options.append((to_line - back - STOP_MARGIN_M, self.decel))
+            options += [(at_line, self.decel), (at_line, self.emergency)]
+        for gap, rate in options:
+            cmd = stopping_speed(gap, v, rate, dt)
+            if cmd >= v - rate * dt - 1e-9:
+                break
+        else:  # too late for the line: before the stretch
+            cmd = max(stopping_speed(to_block - STOP_MARGIN_M, v, self.emergency, dt), v - self.emergency * dt)
         if cmd >= reach:
             return  # SUMO cannot go faster than that this step anyway
         V = sumo.vehicle

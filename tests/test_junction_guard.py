@@ -159,3 +159,104 @@ def test_two_uncontrolled_vehicles_no_longer_collide_in_ingolstadts_controlled_j
         out = tmp_path / "watching"
     unguarded = json.loads((out / "summary.json").read_text())
     assert unguarded["collisions"] >= 1 and "gneJ21" in unguarded["collisions_where"]
+
+
+BS3D = Path(__import__("sumo").__file__).parent / "tools" / "game" / "bs3d" / "bs.net.xml"
+
+
+def _bs3d_guard(watched):
+    from cavsumo.sim.junction_guard import JunctionGuard
+
+    plain = read_net(BS3D, internal=False)
+    return JunctionGuard(
+        paths=junction_paths(read_net(BS3D, internal=True)),
+        watched=watched,
+        claimed=set(),
+        lane_lengths={lane.getID(): lane.getLength() for e in plain.getEdges() for lane in e.getLanes()},
+        centres={j: plain.getNode(j).getCoord() for j in watched},
+        vehicle=VehicleConfig(),
+        step_s=0.1,
+    )
+
+
+def test_a_vehicle_held_behind_a_short_lane_stops_before_the_junction_upstream():
+    """A 2 m lane s between junctions J1 and J2 (as bs3d's 33049407#3 in a run's rebuilt net): a
+    vehicle stopped at its end would stand in J1 (two such on bs3d, each held for the other's
+    rear, waited for ever). Held for J2 it stops before J1: behind the short lane and the
+    longest path into it."""
+    from cavsumo.network.junction_paths import Path as JPath
+    from cavsumo.sim.junction_guard import JunctionGuard
+
+    def path(j, key, a, b, shape):
+        length = sum(((x1 - x0) ** 2 + (y1 - y0) ** 2) ** 0.5 for (x0, y0), (x1, y1) in zip(shape, shape[1:]))
+        return JPath(j, a, b, (key,), (0.0,), length, tuple(shape))
+
+    paths = {
+        "J1": [
+            path("J1", ":J1_0_0", "a_0", "s_0", [(-14, 0), (-2, 0)]),
+            path("J1", ":J1_1_0", "e_0", "s_0", [(-8, -6), (-2, 0)]),
+        ],
+        "J2": [
+            path("J2", ":J2_0_0", "s_0", "b_0", [(0, 0), (10, 0)]),
+            path("J2", ":J2_1_0", "c_0", "d_0", [(5, -5), (5, 5)]),
+        ],
+    }
+    lengths = {"a_0": 100.0, "e_0": 100.0, "s_0": 2.0, "b_0": 100.0, "c_0": 100.0, "d_0": 100.0}
+    guard = JunctionGuard(
+        paths=paths, watched=["J2"], claimed=set(), lane_lengths=lengths, centres={"J2": (5.0, 0.0)},
+        vehicle=VehicleConfig(), step_s=0.1,
+    )  # fmt: skip
+    assert guard._back(":J2_0_0") == pytest.approx(2.0 + 12.0)  # the longer of J1's two paths into s
+    assert guard._back(":J2_1_0") == 0.0  # from c, a lane long enough
+    assert "s_0" in guard._lanes_before(":J2_0_0") and "a_0" in guard._lanes_before(":J2_0_0")
+
+
+@pytest.mark.sumo
+def test_a_rear_in_the_junction_blocks_only_along_the_path_it_came_by(tmp_path):
+    """B comes from -33049407#4 through 269964113 onto the 2.3 m lane -33049407#3 and stops there,
+    its rear in the junction: it blocks the U-turn whose end its rear covers, not the paths from
+    33049407#3 that only the U-turn into its lane comes near."""
+    from cavsumo.sim import sumo
+
+    guard = _bs3d_guard(["269964113"])
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text(
+        '<routes><vType id="t" length="5" minGap="2.5" accel="3" decel="3" emergencyDecel="9" sigma="0"/>'
+        '<vehicle id="B" type="t" depart="0" departPos="last" departSpeed="3">'
+        '<route edges="-33049407#4 -33049407#3 -33049407#2"/></vehicle></routes>'
+    )
+    V, found, stood = sumo.vehicle, None, 0.0
+    sumo.start(net=BS3D, routes=routes, out_dir=tmp_path, step_s=0.1, seed=1, duration_s=30)
+    try:
+        for k in range(300):
+            sumo.step()
+            guard.step(k * 0.1, 0.1, sumo.simulation.getDepartedIDList(), set())
+            if "B" not in V.getIDList():
+                continue
+            if V.getLaneID("B") == "-33049407#3_0" and V.getSpeedMode("B") != 0:
+                V.setSpeedMode("B", 0)
+                V.setSpeed("B", 0)
+            elif V.getSpeedMode("B") == 0 and V.getSpeed("B") == 0 and found is None and k > 5:
+                stood = V.getLanePosition("B")
+                found = guard._blocked()
+                if not found:
+                    found = None  # SUMO reports the standing vehicle a step later
+                else:
+                    break
+    finally:
+        sumo.close()
+    assert found is not None
+    # what B's rear covers along its own path (from -33049407#4), and along all paths into its lane
+    length = VehicleConfig().length_m
+    came = ":269964113_1_0"
+    into = [k for k, p in guard.path.items() if p.to_lane == "-33049407#3_0"]
+
+    def covered(keys):
+        out = set()
+        for k in keys:
+            lo = guard.path[k].length - (length - stood)
+            out |= {b.way for b in guard.blocks_on[k] if lo <= b.hi and guard.path[k].length >= b.lo}
+        return out
+
+    assert set(found) == covered([came]) and all(found[k][1] == "B" for k in found)
+    assert covered(into) - covered([came])  # the union would hold vehicles B is not in the way of

@@ -506,11 +506,13 @@ class Planner:
                 # held: a foe slowed down in the junction blocks its path, or it lost its slot and
                 # waits to be sequenced again (so does a CAV behind one that lost its slot: it is
                 # sequenced again with that one)
+                # (a foe slowed down in its way is worth an emergency stop at the line)
+                urgent = bool(slowed) and self._foe_slowed(r, slowed)
                 hold = (
                     vid in late
                     or late_ahead
                     or early(r, t)
-                    or (bool(slowed) and self._foe_slowed(r, slowed))
+                    or urgent
                     or (bg is not None and self._background_holds(r, t, dt))
                 )
                 lane_leader = lane_ahead = None
@@ -584,6 +586,7 @@ class Planner:
                     path_length=r.path_length,
                     crossing_speed=line_speed,
                     hold=bool(hold),
+                    urgent=urgent,
                     lane_leader=lane_leader,
                     lane_ahead=lane_ahead,
                     following=following,

@@ -129,6 +129,7 @@ class SafetyMonitor:
         path_length: float = 0.0,
         crossing_speed: float = 0.0,
         hold: bool = False,
+        urgent: bool = False,
         lane_leader: tuple[float, float] | None = None,
         lane_ahead: tuple[float, float, str] | None = None,
         following: bool = False,
@@ -153,6 +154,9 @@ class SafetyMonitor:
         `lane_ahead`: bumper gap, speed and id of the CAV ahead of it before the line on its own
         stop-line lane, a limit too when SUMO shows another vehicle as its leader (a nearer one
         that takes another branch at a lane split hides it until it turns off).
+        `urgent`: the hold is for a foe slowed down in the junction on the CAV's path, which it
+        would run into: past the point where it can stop comfortably, it still stops at the line if
+        braking at the monitor's emergency rate (3 a_min) gets it there.
         `movement`: its path through the junction, whose outgoing lane it also watches while SUMO's
         leader is not yet a body and its gap past the junction (`_exit_full`); with none within
         the lookahead the lane has room."""
@@ -207,7 +211,7 @@ class SafetyMonitor:
             if t_gap < gap:
                 gap, v_lead = t_gap, t_v
         if to_line is not None:
-            stop = self._hold(vid, speed, gap, v_lead, b, to_line, path_length, crossing_speed, hold)
+            stop = self._hold(vid, speed, gap, v_lead, b, to_line, path_length, crossing_speed, hold, urgent)
             if stop is not None:
                 limits.append((stop - SAFETY_MARGIN_M, 0.0, f"hold ({leader or 'junction'})", True))
         # each limit on its own (a closer but faster vehicle ahead does not lift a stop further on)
@@ -330,6 +334,7 @@ class SafetyMonitor:
         path_length: float,
         crossing_speed: float,
         hold: bool,
+        urgent: bool = False,
     ) -> float | None:
         """Where a CAV before the junction must stop (distance ahead) because it could not clear the
         junction (the vehicle ahead past it stands, or is slowed and braking fully would stop, leaving
@@ -355,4 +360,6 @@ class SafetyMonitor:
         at_hold = to_line - hold_distance(crossing_speed, veh.a_max)  # to the hold point
         if at_hold >= braking - STOP_SLACK_M:
             return max(at_hold, 0.0)
-        return max(to_line, 0.0) if to_line >= braking - STOP_SLACK_M else None
+        if to_line >= braking - STOP_SLACK_M or (urgent and to_line >= braking / 3 - STOP_SLACK_M):
+            return max(to_line, 0.0)
+        return None

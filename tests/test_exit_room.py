@@ -5,6 +5,7 @@ hides the queue on the CAV's own way out until the CAV is too close to stop (the
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -187,3 +188,20 @@ def test_the_cav_ahead_on_its_own_lane_bounds_a_cav_whose_sumo_leader_turns_off(
         assert monitor().safe_speed("c", speed, speed, 0.1, 0.1, lane_ahead=mid, **kw) == speed
     finally:
         sumo.close()
+
+
+def test_a_cav_held_for_a_slowed_foe_stops_at_the_line_at_the_emergency_rate_if_it_must(cross):
+    """Held for a foe slowed down in the junction on its path (`urgent`), a CAV too close to stop
+    at the line comfortably still stops there if braking at 3 a_min gets it there (DRT town,
+    modified FIFO 600 veh/h per origin, seed 8: one 0.8 m before its line at 4.1 m/s entered
+    behind a creeping foe and hit it); held for anything else, it is committed and crosses."""
+    from cavsumo.sim.safety import SafetyMonitor
+    from cavsumo.sim.tracker import ZoneTracker
+
+    _, setup = cross
+    monitor = SafetyMonitor(setup, ZoneTracker(setup))
+    b = -setup.sc.vehicle.a_min
+    args = dict(vid="c", gap=math.inf, v_lead=0.0, b=b, path_length=12.0, crossing_speed=4.1, hold=True)
+    assert monitor._hold(speed=4.03, to_line=0.8, **args) is None  # 2.7 m needed at a_min
+    assert monitor._hold(speed=4.03, to_line=0.8, urgent=True, **args) == 0.8  # 0.9 m at 3 a_min
+    assert monitor._hold(speed=13.9, to_line=5.0, urgent=True, **args) is None  # 10.7 m even so

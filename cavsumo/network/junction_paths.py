@@ -1,7 +1,7 @@
 """The ways through every junction of a network, and where a body on one blocks another.
 
 The junction guard (cavsumo/sim/junction_guard.py) keeps vehicles that SUMO drives out of a
-junction while a vehicle standing in a queue inside it covers their way. It needs, for every
+junction while a vehicle standing or creeping inside it covers their way. It needs, for every
 junction it watches, SUMO's paths through it (the internal lanes of one connection, from an
 incoming lane to an outgoing one), the stretches of each path where a body on it touches
 another path, and the lanes from which vehicles reach each path (docs/networks.md, "Vehicles

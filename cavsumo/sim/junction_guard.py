@@ -226,7 +226,7 @@ class JunctionGuard:
         """Hold every vehicle SUMO drives towards path `key`, covered from `way_lo` on."""
         V, L = sumo.vehicle, sumo.lane
         p = self.path[key]
-        line = self.lane_length[p.from_lane]
+        line, back = self.lane_length[p.from_lane], self._back(key)
         for lane in self._lanes_before(key):
             for vid in L.getLastStepVehicleIDs(lane):
                 if vid == body or vid in self.claimed or vid in holding:
@@ -241,11 +241,9 @@ class JunctionGuard:
                     to_line = line - V.getLanePosition(vid)
                 else:
                     to_line = V.getDrivingDistance(vid, self._edges[key][0], line)
-                    if to_line < 0 or to_line > self.horizon + self._back(key):
+                    if to_line < 0 or to_line > self.horizon + back:
                         continue
-                self._hold(
-                    vid, V.getSpeed(vid), to_line, to_line + way_lo, dt, t, body, p, holding, back=self._back(key)
-                )
+                self._hold(vid, V.getSpeed(vid), to_line, to_line + way_lo, dt, t, body, p, holding, back=back)
         for lane, off in zip(p.lanes, p.offsets):  # already past the line, short of the covered stretch
             if off >= way_lo:
                 break
@@ -256,12 +254,17 @@ class JunctionGuard:
                 if ahead > 0:
                     self._hold(vid, V.getSpeed(vid), -1.0, ahead, dt, t, body, p, holding)
 
-    def _came_by(self, vid: str, ways: list[str]) -> list[str]:
-        """Of the paths `ways` into the lane a vehicle is on, those from the edge its route came
-        from (all of them if that is not known)."""
+    def _route(self, vid: str) -> tuple[str, ...]:
+        """A vehicle's route edges, read once (network runs never reroute)."""
         route = self._routes.get(vid)
         if route is None:
             route = self._routes[vid] = sumo.vehicle.getRoute(vid)
+        return route
+
+    def _came_by(self, vid: str, ways: list[str]) -> list[str]:
+        """Of the paths `ways` into the lane a vehicle is on, those from the edge its route came
+        from (all of them if that is not known)."""
+        route = self._route(vid)
         i = sumo.vehicle.getRouteIndex(vid)
         if i <= 0:
             return ways
@@ -272,9 +275,7 @@ class JunctionGuard:
         """Whether `vid`'s route goes on through path `p` (the next time it reaches p's incoming
         edge, it turns onto p's outgoing edge; on the lane before p that is p itself, or another
         connection between the same two lanes)."""
-        route = self._routes.get(vid)
-        if route is None:
-            route = self._routes[vid] = sumo.vehicle.getRoute(vid)
+        route = self._route(vid)
         into, out = self._edges[p.key]
         i = sumo.vehicle.getRouteIndex(vid)
         for k in range(max(i, 0), min(i + ROUTE_LOOKAHEAD, len(route) - 1)):

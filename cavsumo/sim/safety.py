@@ -219,7 +219,8 @@ class SafetyMonitor:
         for g, v_ahead, cause, mine in limits:
             if not math.isfinite(g):
                 continue
-            # largest v' with g - (v + v')/2 dt + v_ahead^2 / 2b >= v'^2 / 2b (ballistic step, then full braking)
+            # largest v' with g - (v + v')/2 dt + v_ahead^2 / 2b >= v'^2 / 2b (ballistic step, then full
+            # braking: cavsumo.kinematics.stopping_speed, inlined here and above in the per-CAV step)
             c = g - speed * dt / 2 + v_ahead * v_ahead / (2 * b)
             v_safe = max(0.0, -b * dt / 2 + math.sqrt((b * dt / 2) ** 2 + 2 * b * max(c, 0.0)))
             if wanted > v_safe + 1e-9 and (mine or self.tracker.on_my_path(vid, cause)):

@@ -119,8 +119,8 @@ def test_drt_town_no_cav_enters_a_junction_whose_exit_is_full(tmp_path, monkeypa
     full = []
     exit_full = SafetyMonitor._exit_full
 
-    def counted(self, movement):
-        found = exit_full(self, movement)
+    def counted(self, movement, ahead=0):
+        found = exit_full(self, movement, ahead)
         full.append(found)
         return found
 
@@ -205,3 +205,89 @@ def test_a_cav_held_for_a_slowed_foe_stops_at_the_line_at_the_emergency_rate_if_
     assert monitor._hold(speed=4.03, to_line=0.8, **args) is None  # 2.7 m needed at a_min
     assert monitor._hold(speed=4.03, to_line=0.8, urgent=True, **args) == 0.8  # 0.9 m at 3 a_min
     assert monitor._hold(speed=13.9, to_line=5.0, urgent=True, **args) is None  # 10.7 m even so
+
+
+def _planned(setup, vid, movement):
+    """A CAV of the cross's tracker, before its stop line on `movement`."""
+    from cavsumo.sim.records import Tracked
+
+    limits, vc = setup.speeds[movement.approach]
+    return Tracked(
+        vid=vid, movement=movement.index, lane=setup.lane_index[movement.from_lane], zone_length=250.0,
+        path_length=movement.path_length, odo0=0.0, t_intended=0.0, t_enter=0.0, sigma=0.0, sigma_hat=0.0,
+        uses=setup.conflicts.uses[movement.index], clearance=1.5, limits=limits, vc=vc, travelled=100.0,
+    )  # fmt: skip
+
+
+def _behind_tail(net, setup, tmp_path, order: tuple[str, ...]) -> tuple[list[str], bool]:
+    """Drive CAV "c" (N straight on, at 8 m/s) through the safety monitor for 12 s towards a queue's
+    tail "q" that leaves room for one body past the junction, with the CAVs `order` planned (c,
+    and "a" from another approach into the same outgoing lane, which stays before its line): the
+    lanes c was on, and whether the monitor held it for its exit."""
+    from cavsumo.sim import sumo
+    from cavsumo.sim.safety import SafetyMonitor
+    from cavsumo.sim.tracker import ZoneTracker
+
+    straight = setup.model.movement_for("N", "straight")
+    other = next(m for m in setup.model.movements if m.to_lane == straight.to_lane and m.approach != "N")
+    out_edge = straight.to_lane.rsplit("_", 1)[0]
+    veh = setup.sc.vehicle
+    room = veh.length_m + veh.min_gap_m
+    rear = 1.3 * room + veh.min_gap_m  # the tail's rear this far past the junction: room for one body, not two
+    tmp_path.mkdir()
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text(
+        f'<routes><vType id="t" sigma="0" length="{veh.length_m}" minGap="{veh.min_gap_m}"/>'
+        f'<vehicle id="q" type="t" depart="0" departPos="{rear + veh.length_m}" departSpeed="0">'
+        f'<route edges="{out_edge}"/></vehicle>'
+        f'<vehicle id="c" type="t" depart="0" departPos="180" departSpeed="8"><route edges="N_in {out_edge}"/>'
+        "</vehicle></routes>"
+    )
+    tracker = ZoneTracker(setup)
+    cavs = {"c": _planned(setup, "c", straight), "a": _planned(setup, "a", other)}
+    tracker.active = {vid: cavs[vid] for vid in order}
+    tracker.order = list(order)
+    monitor = SafetyMonitor(setup, tracker)
+    sumo.start(net=net, routes=routes, out_dir=tmp_path, step_s=0.1, seed=3, duration_s=60)
+    V = sumo.vehicle
+    lanes, held = [], False
+    try:
+        sumo.step()
+        V.setSpeed("q", 0.0)
+        V.setSpeedMode("c", 32)
+        V.setSpeed("c", 8.0)
+        for k in range(120):
+            sumo.step()
+            lane = V.getLaneID("c")
+            lanes.append(lane)
+            monitor.new_step()
+            if lane != "N_in_0":
+                V.setSpeed("c", 8.0)
+                continue
+            to_line = sumo.lane.getLength(lane) - V.getLanePosition("c")
+            if len(lanes) == 1:
+                leader, gap = V.getLeader("c", 200.0)
+                past = gap - to_line - straight.path_length
+                assert leader == "q" and room <= past < 2 * room  # SUMO's leader: the tail, room for one
+            speed = V.getSpeed("c")
+            kw = dict(to_line=to_line, path_length=straight.path_length, crossing_speed=8.0, movement=straight.index)
+            V.setSpeed("c", monitor.safe_speed("c", speed, min(8.0, speed + 0.3), 0.1, 0.1 * k, **kw))
+            held = held or "c" in monitor.blocked
+    finally:
+        sumo.close()
+    return lanes, held
+
+
+def test_the_room_past_the_junction_counts_the_cavs_planned_first_into_the_same_lane(cross, tmp_path):
+    """A queue's tail leaves room past the junction for one body: a CAV from another approach
+    planned first into the same outgoing lane takes it, so the CAV behind must stop before its
+    line while it still can (the DRT town, FIFO at 900 veh/h per origin, seed 7, t = 135.8 s: one
+    from 143308527#7 took the last room on -318210394#0 at 1652675104, the CAV from -334308447#0,
+    no longer able to stop, followed it in, stood in the junction and was hit by a foe)."""
+    net, setup = cross
+    for order in (("c",), ("c", "a")):  # alone, or planned before a: the room is c's
+        lanes, held = _behind_tail(net, setup, tmp_path / "-".join(order), order)
+        assert not held and any(lane.startswith(":") for lane in lanes)
+    for order in (("a", "c"), ("a",)):  # a planned first (or c not yet planned): a takes the room
+        lanes, held = _behind_tail(net, setup, tmp_path / "-".join(order), order)
+        assert held and len(lanes) == 120 and set(lanes) == {"N_in_0"}  # c stopped before its line

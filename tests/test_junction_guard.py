@@ -138,14 +138,20 @@ def test_the_guard_leaves_a_cav_a_junction_controls_alone(tmp_path):
 def test_two_uncontrolled_vehicles_no_longer_collide_in_ingolstadts_controlled_junction(tmp_path, monkeypatch):
     """The repro of docs/networks.md (DR with the mix, 300 veh/h per origin, share 0.3, seed 4): at
     91.5 s one uncontrolled vehicle stood in gneJ21 behind a queue and another drove into it from its
-    line. With the guard: no collision, and the guard held vehicles there."""
+    line. With the guard: no collision, and the guard held vehicles there. (The traffic of the
+    repro is that of CAVs whose exit room did not count the CAVs planned first into the same lane,
+    `SafetyMonitor._booked_ahead`: with that count no vehicle needs the guard in these 100 s.)"""
     from cavsumo.pipeline import run_scenario
     from cavsumo.sim.junction_guard import JunctionGuard
+    from cavsumo.sim.safety import SafetyMonitor
 
     sc = Scenario(
         run=RunConfig(duration_s=100.0, seed=4),
         network=NetworkConfig(net=str(sumo_net("ingolstadt")), junctions=("all",)),
     ).replace(strategy=PluginConfig("dr"), demand__rate=300.0, demand__background_share=0.3)
+    summary = json.loads((run_scenario(sc, out_dir=tmp_path / "now").out_dir / "summary.json").read_text())
+    assert summary["collisions"] == 0
+    monkeypatch.setattr(SafetyMonitor, "_booked_ahead", lambda self, vid, movement: 0)
     summary = json.loads((run_scenario(sc, out_dir=tmp_path / "guarded").out_dir / "summary.json").read_text())
     assert summary["collisions"] == 0
     assert summary["guard_holds"] > 0 and summary["guard_vehicles"] > 0 and summary["guard_junctions"] > 1

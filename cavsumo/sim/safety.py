@@ -68,6 +68,7 @@ class SafetyMonitor:
         for m in setup.model.movements:
             self._into[m.to_lane] = tuple(dict.fromkeys(self._into.get(m.to_lane, ()) + m.via))
         self._exits: dict[str, tuple[float, float, int] | None] = {}  # this step's `_exit_tail`s, by lane
+        self._booked: dict[str, list[str]] = {}  # this step's CAVs before their line into each lane, in plan order
         # a last vehicle on the outgoing lane slower than this is slowed by traffic further on
         self._slow_below = {
             m.index: max(setup.speeds[m.approach][1] - SLOWED_MPS, STANDING_MPS) for m in setup.model.movements
@@ -77,6 +78,8 @@ class SafetyMonitor:
         """Start a step's bookkeeping of holds and cuts."""
         self.blocked.clear()
         self._exits.clear()
+        if self._booked:
+            self._booked.clear()
         if self.cut or self.cut_before:  # (most steps neither: no new set)
             self.cut_before, self.cut = self.cut, set()
 
@@ -158,21 +161,27 @@ class SafetyMonitor:
         would run into: past the point where it can stop comfortably, it still stops at the line if
         braking at the monitor's emergency rate (3 a_min) gets it there.
         `movement`: its path through the junction, whose outgoing lane it also watches while SUMO's
-        leader is not yet a body and its gap past the junction (`_exit_full`); with none within
-        the lookahead the lane has room."""
+        leader is not yet a body and its gap past the junction for it and for each CAV planned to
+        enter that lane before it (`_booked_ahead`, `_exit_full`); with none within the lookahead
+        the lane has room."""
         found = sumo.vehicle.getLeader(vid, SAFETY_LOOKAHEAD_M)
         leader, gap = found if found and found[0] else ("", math.inf)
         if (
             movement is not None
             and to_line is not None
-            # (else SUMO's leader is on its way out, a body and its gap past the junction or more:
-            # the last vehicle on that lane, and it leaves room)
-            and gap < to_line + path_length + self._room
-            and not self._same_way(leader, movement)
-            and self._exit_full(movement)
+            # (else SUMO's leader is on its way out, a body and its gap past the junction or more
+            # for this CAV and every CAV planned before it into the same lane: the last vehicle on
+            # that lane, and it leaves room; the bound first, the count only when it may matter)
+            and gap - to_line - path_length < self._room * (1 + len(self.tracker.active))
         ):
-            self.blocked.add(vid)  # the planner waits for the exit to clear before it plans it again
-            hold = True
+            ahead = self._booked_ahead(vid, movement)
+            if (
+                gap - to_line - path_length < self._room * (1 + ahead)
+                and not self._same_way(leader, movement)
+                and self._exit_full(movement, ahead)
+            ):
+                self.blocked.add(vid)  # the planner waits for the exit to clear before it plans it again
+                hold = True
         beside = self._beside(vid) if to_line is not None and self.split_lanes else ()
         if lane_ahead is not None and lane_ahead[2] == leader:
             lane_ahead = None  # SUMO's leader: the limit below
@@ -244,14 +253,32 @@ class SafetyMonitor:
             return False
         return self._exit_lane[lead.movement] == self._exit_lane[movement]
 
-    def _exit_full(self, movement: int) -> bool:
+    def _booked_ahead(self, vid: str, movement: int) -> int:
+        """How many CAVs of this junction planned to cross before `vid` (all planned ones, for one
+        not yet planned) are still before their stop line on paths into the outgoing lane of
+        `movement`: each takes a body's room there before `vid` does. Counted once per step and
+        lane (`_exit_full` then leaves room for them too: a CAV from another approach into the
+        same lane, planned first, took the last room of a queue's tail on the DRT town while the
+        CAV behind could no longer stop, which then stood in the junction in a foe's way)."""
+        lane = self._exit_lane[movement]
+        queue = self._booked.get(lane)
+        if queue is None:
+            active, exit_lane = self.tracker.active, self._exit_lane
+            queue = self._booked[lane] = [
+                v
+                for v in self.tracker.order
+                if (r := active.get(v)) is not None and r.phase == APPROACH and exit_lane[r.movement] == lane
+            ]
+        return queue.index(vid) if vid in queue else len(queue)
+
+    def _exit_full(self, movement: int, ahead: int = 0) -> bool:
         """Whether the outgoing lane of `movement` has no room for one more body: its last vehicle
         stands, or is slowed below the movement's crossing speed (by traffic further on; the
         approach's, also for a CAV restarted slower near its line) and braking fully would stop,
-        too close to the junction for the bodies already in it on paths into that lane and one
-        more. SUMO's leader of a CAV before the junction is only the nearest vehicle ahead: one
-        ahead on its lane that turns elsewhere hides the queue on its own way out until it is too
-        close to stop."""
+        too close to the junction for the bodies already in it on paths into that lane, the
+        `ahead` CAVs planned to enter that lane first (`_booked_ahead`) and one more. SUMO's leader
+        of a CAV before the junction is only the nearest vehicle ahead: one ahead on its lane that
+        turns elsewhere hides the queue on its own way out until it is too close to stop."""
         lane = self._exit_lane[movement]
         tail = self._exits.get(lane, False)
         if tail is False:
@@ -264,7 +291,7 @@ class SafetyMonitor:
         if n_in < 0:  # (counted only for a lane whose last vehicle is slow: rarely needed)
             n_in = sum(sumo.lane.getLastStepVehicleNumber(via) for via in self._into[lane])
             self._exits[lane] = (rear_gap, v_tail, n_in)
-        return rear_gap + v_tail * v_tail / (2 * self._brake) - n_in * self._room < self._room
+        return rear_gap + v_tail * v_tail / (2 * self._brake) - (n_in + ahead) * self._room < self._room
 
     def _exit_tail(self, lane: str) -> tuple[float, float, int] | None:
         """(gap past the junction net of the min gap, speed, -1: the vehicles in the junction on

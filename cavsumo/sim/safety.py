@@ -173,13 +173,10 @@ class SafetyMonitor:
             # for this CAV and every CAV planned before it into the same lane: the last vehicle on
             # that lane, and it leaves room; the bound first, the count only when it may matter)
             and gap - to_line - path_length < self._room * (1 + len(self.tracker.active))
+            and not self._same_way(leader, movement)
         ):
             ahead = self._booked_ahead(vid, movement)
-            if (
-                gap - to_line - path_length < self._room * (1 + ahead)
-                and not self._same_way(leader, movement)
-                and self._exit_full(movement, ahead)
-            ):
+            if gap - to_line - path_length < self._room * (1 + ahead) and self._exit_full(movement, ahead):
                 self.blocked.add(vid)  # the planner waits for the exit to clear before it plans it again
                 hold = True
         beside = self._beside(vid) if to_line is not None and self.split_lanes else ()

@@ -116,12 +116,13 @@ def test_drt_town_no_cav_enters_a_junction_whose_exit_is_full(tmp_path, monkeypa
     from cavsumo.pipeline import run_scenario
     from cavsumo.sim.safety import SafetyMonitor
 
-    full = []
+    full, by_count = [], []
     exit_full = SafetyMonitor._exit_full
 
     def counted(self, movement, ahead=0):
         found = exit_full(self, movement, ahead)
         full.append(found)
+        by_count.append(found and not exit_full(self, movement, 0))  # full only for the CAVs planned first
         return found
 
     monkeypatch.setattr(SafetyMonitor, "_exit_full", counted)
@@ -130,6 +131,7 @@ def test_drt_town_no_cav_enters_a_junction_whose_exit_is_full(tmp_path, monkeypa
     s = run_scenario(sc, out_dir=tmp_path / "run").summary
     assert s["status"] == "complete" and s["collisions"] == 0
     assert sum(full) > 100  # CAVs were held for full exits
+    assert sum(by_count) > 100  # also for the room the CAVs planned first take (`_booked_ahead`)
 
 
 def test_the_cav_ahead_on_its_own_lane_bounds_a_cav_whose_sumo_leader_turns_off(cross, tmp_path):

@@ -157,3 +157,15 @@ def test_sumo_step_costs_reads_the_same_values_both_ways():
     assert len(counts) == 1 and counts.pop() > 0
     sums = {row.split("sum read")[1].strip() for mode, row in rows.items() if mode in ("calls", "subscriptions")}
     assert len(sums) == 1
+
+
+@pytest.mark.sumo
+def test_control_step_cost_times_the_three_ways_at_real_states():
+    """benchmarks/control_step_cost.py: it times Planner.control at states of the network
+    benchmark's run, each way over the same calls and CAVs."""
+    lines = _benchmark_script("control_step_cost.py", "--duration", "400", "--every", "20", "--calls", "5")
+    calls = next(line for line in lines if line.startswith("calls timed:"))
+    assert int(calls.split(";")[0].split(":")[1]) > 0 and float(calls.split(":")[-1]) >= 1.0
+    ways = {line.split(":")[0].strip(): line.split(":", 1)[1] for line in lines if "µs a CAV" in line}
+    assert set(ways) == {"getLeader only", "no safe_speed", "as it is"}
+    assert all(float(row.split()[0]) > 0 for row in ways.values())

@@ -221,12 +221,14 @@ def _planned(setup, vid, movement):
     )  # fmt: skip
 
 
-def _behind_tail(net, setup, tmp_path, order: tuple[str, ...]) -> tuple[list[str], bool]:
+def _behind_tail(net, setup, tmp_path, order: tuple[str, ...], background=None) -> tuple[list[str], bool]:
     """Drive CAV "c" (N straight on, at 8 m/s) through the safety monitor for 12 s towards a queue's
     tail "q" that leaves room for one body past the junction, with the CAVs `order` planned (c,
-    and "a" from another approach into the same outgoing lane, which stays before its line): the
-    lanes c was on, and whether the monitor held it for its exit."""
+    and "a" from another approach into the same outgoing lane, which stays before its line) and
+    the uncontrolled vehicles `background` (movement, distance to its line, entered its zone) near
+    the junction: the lanes c was on, and whether the monitor held it for its exit."""
     from cavsumo.sim import sumo
+    from cavsumo.sim.background import BackgroundWatch, Watched
     from cavsumo.sim.safety import SafetyMonitor
     from cavsumo.sim.tracker import ZoneTracker
 
@@ -249,7 +251,28 @@ def _behind_tail(net, setup, tmp_path, order: tuple[str, ...]) -> tuple[list[str
     cavs = {"c": _planned(setup, "c", straight), "a": _planned(setup, "a", other)}
     tracker.active = {vid: cavs[vid] for vid in order}
     tracker.order = list(order)
-    monitor = SafetyMonitor(setup, tracker)
+    watch = None
+    if background is not None:
+        watch = BackgroundWatch(setup, {})
+        watch.near = [
+            Watched(
+                vid=f"bg.{k}",
+                passage=0,
+                approach=m.approach,
+                moves=(m.index,),
+                to_edge=m.to_lane.rsplit("_", 1)[0],
+                path_m=m.path_length,
+                d0=d,
+                odo0=0.0,
+                distance=d,
+                speed=8.0,
+                lane=setup.lane_index[m.from_lane],
+                entered=entered,
+                locked=True,
+            )  # fmt: skip
+            for k, (m, d, entered) in enumerate(background)
+        ]
+    monitor = SafetyMonitor(setup, tracker, background=watch)
     sumo.start(net=net, routes=routes, out_dir=tmp_path, step_s=0.1, seed=3, duration_s=60)
     V = sumo.vehicle
     lanes, held = [], False
@@ -293,3 +316,27 @@ def test_the_room_past_the_junction_counts_the_cavs_planned_first_into_the_same_
     for order in (("a", "c"), ("a",)):  # a planned first (or c not yet planned): a takes the room
         lanes, held = _behind_tail(net, setup, tmp_path / "-".join(order), order)
         assert held and len(lanes) == 120 and set(lanes) == {"N_in_0"}  # c stopped before its line
+
+
+def test_the_room_past_the_junction_counts_the_uncontrolled_vehicles_that_may_enter_the_same_lane_first(
+    cross, tmp_path
+):
+    """The same tail, and an uncontrolled vehicle in its zone from another approach bound for the
+    same outgoing lane: SUMO drives it and the CAVs are scheduled after it, so it may take the last
+    room first, and the CAV must stop before its line. One behind the CAV on its own lane, one
+    bound elsewhere, one not yet in its zone, and one already in the junction (counted with the
+    bodies there once SUMO has it on an internal lane) leave the room to the CAV."""
+    net, setup = cross
+    straight = setup.model.movement_for("N", "straight")
+    other = next(m for m in setup.model.movements if m.to_lane == straight.to_lane and m.approach != "N")
+    elsewhere = next(m for m in setup.model.movements if m.approach == other.approach and m.to_lane != straight.to_lane)
+    lanes, held = _behind_tail(net, setup, tmp_path / "first", ("c",), background=[(other, 100.0, True)])
+    assert held and len(lanes) == 120 and set(lanes) == {"N_in_0"}  # c stopped before its line
+    for name, near in (
+        ("behind", [(straight, 150.0, True)]),
+        ("elsewhere", [(elsewhere, 100.0, True)]),
+        ("outside", [(other, 100.0, False)]),
+        ("inside", [(other, -3.0, True)]),
+    ):
+        lanes, held = _behind_tail(net, setup, tmp_path / name, ("c",), background=near)
+        assert not held and any(lane.startswith(":") for lane in lanes), name

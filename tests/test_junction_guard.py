@@ -140,7 +140,8 @@ def test_two_uncontrolled_vehicles_no_longer_collide_in_ingolstadts_controlled_j
     91.5 s one uncontrolled vehicle stood in gneJ21 behind a queue and another drove into it from its
     line. With the guard: no collision, and the guard held vehicles there. (The traffic of the
     repro is that of CAVs whose exit room did not count the CAVs planned first into the same lane,
-    `SafetyMonitor._booked_ahead`: with that count no vehicle needs the guard in these 100 s.)"""
+    `SafetyMonitor._booked_ahead`, nor the uncontrolled vehicles that may enter it first,
+    `_background_ahead`: with those counts no vehicle needs the guard in these 100 s.)"""
     from cavsumo.pipeline import run_scenario
     from cavsumo.sim.junction_guard import JunctionGuard
     from cavsumo.sim.safety import SafetyMonitor
@@ -152,6 +153,7 @@ def test_two_uncontrolled_vehicles_no_longer_collide_in_ingolstadts_controlled_j
     summary = json.loads((run_scenario(sc, out_dir=tmp_path / "now").out_dir / "summary.json").read_text())
     assert summary["collisions"] == 0
     monkeypatch.setattr(SafetyMonitor, "_booked_ahead", lambda self, vid, movement: 0)
+    monkeypatch.setattr(SafetyMonitor, "_background_ahead", lambda self, vid, movement, to_line: 0)
     summary = json.loads((run_scenario(sc, out_dir=tmp_path / "guarded").out_dir / "summary.json").read_text())
     assert summary["collisions"] == 0
     assert summary["guard_holds"] > 0 and summary["guard_vehicles"] > 0 and summary["guard_junctions"] > 1

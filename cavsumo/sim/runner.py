@@ -100,8 +100,8 @@ class JunctionControl:
     ) -> None:
         self.setup = setup
         self.tracker = ZoneTracker(self.setup, claimed=claimed, release=release, passages=passages)
-        self.safety = SafetyMonitor(self.setup, self.tracker)
         self.background = background
+        self.safety = SafetyMonitor(self.setup, self.tracker, background=background)
         self.planner = Planner(
             self.setup, self.tracker, self.safety, strategy=strategy, controller=controller, background=self.background
         )

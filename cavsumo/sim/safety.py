@@ -17,6 +17,7 @@ from collections.abc import Iterable
 from cavsumo.demand.poisson import emergency_brake
 from cavsumo.network.zones import LaneSplit
 from cavsumo.sim import sumo
+from cavsumo.sim.background import BackgroundWatch
 from cavsumo.sim.context import LoopSetup
 from cavsumo.sim.records import APPROACH, SLOWED_MPS, SafetyCut, Tracked, hold_distance
 from cavsumo.sim.tracker import ZoneTracker
@@ -33,9 +34,10 @@ STOP_SLACK_M = 0.5  # a stop target this much inside the braking distance is sti
 class SafetyMonitor:
     """Speed cuts behind any vehicle ahead, and the rear-end gap and barrier minima."""
 
-    def __init__(self, setup: LoopSetup, tracker: ZoneTracker) -> None:
+    def __init__(self, setup: LoopSetup, tracker: ZoneTracker, *, background: BackgroundWatch | None = None) -> None:
         self.setup = setup
         self.tracker = tracker
+        self.background = background  # the junction's uncontrolled vehicles (None: the demand has none)
         self.min_rear_gap = math.inf  # bumper to bumper, same lane (m)
         self.min_barrier = math.inf  # gap - min gap - phi * speed (m)
         self.barrier_violations = 0  # steps a follower was below the barrier by more than 5 cm
@@ -162,8 +164,8 @@ class SafetyMonitor:
         braking at the monitor's emergency rate (3 a_min) gets it there.
         `movement`: its path through the junction, whose outgoing lane it also watches while SUMO's
         leader is not yet a body and its gap past the junction for it and for each CAV planned to
-        enter that lane before it (`_booked_ahead`, `_exit_full`); with none within the lookahead
-        the lane has room."""
+        enter that lane before it (`_booked_ahead`) and each uncontrolled vehicle that may
+        (`_background_ahead`, `_exit_full`); with none within the lookahead the lane has room."""
         found = sumo.vehicle.getLeader(vid, SAFETY_LOOKAHEAD_M)
         leader, gap = found if found and found[0] else ("", math.inf)
         if (
@@ -172,10 +174,10 @@ class SafetyMonitor:
             # (else SUMO's leader is on its way out, a body and its gap past the junction or more
             # for this CAV and every CAV planned before it into the same lane: the last vehicle on
             # that lane, and it leaves room; the bound first, the count only when it may matter)
-            and gap - to_line - path_length < self._room * (1 + len(self.tracker.active))
+            and gap - to_line - path_length < self._room * (1 + len(self.tracker.active) + self._near_background())
             and not self._same_way(leader, movement)
         ):
-            ahead = self._booked_ahead(vid, movement)
+            ahead = self._booked_ahead(vid, movement) + self._background_ahead(vid, movement, to_line)
             if gap - to_line - path_length < self._room * (1 + ahead) and self._exit_full(movement, ahead):
                 self.blocked.add(vid)  # the planner waits for the exit to clear before it plans it again
                 hold = True
@@ -267,6 +269,30 @@ class SafetyMonitor:
                 if (r := active.get(v)) is not None and r.phase == APPROACH and exit_lane[r.movement] == lane
             ]
         return queue.index(vid) if vid in queue else len(queue)
+
+    def _near_background(self) -> int:
+        """How many uncontrolled vehicles are near the junction this step."""
+        return len(self.background.near) if self.background is not None else 0
+
+    def _background_ahead(self, vid: str, movement: int, to_line: float) -> int:
+        """How many uncontrolled vehicles in their zone, still before their stop line, may take a path
+        into the outgoing lane of `movement`, except those behind `vid` on its own lane: SUMO drives
+        them, and the CAVs are scheduled after them (cavsumo.sim.background), so each may take a
+        body's room on that lane before `vid` (as a CAV planned first does: `_booked_ahead`). One in
+        the junction already is counted with the bodies there (`_exit_full`)."""
+        if self.background is None or not self.background.near:
+            return 0
+        lane, exit_lane = self._exit_lane[movement], self._exit_lane
+        r = self.tracker.active.get(vid)
+        approach = self.setup.model.movements[movement].approach
+        count = 0
+        for w in self.background.near:
+            if not w.entered or w.distance <= 0.0 or not any(exit_lane[m] == lane for m in w.moves):
+                continue
+            if w.approach == approach and r is not None and w.lane == r.lane and w.distance > to_line:
+                continue  # behind it on its lane: it comes after
+            count += 1
+        return count
 
     def _exit_full(self, movement: int, ahead: int = 0) -> bool:
         """Whether the outgoing lane of `movement` has no room for one more body: its last vehicle

@@ -45,7 +45,7 @@ from cavsumo.network.junction_paths import junction_paths
 from cavsumo.network.model import IntersectionModel
 from cavsumo.network.reader import load_intersection
 from cavsumo.network.scan import scannable
-from cavsumo.network.sumonet import read_net
+from cavsumo.network.sumonet import read_net, renamed
 from cavsumo.network.zones import ControlZone, control_zones, refusal, zone_rows
 from cavsumo.scheduling.compiled import warmup_seconds
 from cavsumo.sim import sumo
@@ -78,7 +78,7 @@ def pick_junctions(net: Path, scenario: Scenario) -> list[str]:
     """The junction ids of `network.junctions`; "all": every candidate with three to five arms."""
     wanted = scenario.network.junctions
     if wanted == ("all",):
-        ids = [c.junction_id for c in scannable(osm.candidates(net))]
+        ids = [c.junction_id for c in scannable(osm.candidates(net, lonlat=False))]
         if not ids:
             raise NetworkError(f"{net}: no junction with three to five car arms")
         return ids
@@ -179,6 +179,7 @@ def restore_left(scenario: Scenario, net: Path, sites: list[Site]) -> Path:
         same = _roads(again) == _roads(net) and all(load_intersection(again, s.junction) == s.model for s in sites)
         if same:
             again.replace(net)
+            renamed(again, net)  # its parses stay valid: the same file under its new name
     finally:
         shutil.rmtree(work, ignore_errors=True)
     if not same:

@@ -131,13 +131,15 @@ def _normal_incoming(node) -> list:
     return [e for e in node.getIncoming() if not e.getID().startswith(":") and e.allows("passenger")]
 
 
-def candidates(net_path: Path) -> list[Candidate]:
-    """Junctions with at least three incoming roads, with their position and lanes per arm."""
+def candidates(net_path: Path, *, lonlat: bool = True) -> list[Candidate]:
+    """Junctions with at least three incoming roads, with their position and lanes per arm
+    (`lonlat`: also their longitude and latitude on a geo-referenced network, which takes
+    starting SUMO on it, seconds on a city's map; else None)."""
     from cavsumo.sim import sumo
 
     net = _read(Path(net_path))
     nodes = [n for n in net.getNodes() if len(_normal_incoming(n)) >= 3]
-    geo = net.hasGeoProj() if hasattr(net, "hasGeoProj") else False
+    geo = lonlat and (net.hasGeoProj() if hasattr(net, "hasGeoProj") else False)
     lonlat = (
         sumo.xy_to_lonlat(Path(net_path), [n.getCoord()[:2] for n in nodes]) if nodes and geo else [None] * len(nodes)
     )

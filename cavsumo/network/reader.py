@@ -69,32 +69,33 @@ def _car_connections(node) -> list:
     return conns
 
 
+def _usable(node) -> int:
+    """How many car connections with a left/straight/right direction a junction with at least 3
+    incoming edges has (0: it is no candidate)."""
+    if node.getType() in ("internal", "dead_end"):
+        return 0
+    if sum(1 for e in node.getIncoming() if _is_normal(e)) < 3:
+        return 0
+    return sum(1 for c in _car_connections(node) if c.getDirection() in _DIRECTION)
+
+
 def _candidates(net) -> list[tuple[int, object]]:
     """(number of car connections, node) of every junction with at least 3 incoming edges."""
-    found = []
-    for node in net.getNodes():
-        if node.getType() in ("internal", "dead_end"):
-            continue
-        incoming = [e for e in node.getIncoming() if _is_normal(e)]
-        if len(incoming) < 3:
-            continue
-        usable = [c for c in _car_connections(node) if c.getDirection() in _DIRECTION]
-        if usable:
-            found.append((len(usable), node))
-    return found
+    return [(n, node) for node in net.getNodes() if (n := _usable(node))]
 
 
 def _pick_junction(net, junction_id: str | None, net_path: Path):
-    found = _candidates(net)
     if junction_id is not None:
-        for _n, node in found:
-            if node.getID() == junction_id:
-                return node
+        # (only that junction looked at: a network run reads each of its junctions so)
+        if net.hasNode(junction_id) and _usable(node := net.getNode(junction_id)):
+            return node
+        found = _candidates(net)
         known = ", ".join(sorted(node.getID() for _n, node in found)) or "none"
         raise NetworkError(
             f"{net_path}: junction {junction_id!r} is missing or has no usable movements "
             f"(needs >= 3 incoming edges and car connections); usable junctions: {known}"
         )
+    found = _candidates(net)
     if not found:
         raise NetworkError(f"{net_path} has no usable junction (one with >= 3 incoming edges and car connections)")
     most = max(n for n, _node in found)

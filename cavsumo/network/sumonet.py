@@ -44,3 +44,14 @@ def read_net(net_path: Path | str, *, internal: bool):
         while len(_parsed) > KEEP:
             _parsed.popitem(last=False)
     return net
+
+
+def renamed(old: Path | str, new: Path | str) -> None:
+    """`old` was just renamed to `new` (os.replace keeps its size and modification time): its
+    parses are kept under `new`'s name, and dropped under `old`'s."""
+    version = file_version(new)
+    with _lock:
+        for internal in (True, False):
+            net = _parsed.pop((str(Path(old).resolve()), *version[1:], internal), None)
+            if net is not None:
+                _parsed[(*version, internal)] = net

@@ -268,3 +268,19 @@ def test_a_rear_in_the_junction_blocks_only_along_the_path_it_came_by(tmp_path):
 
     assert set(found) == covered([came]) and all(found[k][1] == "B" for k in found)
     assert covered(into) - covered([came])  # the union would hold vehicles B is not in the way of
+
+
+@pytest.mark.parametrize("name", ["DRT/osm.net.xml", "bs3d/bs.net.xml", "A10KW/osm.net.xml", "grid6/grid6.net.xml",
+                                  "fkk_in/ingolstadt.net.xml.gz", "corridor/corridor.net.xml"])  # fmt: skip
+def test_the_compiled_blocks_are_numpys_at_every_junction_of_real_networks(name):
+    """cavsumo.network.kernels.pair against its numpy reference: the same blocks, to the last bit,
+    at every junction of six of SUMO's networks (the DRT town's 384 among them)."""
+    from cavsumo.network.model import VEHICLE_WIDTH
+
+    paths = junction_paths(read_net(Path(__import__("sumo").__file__).parent / "tools" / "game" / name, internal=True))
+    found = 0
+    for ps in paths.values():
+        compiled = blocks(ps, half_width=VEHICLE_WIDTH / 2, margin=0.3)
+        assert compiled == blocks(ps, half_width=VEHICLE_WIDTH / 2, margin=0.3, compiled=False)
+        found += len(compiled)
+    assert found > 700  # (every one of these nets has junctions whose paths touch)

@@ -136,12 +136,32 @@ def _nearest(points: np.ndarray, other: np.ndarray) -> np.ndarray:
     return np.sqrt(((points[:, None, :] - other[None, :, :]) ** 2).sum(axis=2)).min(axis=1)
 
 
-def blocks(paths: list[Path], *, half_width: float, margin: float) -> list[Block]:
-    """Every piece (PIECE_M long) of one path of a junction where a body on it (its centre line
-    and both sides) comes closer than `half_width + margin` to another path's centre line: there
-    it is in the way of a vehicle on that path, from the first point of that path whose centre
-    is within two half widths and the margin of the piece. Points are SAMPLE_M apart, and half
-    of that is added to both distances."""
+def _pair_numpy(q_pts, q_left, q_right, p_pts, lo, hi, reach, side_reach, touch) -> tuple[np.ndarray, np.ndarray]:
+    """Which points of path q are close to path p: a body centred there (its centre line or a side)
+    is nearer than `reach` to p's centre line (a side looked at only where the centre is nearer
+    than `side_reach`; q's points outside p's box [lo, hi] are not); and for each close point the
+    first point of p whose centre is nearer than `touch` (0 if none). The reference of the
+    compiled `cavsumo.network.kernels.pair`."""
+    close = np.zeros(len(q_pts), dtype=bool)
+    first = np.zeros(len(q_pts), dtype=np.int64)
+    inside = np.flatnonzero(np.all((q_pts >= lo) & (q_pts <= hi), axis=1))
+    if not len(inside):
+        return close, first  # farther apart than two bodies
+    near = np.full(len(q_pts), np.inf)
+    near[inside] = _nearest(q_pts[inside], p_pts)
+    sides = np.flatnonzero(near < side_reach)
+    if not len(sides):
+        return close, first
+    near[sides] = np.minimum.reduce([near[sides], _nearest(q_left[sides], p_pts), _nearest(q_right[sides], p_pts)])
+    close = near < reach
+    cols = np.flatnonzero(close)
+    hit = np.sqrt(((p_pts[:, None, :] - q_pts[cols][None, :, :]) ** 2).sum(axis=2)) < touch
+    first[cols] = np.where(hit.any(axis=0), hit.argmax(axis=0), 0)
+    return close, first
+
+
+def sampled_paths(paths: list[Path], *, half_width: float) -> dict[str, tuple[np.ndarray, ...]]:
+    """Per path key: its points every SAMPLE_M, their stations, and its body's two sides."""
     sampled = {}
     for p in paths:
         pts = np.asarray(p.shape, dtype=float)
@@ -149,7 +169,26 @@ def blocks(paths: list[Path], *, half_width: float, margin: float) -> list[Block
             continue
         points, stations = _resampled(pts, p.length)
         sampled[p.key] = (points, stations, *_sides(points, half_width))
+    return sampled
+
+
+def blocks(paths: list[Path], *, half_width: float, margin: float, compiled: bool = True) -> list[Block]:
+    """Every piece (PIECE_M long) of one path of a junction where a body on it (its centre line
+    and both sides) comes closer than `half_width + margin` to another path's centre line: there
+    it is in the way of a vehicle on that path, from the first point of that path whose centre
+    is within two half widths and the margin of the piece. Points are SAMPLE_M apart, and half
+    of that is added to both distances. `compiled`: the pairs compared by
+    `cavsumo.network.kernels.pair`, else by its reference `_pair_numpy` (the same blocks)."""
+    if compiled:
+        from cavsumo.network import kernels
+
+        kernels.warm()
+        pair = kernels.pair
+    else:
+        pair = _pair_numpy
+    sampled = sampled_paths(paths, half_width=half_width)
     reach, touch = half_width + margin + SAMPLE_M / 2, 2 * half_width + margin + SAMPLE_M / 2
+    side_reach = reach + half_width  # a side is at most a half width nearer
     per_piece = max(int(round(PIECE_M / SAMPLE_M)), 1)
     box = {k: (v[0].min(axis=0) - touch, v[0].max(axis=0) + touch) for k, v in sampled.items()}
     out = []
@@ -161,30 +200,14 @@ def blocks(paths: list[Path], *, half_width: float, margin: float) -> list[Block
             if p.key == q.key or p.key not in sampled:
                 continue
             lo, hi = box[p.key]
-            inside = np.flatnonzero(np.all((q_pts >= lo) & (q_pts <= hi), axis=1))
-            if not len(inside):
-                continue  # farther apart than two bodies
             p_pts, p_s = sampled[p.key][:2]
-            near = np.full(len(q_pts), np.inf)
-            near[inside] = _nearest(q_pts[inside], p_pts)
-            sides = np.flatnonzero(near < reach + half_width)  # a side is at most a half width nearer
-            if not len(sides):
-                continue
-            near[sides] = np.minimum.reduce(
-                [near[sides], _nearest(q_left[sides], p_pts), _nearest(q_right[sides], p_pts)]
-            )
-            close = near < reach
+            close, first = pair(q_pts, q_left, q_right, p_pts, lo, hi, reach, side_reach, touch)
             if not close.any():
                 continue
-            # for every close point of q, the first point of p whose centre is within `touch` of it
-            cols = np.flatnonzero(close)
-            hit = np.sqrt(((p_pts[:, None, :] - q_pts[cols][None, :, :]) ** 2).sum(axis=2)) < touch
-            first = np.where(hit.any(axis=0), hit.argmax(axis=0), 0)
-            first_at = dict(zip(cols.tolist(), first.tolist()))
             for i0, i1 in _stretches(close):
                 for a in range(i0, i1 + 1, per_piece):
                     b = min(a + per_piece - 1, i1)
-                    k = min(first_at[i] for i in range(a, b + 1))
+                    k = int(first[a : b + 1].min())
                     out.append(
                         Block(on=q.key, lo=float(q_s[a]), hi=float(q_s[b]) + SAMPLE_M, way=p.key, way_lo=float(p_s[k]))
                     )

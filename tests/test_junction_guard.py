@@ -246,7 +246,7 @@ def test_a_rear_in_the_junction_blocks_only_along_the_path_it_came_by(tmp_path):
                 V.setSpeed("B", 0)
             elif V.getSpeedMode("B") == 0 and V.getSpeed("B") == 0 and found is None and k > 5:
                 stood = V.getLanePosition("B")
-                found = guard._blocked()
+                found = guard._blocked(k * 0.1)
                 if not found:
                     found = None  # SUMO reports the standing vehicle a step later
                 else:
@@ -284,3 +284,69 @@ def test_the_compiled_blocks_are_numpys_at_every_junction_of_real_networks(name)
         assert compiled == blocks(ps, half_width=VEHICLE_WIDTH / 2, margin=0.3, compiled=False)
         found += len(compiled)
     assert found > 700  # (every one of these nets has junctions whose paths touch)
+
+
+DRT = Path(__import__("sumo").__file__).parent / "tools" / "game" / "DRT" / "osm.net.xml"
+CLUSTER = (
+    "cluster_101333380_1652675105_1704693841_2169462573_3366619456_3366620150_3366620151_3366620152_"
+    "3366620154_3366620155_3366620157_3646631965_5226716099_5226720613_5226721573"
+)
+
+
+def _cluster(tmp_path: Path, *, guarded: bool, b_pos: float, b_depart: float) -> tuple[list, set, bool]:
+    """On the DRT town's traffic light cluster_101333380_... (its phase 4: the left turn from lane 3
+    of 414563781 on a minor green, the straight path from lane 4 on a major one), A turns left
+    from lane 3 and B goes straight on from lane 4 at 13.89 m/s, both driven by SUMO: the
+    collisions, the vehicles the guard held, and whether B got past the junction."""
+    from cavsumo.sim import sumo
+    from cavsumo.sim.junction_guard import JunctionGuard
+
+    tmp_path.mkdir()
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text(
+        '<routes><vType id="t" length="5" minGap="2.5" accel="3" decel="3" emergencyDecel="9" sigma="0"/>'
+        '<vehicle id="A" type="t" depart="0" departLane="3" departPos="30" departSpeed="3">'
+        '<route edges="414563781 206889086#1"/></vehicle>'
+        f'<vehicle id="B" type="t" depart="{b_depart}" departLane="4" departPos="{b_pos}" departSpeed="13.89">'
+        '<route edges="414563781 40191607#1"/></vehicle></routes>'
+    )
+    plain = read_net(DRT, internal=False)
+    guard = JunctionGuard(
+        paths=junction_paths(read_net(DRT, internal=True)),
+        watched=[CLUSTER],
+        claimed=set(),
+        lane_lengths={lane.getID(): lane.getLength() for e in plain.getEdges() for lane in e.getLanes()},
+        centres={CLUSTER: plain.getNode(CLUSTER).getCoord()},
+        vehicle=VehicleConfig(),
+        step_s=0.1,
+    )
+    V, collisions, past = sumo.vehicle, [], False
+    sumo.start(net=DRT, routes=routes, out_dir=tmp_path, step_s=0.1, seed=1, duration_s=30)
+    try:
+        sumo.libsumo.trafficlight.setPhase(CLUSTER, 3)
+        sumo.libsumo.trafficlight.setPhaseDuration(CLUSTER, 60)
+        for k in range(200):
+            sumo.step()
+            if guarded:
+                guard.step(k * 0.1, 0.1, sumo.simulation.getDepartedIDList(), set(sumo.simulation.getArrivedIDList()))
+            collisions += [(c.collider, c.victim) for c in sumo.simulation.getCollisions()]
+            past = past or ("B" in V.getIDList() and V.getRoadID("B") == "40191607#1")
+    finally:
+        sumo.close()
+    return collisions, set(guard.vehicles), past
+
+
+@pytest.mark.sumo
+def test_two_paths_from_one_road_that_cross_are_never_taken_at_once(tmp_path):
+    """SUMO lets a left turn from lane 3 into the junction while the straight path from lane 4, which
+    it crosses, has a vehicle coming at full speed, and they collide (a DRT-town network run, FIFO
+    at 1800 veh/h per origin with a 0.3 mix, seed 18, t = 261.6 s; bare SUMO on that run's demand
+    had 7 collisions there). The guard gives the path to the body that entered first: the other
+    waits before the crossing, even at full speed, and then goes on."""
+    collisions, _, _ = _cluster(tmp_path / "bare", guarded=False, b_pos=0.0, b_depart=0.0)
+    assert ("B", "A") in collisions
+    for b_pos, b_depart in ((0.0, 0.0), (10.0, 0.5), (20.0, 1.0), (30.0, 2.0)):  # (each collides unguarded)
+        collisions, held, past = _cluster(
+            tmp_path / f"{b_pos}-{b_depart}", guarded=True, b_pos=b_pos, b_depart=b_depart
+        )
+        assert collisions == [] and held == {"B"} and past, (b_pos, b_depart)

@@ -90,6 +90,16 @@ class JunctionGuard:
                     self.on_path[lane] = (p.key, off)
                 self.into.setdefault(p.to_lane, []).append(p.key)
         self.junctions = len({p.junction for p in self.path.values()})
+        # paths from two lanes of one incoming edge that come within a body of each other (one
+        # crosses the other, as a left turn from the lane right of a straight one on the DRT town's
+        # cluster_101333380_...: SUMO lets its vehicles on both at once, and they collide): a body on
+        # one of them, at any speed, blocks the other until its rear is past the stretch it covers
+        self.same_edge: dict[str, list[Block]] = {}
+        for key, bs in self.blocks_on.items():
+            for b in bs:
+                p, q = self.path[key], self.path[b.way]
+                if p.from_lane != q.from_lane and p.from_lane.rsplit("_", 1)[0] == q.from_lane.rsplit("_", 1)[0]:
+                    self.same_edge.setdefault(key, []).append(b)
         # how far from its centre SUMO reports a watched junction's vehicles: its farthest path point
         # and a body beyond (a rear still inside)
         self._reach: dict[str, float] = {}
@@ -109,6 +119,7 @@ class JunctionGuard:
         self._routes: dict[str, tuple[str, ...]] = {}
         # per vehicle: (lane it is on, path) -> whether its route goes on through the path from there
         self._takes: dict[str, dict[tuple[str, str], bool]] = {}
+        self._entered: dict[str, float] = {}  # vehicle on a `same_edge` path -> when it was first seen there
         self.held: dict[str, int] = {}  # vehicle -> its speed mode before the guard held it
         self.holds = 0  # vehicle-steps held
         self.vehicles: set[str] = set()
@@ -166,35 +177,62 @@ class JunctionGuard:
             self._watch[key] = lanes
         return lanes
 
-    def _blocked(self) -> dict[str, tuple[float, str]]:
-        """The paths a slow body covers now: path key -> (from where along it, the body)."""
+    def _blocked(self, t: float) -> dict[str, tuple[float, str]]:
+        """The paths a body covers now: path key -> (from where along it, the body). A slow body
+        covers the stretches it stands over; any body on a path that meets another from the same
+        incoming edge (`same_edge`) the stretches ahead of its rear too, where it is bound to be."""
         out: dict[str, tuple[float, str]] = {}
-        on_path, into, blocks_on, length = self.on_path, self.into, self.blocks_on, self.length
         slow: dict[str, None] = {}  # in SUMO's order (a set's would change with the hash seed)
         for near in sumo.junction.getAllContextSubscriptionResults().values():
             for vid, vals in near.items():
                 if vals[sumo.VAR_SPEED] < SLOW_MPS:
                     slow[vid] = None
         for vid in slow:
-            lane = sumo.vehicle.getLaneID(vid)
-            hit = on_path.get(lane)
-            if hit is not None:
-                front = hit[1] + sumo.vehicle.getLanePosition(vid)
-                spans = [(hit[0], front - length, front)]
-            elif lane in into:
-                pos = sumo.vehicle.getLanePosition(vid)
-                if pos >= length:
-                    continue
-                # its rear still in the junction, on the path it came by
-                came = self._came_by(vid, into[lane])
-                spans = [(k, self.path[k].length - (length - pos), self.path[k].length) for k in came]
-            else:
-                continue
-            for key, lo, hi in spans:
-                for b in blocks_on[key]:
+            for key, lo, hi in self._spans(vid):
+                for b in self.blocks_on[key]:
                     if lo <= b.hi and hi >= b.lo and (b.way not in out or b.way_lo < out[b.way][0]):
                         out[b.way] = (b.way_lo, vid)
+        if self.same_edge:
+            self._same_edge_blocks(t, out)
         return out
+
+    def _same_edge_blocks(self, t: float, out: dict[str, tuple[float, str]]) -> None:
+        """Add to `out` the paths that bodies on `same_edge` paths block: of two such bodies on paths
+        that meet, the one that entered first blocks the other's path (which then waits before the
+        stretch, so the two never hold each other)."""
+        bodies: dict[str, list[tuple[str, float]]] = {}  # path key -> (vehicle, its rear) on it
+        for key in self.same_edge:
+            for lane in (*self.path[key].lanes, self.path[key].to_lane):
+                for vid in sumo.lane.getLastStepVehicleIDs(lane):
+                    for on, lo, _hi in self._spans(vid):
+                        if on == key:
+                            bodies.setdefault(key, []).append((vid, lo))
+        self._entered = {vid: self._entered.get(vid, t) for ps in bodies.values() for vid, _ in ps}
+        order = self._entered
+        for key, ps in bodies.items():
+            for vid, lo in ps:
+                for b in self.same_edge[key]:
+                    if lo > b.hi:
+                        continue  # its rear is past the stretch
+                    first = any((order[w], w) < (order[vid], vid) for w, _ in bodies.get(b.way, ()))
+                    if not first and (b.way not in out or b.way_lo < out[b.way][0]):
+                        out[b.way] = (b.way_lo, vid)
+
+    def _spans(self, vid: str) -> list[tuple[str, float, float]]:
+        """(path key, rear, front) along each watched path a vehicle's body is on: the one whose
+        internal lane it is on, or, with its front past the junction and its rear still inside,
+        the paths into that lane from where it came."""
+        lane = sumo.vehicle.getLaneID(vid)
+        hit = self.on_path.get(lane)
+        if hit is not None:
+            front = hit[1] + sumo.vehicle.getLanePosition(vid)
+            return [(hit[0], front - self.length, front)]
+        if lane in self.into:
+            pos = sumo.vehicle.getLanePosition(vid)
+            if pos < self.length:  # its rear still in the junction, on the path it came by
+                came = self._came_by(vid, self.into[lane])
+                return [(k, self.path[k].length - (self.length - pos), self.path[k].length) for k in came]
+        return []
 
     def _subscribe(self) -> None:
         """SUMO reports the speed of every vehicle near a watched junction each step."""
@@ -213,7 +251,7 @@ class JunctionGuard:
             self._takes.pop(vid, None)
         holding: set[str] = set()
         if self.path:
-            for key, (way_lo, body) in self._blocked().items():
+            for key, (way_lo, body) in self._blocked(t).items():
                 self._hold_for(key, way_lo, body, dt, t, holding)
         for vid in [v for v in self.held if v not in holding]:
             mode = self.held.pop(vid)

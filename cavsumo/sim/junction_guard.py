@@ -27,7 +27,9 @@ from cavsumo.network.junction_paths import Block, Path, blocks, predecessors
 from cavsumo.network.model import VEHICLE_WIDTH
 from cavsumo.sim import sumo
 
-SLOW_MPS = 1.0  # a body in a junction slower than this stays in the way of what comes
+# a body in a junction slower than this stays in the way of what comes (at 1.0 one creeping at 1.2 m/s
+# inside the DRT town's cluster_101333380_... was hit: docs/networks.md "Vehicles SUMO drives")
+SLOW_MPS = 2.0
 BODY_MARGIN_M = 0.3  # a body this close to the band another path's vehicles sweep is in their way
 STOP_MARGIN_M = 0.5  # a held vehicle stops this far before its line (or the covered stretch)
 LOG_MAX = 1000

@@ -52,9 +52,10 @@ def test_predecessors_lead_from_the_incoming_lane_through_the_internal_lanes(gne
 
 
 # ---- with SUMO ---------------------------------------------------------------------------------
-def _drive(tmp_path: Path, *, guarded: bool, claimed: set[str] = frozenset()) -> dict:
-    """H stops 2 m into gneE27 and G, right behind it, stands in gneJ14 over the crossing with V's
-    path (gneE29 to bottom_out) until H moves on at 20 s; V comes at 13.9 m/s. What V did."""
+def _drive(tmp_path: Path, *, guarded: bool, claimed: set[str] = frozenset(), creep: float = 0.0) -> dict:
+    """H stops 2 m into gneE27 (or goes on at `creep` m/s) and G, right behind it, stands (creeps)
+    in gneJ14 over the crossing with V's path (gneE29 to bottom_out) until H moves on at 20 s; V
+    comes at 13.9 m/s. What V did, and SUMO's collisions."""
     from cavsumo.sim import sumo
     from cavsumo.sim.junction_guard import JunctionGuard
 
@@ -79,7 +80,7 @@ def _drive(tmp_path: Path, *, guarded: bool, claimed: set[str] = frozenset()) ->
         vehicle=VehicleConfig(),
         step_s=0.1,
     )
-    seen = {"lanes_while_g_stands": set(), "entered_at": None, "modes": set()}
+    seen = {"lanes_while_g_stands": set(), "entered_at": None, "modes": set(), "collisions": set()}
     stopped = False
     V = sumo.vehicle
     sumo.start(net=GRID6, routes=routes, out_dir=tmp_path, step_s=0.1, seed=1, duration_s=40)
@@ -91,13 +92,14 @@ def _drive(tmp_path: Path, *, guarded: bool, claimed: set[str] = frozenset()) ->
             ids = set(V.getIDList())
             if "H" in ids and not stopped and V.getLaneID("H") == "gneE27_0" and V.getLanePosition("H") > 1.5:
                 V.setSpeedMode("H", 0)
-                V.setSpeed("H", 0)
+                V.setSpeed("H", creep)
                 stopped = True
             if stopped and t >= 20 and "H" in ids:
                 V.setSpeed("H", -1)
                 V.setSpeedMode("H", 31)
             if guarded:
                 guard.step(t, 0.1, departed, gone)
+            seen["collisions"] |= {(c.collider, c.victim) for c in sumo.simulation.getCollisions()}
             if "V" in ids:
                 lane = V.getLaneID("V")
                 if "G" in ids and V.getSpeed("G") < 0.1 and V.getLaneID("G") == ":gneJ14_4_0":
@@ -126,6 +128,19 @@ def test_a_vehicle_sumo_drives_waits_before_its_line_while_a_queued_body_covers_
     assert guarded["modes"] == {31, 27}
     assert guarded["entered_at"] is not None and guarded["entered_at"] > 20.0
     assert guarded["left"]
+
+
+@pytest.mark.sumo
+def test_a_body_creeping_over_a_path_is_in_the_way_too(tmp_path):
+    """G creeps at 1.5 m/s through gneJ14 over V's path: V waits for it. (On the DRT town, FIFO at
+    1800 veh/h per origin with a 0.3 mix, seed 19, t = 270.8 s, a CAV creeping at 1.0-1.5 m/s
+    in a queue inside cluster_101333380_... was hit by a right-turner the guard had let go
+    when the CAV went faster than 1 m/s: SLOW_MPS is 2 m/s since.)"""
+    free = _drive(tmp_path / "free", guarded=False, creep=1.5)
+    guarded = _drive(tmp_path / "guarded", guarded=True, creep=1.5)
+    assert guarded["collisions"] == set() and guarded["held"] == {"V"} and guarded["holds"] > 0
+    assert {(h.vid, h.body) for h in guarded["log"]} == {("V", "G")}
+    assert guarded["entered_at"] > free["entered_at"]
 
 
 @pytest.mark.sumo

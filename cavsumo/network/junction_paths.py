@@ -160,7 +160,7 @@ def _pair_numpy(q_pts, q_left, q_right, p_pts, lo, hi, reach, side_reach, touch)
     return close, first
 
 
-def sampled_paths(paths: list[Path], *, half_width: float) -> dict[str, tuple[np.ndarray, ...]]:
+def _sampled_paths(paths: list[Path], *, half_width: float) -> dict[str, tuple[np.ndarray, ...]]:
     """Per path key: its points every SAMPLE_M, their stations, and its body's two sides."""
     sampled = {}
     for p in paths:
@@ -186,7 +186,7 @@ def blocks(paths: list[Path], *, half_width: float, margin: float, compiled: boo
         pair = kernels.pair
     else:
         pair = _pair_numpy
-    sampled = sampled_paths(paths, half_width=half_width)
+    sampled = _sampled_paths(paths, half_width=half_width)
     reach, touch = half_width + margin + SAMPLE_M / 2, 2 * half_width + margin + SAMPLE_M / 2
     side_reach = reach + half_width  # a side is at most a half width nearer
     per_piece = max(int(round(PIECE_M / SAMPLE_M)), 1)

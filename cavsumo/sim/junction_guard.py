@@ -92,16 +92,6 @@ class JunctionGuard:
                     self.on_path[lane] = (p.key, off)
                 self.into.setdefault(p.to_lane, []).append(p.key)
         self.junctions = len({p.junction for p in self.path.values()})
-        # paths from two lanes of one incoming edge that come within a body of each other (one
-        # crosses the other, as a left turn from the lane right of a straight one on the DRT town's
-        # cluster_101333380_...: SUMO lets its vehicles on both at once, and they collide): a body on
-        # one of them, at any speed, blocks the other until its rear is past the stretch it covers
-        self.same_edge: dict[str, list[Block]] = {}
-        for key, bs in self.blocks_on.items():
-            for b in bs:
-                p, q = self.path[key], self.path[b.way]
-                if p.from_lane != q.from_lane and p.from_lane.rsplit("_", 1)[0] == q.from_lane.rsplit("_", 1)[0]:
-                    self.same_edge.setdefault(key, []).append(b)
         # how far from its centre SUMO reports a watched junction's vehicles: its farthest path point
         # and a body beyond (a rear still inside)
         self._reach: dict[str, float] = {}
@@ -118,6 +108,16 @@ class JunctionGuard:
         self._watch: dict[str, list[str]] = {}
         self._backs: dict[str, float] = {}
         self._edges = {k: (p.from_lane.rsplit("_", 1)[0], p.to_lane.rsplit("_", 1)[0]) for k, p in self.path.items()}
+        # paths from two lanes of one incoming edge that come within a body of each other (one
+        # crosses the other, as a left turn from the lane right of a straight one on the DRT town's
+        # cluster_101333380_...: SUMO lets its vehicles on both at once, and they collide): a body on
+        # one of them, at any speed, blocks the other until its rear is past the stretch it covers
+        self.same_edge: dict[str, list[Block]] = {}
+        for key, bs in self.blocks_on.items():
+            for b in bs:
+                on_lane, way_lane = self.path[key].from_lane, self.path[b.way].from_lane
+                if on_lane != way_lane and self._edges[key][0] == self._edges[b.way][0]:
+                    self.same_edge.setdefault(key, []).append(b)
         self._routes: dict[str, tuple[str, ...]] = {}
         # per vehicle: (lane it is on, path) -> whether its route goes on through the path from there
         self._takes: dict[str, dict[tuple[str, str], bool]] = {}

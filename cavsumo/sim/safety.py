@@ -299,7 +299,8 @@ class SafetyMonitor:
         stands, or is slowed below the movement's crossing speed (by traffic further on; the
         approach's, also for a CAV restarted slower near its line) and braking fully would stop,
         too close to the junction for the bodies already in it on paths into that lane, the
-        `ahead` CAVs planned to enter that lane first (`_booked_ahead`) and one more. SUMO's leader
+        `ahead` vehicles that may enter that lane first (CAVs planned first, `_booked_ahead`, and
+        uncontrolled ones, `_background_ahead`) and one more. SUMO's leader
         of a CAV before the junction is only the nearest vehicle ahead: one ahead on its lane that
         turns elsewhere hides the queue on its own way out until it is too close to stop."""
         lane = self._exit_lane[movement]

@@ -169,3 +169,13 @@ def test_control_step_cost_times_the_three_ways_at_real_states():
     ways = {line.split(":")[0].strip(): line.split(":", 1)[1] for line in lines if "µs a CAV" in line}
     assert set(ways) == {"getLeader only", "no safe_speed", "as it is"}
     assert all(float(row.split()[0]) > 0 for row in ways.values())
+
+
+def test_guard_geometry_times_both_ways_over_the_same_blocks():
+    """benchmarks/guard_geometry.py: the compiled and the numpy way find the same blocks on a real
+    net, and each is timed."""
+    lines = _benchmark_script("guard_geometry.py", "--net", "game/grid6/grid6.net.xml", "--repeat", "1")
+    counts = next(line for line in lines if line.startswith("junctions:"))
+    assert counts.endswith("same: True") and int(counts.split(";")[1].split(":")[1]) > 0
+    ways = {line.split(":")[0].strip(): float(line.split(":")[1].split()[0]) for line in lines if line.endswith(" s")}
+    assert set(ways) == {"compiled", "numpy"} and all(v > 0 for v in ways.values())
